@@ -1,0 +1,3 @@
+"""Imports every built-in agent module so their ``@register`` decorators run."""
+
+from agents import baselines  # noqa: F401
