@@ -81,6 +81,8 @@ class Agent(abc.ABC):
     action_space: gym.spaces.Box
     #: A frozen dataclass; ``make(name, obs_space, act_space, config=...)`` rebuilds the agent.
     config: Any = None
+    #: The dataclass type of ``config`` (None for agents without one); checkpoints rebuild it.
+    config_class: ClassVar[type | None] = None
     #: Env steps this agent has learned from (saved in checkpoints).
     steps: int = 0
 
@@ -147,6 +149,14 @@ def describe() -> dict[str, str]:
     """``{name: one-line description}`` for every registered agent."""
     _load_builtin_and_plugins()
     return {name: _REGISTRY[name][1] for name in sorted(_REGISTRY)}
+
+
+def factory(name: str) -> AgentFactory:
+    """The class (or factory) registered as `name`."""
+    _load_builtin_and_plugins()
+    if name not in _REGISTRY:
+        raise KeyError(f"unknown agent {name!r}; available: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name][0]
 
 
 def make(name: str, observation_space: gym.Space, action_space: gym.spaces.Box, **kwargs) -> Agent:

@@ -1,0 +1,409 @@
+"""Decision Transformer: a return-conditioned sequence model trained offline.
+
+Chen et al., "Decision Transformer: Reinforcement Learning via Sequence Modeling" (2021). A
+trajectory is the token sequence ``(R_1, s_1, a_1, R_2, s_2, a_2, ...)`` where ``R_t`` is the
+undiscounted return-to-go ``sum(r[t:])``. Each token is a linear embedding of its modality plus a
+learned embedding of the episode timestep (the paper's replacement for positional embeddings,
+Sec. 3); a causal transformer reads the last ``K`` steps (``3K`` tokens) and the output at the
+``s_t`` token predicts ``a_t``, trained by mean squared error on a dataset's actions (torchrl's
+`DTLoss`, masked on padding). At test time the policy is conditioned on a *target* return and
+the return-to-go is decremented by each reward received (Algorithm 1).
+
+Read top to bottom: config -> network -> agent -> numpy policy.
+
+- Observations go through `agents.nets.ObsEncoder` (vectors normalised with dataset statistics,
+  images through its CNN), then a linear state embedding.
+- Attention is `torch.nn.TransformerEncoder` with a causal mask (no hand-written attention).
+  torchrl's `DecisionTransformer`/`DTActor` (GPT-2 via `transformers`) were not used: they embed
+  raw vector states only and have no timestep input.
+- Windows shorter than ``K`` (episode starts at test time, short episodes in the dataset) are
+  left-aligned and padded after the real steps: causality keeps real tokens from seeing the
+  padding, so no attention padding mask is needed, and the prediction is read at the last real
+  step.
+- Return-to-go is divided by ``return_scale`` (from the config, else the largest absolute episode
+  return of the first dataset trained on).
+- Acting is deterministic (``explore`` is ignored); there is no online fine-tuning (the Online
+  DT's `OnlineDTLoss` would need a stochastic actor and an online replay, not written yet).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.objectives import DTLoss
+
+from agents.base import Agent, Observation, Policy, register
+from agents.datasets import TrajectoryDataset
+from agents.nets import ObsEncoder, obs_to_torch, resolve_device
+
+# ----------------------------------------------------------------------------------------------
+# Config
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DTConfig:
+    """Hyper-parameters of `DecisionTransformerAgent` (defaults: the paper's Gym settings)."""
+
+    context_len: int = 20
+    """K: steps of context (3K tokens)."""
+    embed_dim: int = 128
+    """Width of every token embedding and of the transformer."""
+    n_layer: int = 3
+    """Transformer layers."""
+    n_head: int = 1
+    """Attention heads per layer."""
+    dropout: float = 0.1
+    """Dropout on embeddings, attention and feed-forward layers."""
+    max_timestep: int = 1024
+    """Size of the timestep embedding table; later steps share the last entry."""
+    encoder_dim: int = 128
+    """Features out of the observation encoder, before the state embedding."""
+    lr: float = 1e-4
+    """AdamW learning rate after warm-up."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    warmup_steps: int = 10_000
+    """Linear learning-rate warm-up, in gradient steps."""
+    grad_clip: float = 0.25
+    """Gradient norm clip."""
+    batch_size: int = 64
+    """Windows per gradient step in `fit`."""
+    target_return: float | None = None
+    """Return the policy asks for at an episode's start; None -> best episode return seen in
+    training data. Overridable per policy (``agent.policy(target_return=...)``)."""
+    return_scale: float | None = None
+    """Returns-to-go are divided by this; None -> largest |episode return| of the dataset."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Network
+# ----------------------------------------------------------------------------------------------
+
+
+class DecisionTransformerNet(nn.Module):
+    """``(observation, action, return_to_go, timestep)`` over K steps -> predicted actions.
+
+    Inputs have leading dims ``(*B, K)``: observations ``(*B, K, *obs)`` (Tensor or TensorDict),
+    actions ``(*B, K, A)``, returns-to-go ``(*B, K, 1)`` (unscaled), timesteps ``(*B, K)`` int.
+    The output ``(*B, K, A)`` at step ``t`` depends only on ``R_<=t, s_<=t, a_<t``.
+    """
+
+    def __init__(self, observation_space: gym.Space, action_dim: int, config: DTConfig):
+        super().__init__()
+        h = config.embed_dim
+        self.max_timestep = config.max_timestep
+        self.encoder = ObsEncoder(observation_space, config.encoder_dim)
+        self.embed_state = nn.Linear(self.encoder.out_dim, h)
+        self.embed_action = nn.Linear(action_dim, h)
+        self.embed_return = nn.Linear(1, h)
+        self.embed_timestep = nn.Embedding(config.max_timestep, h)
+        self.embed_ln = nn.LayerNorm(h)
+        self.drop = nn.Dropout(config.dropout)
+        layer = nn.TransformerEncoderLayer(
+            d_model=h,
+            nhead=config.n_head,
+            dim_feedforward=4 * h,
+            dropout=config.dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,  # GPT-2 style pre-norm, hence the final LayerNorm below
+        )
+        self.transformer = nn.TransformerEncoder(
+            layer, config.n_layer, norm=nn.LayerNorm(h), enable_nested_tensor=False
+        )
+        self.predict_action = nn.Sequential(nn.Linear(h, action_dim), nn.Tanh())
+        # Data-derived, so a buffer: it travels with the weights.
+        self.register_buffer("return_scale", torch.tensor(1.0))
+
+    def forward(
+        self,
+        observation: torch.Tensor | TensorDictBase,
+        action: torch.Tensor,
+        return_to_go: torch.Tensor,
+        timestep: torch.Tensor,
+    ) -> torch.Tensor:
+        *batch, k, a_dim = action.shape
+        state = self.encoder(observation).reshape(-1, k, self.encoder.out_dim)  # (N, K, E)
+        action = action.reshape(-1, k, a_dim)  # (N, K, A)
+        rtg = return_to_go.reshape(-1, k, 1).float() / self.return_scale  # (N, K, 1)
+        time = self.embed_timestep(timestep.reshape(-1, k).clamp(0, self.max_timestep - 1))
+        tokens = torch.stack(  # (N, K, 3, H): the order R_t, s_t, a_t within each step
+            (
+                self.embed_return(rtg) + time,
+                self.embed_state(state) + time,
+                self.embed_action(action) + time,
+            ),
+            dim=2,
+        )
+        n, _, _, h = tokens.shape
+        x = self.drop(self.embed_ln(tokens.reshape(n, 3 * k, h)))  # (N, 3K, H)
+        causal = nn.Transformer.generate_square_subsequent_mask(3 * k, device=x.device)
+        x = self.transformer(x, mask=causal, is_causal=True)  # (N, 3K, H)
+        x = x.reshape(n, k, 3, h)[:, :, 1]  # (N, K, H): the s_t tokens predict a_t
+        return self.predict_action(x).reshape(*batch, k, a_dim)  # (*B, K, A)
+
+
+# ----------------------------------------------------------------------------------------------
+# Agent
+# ----------------------------------------------------------------------------------------------
+
+_IN_KEYS = ["observation", "action", "return_to_go", "timestep"]
+
+
+@register("dt", "Decision Transformer (Chen et al. 2021): return-conditioned, trained offline.")
+class DecisionTransformerAgent(Agent):
+    """Decision Transformer trained from a `TrajectoryDataset`; see the module docstring."""
+
+    name = "dt"
+    description = "Decision Transformer (Chen et al. 2021): return-conditioned, trained offline."
+    kind = "offline"
+    config_class = DTConfig
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        config: DTConfig | None = None,
+        *,
+        device: str | torch.device = "auto",
+        seed: int = 0,
+    ):
+        self.observation_space, self.action_space = observation_space, action_space
+        self.config = cfg = config or DTConfig()
+        self.device = resolve_device(device)
+        self.seed = seed
+        self.action_dim = int(np.prod(action_space.shape))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.net = DecisionTransformerNet(observation_space, self.action_dim, cfg)
+        self.net.to(self.device)
+        if cfg.return_scale is not None:
+            self.net.return_scale.fill_(cfg.return_scale)
+        actor = TensorDictModule(self.net, in_keys=_IN_KEYS, out_keys=["action_pred"])
+        self.loss_module = DTLoss(actor, loss_function="l2")
+        self.loss_module.set_keys(action_pred="action_pred", action_target="action")
+        self.loss_module.loss_mask_key = "mask"  # padding after short episodes does not count
+        self.optimizer = torch.optim.AdamW(
+            self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
+        )
+        warmup = max(1, cfg.warmup_steps)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda step: min(1.0, (step + 1) / warmup)
+        )
+        self._sample_gen = torch.Generator().manual_seed(seed)
+        self.steps = 0
+        self.updates = 0
+        self.prepared = False
+        #: Best episode return of the training data; the default target return.
+        self.best_return: float | None = None
+
+    # -- data ----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def prepare(self, dataset: TrajectoryDataset, chunk: int = 65_536) -> None:
+        """Fit the observation normaliser and the return scale to `dataset`, record its best
+        return. `fit` calls this once; call it yourself before feeding `update` directly."""
+        for start in range(0, len(dataset), chunk):
+            rows = dataset.storage[start : min(start + chunk, len(dataset))]
+            self.net.encoder.update_normalizer(rows["observation"].to(self.device))
+        returns = dataset.episode_returns()
+        if len(returns):
+            best = float(returns.max())
+            self.best_return = best if self.best_return is None else max(self.best_return, best)
+            if self.config.return_scale is None and not self.prepared:
+                self.net.return_scale.fill_(max(float(np.abs(returns).max()), 1e-6))
+        self.prepared = True
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """One gradient step on a ``[B, K]`` batch from `TrajectoryDataset.sample`."""
+        batch = batch.to(self.device)
+        self.net.train()
+        loss = self.loss_module(batch)["loss"]
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), self.config.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.updates += 1
+        self.steps += int(batch["mask"].sum())
+        return {
+            "loss/action": float(loss.detach()),
+            "train/grad_norm": float(grad_norm),
+            "train/lr": self.scheduler.get_last_lr()[0],
+        }
+
+    def fit(
+        self, dataset: TrajectoryDataset, steps: int, batch_size: int | None = None
+    ) -> dict[str, float]:
+        """Take `steps` gradient steps on windows sampled from `dataset` (seeded by the agent's
+        seed); return the metrics averaged over the last tenth of the steps."""
+        if not self.prepared:
+            self.prepare(dataset)
+        batch_size = batch_size or self.config.batch_size
+        history = []
+        for _ in range(steps):
+            batch = dataset.sample(batch_size, self.config.context_len, self._sample_gen)
+            history.append(self.update(batch))
+        tail = history[-max(1, math.ceil(steps / 10)) :]
+        return {k: float(np.mean([m[k] for m in tail])) for k in tail[0]} if tail else {}
+
+    # -- acting --------------------------------------------------------------------------------
+
+    def policy(self, target_return: float | None = None) -> DTPolicy:
+        """A numpy policy conditioned on `target_return` (default: the config's, else the best
+        return of the training data)."""
+        target = target_return if target_return is not None else self.config.target_return
+        if target is None:
+            target = self.best_return
+        if target is None:
+            raise ValueError(
+                "no target return: set DTConfig.target_return, pass target_return, "
+                "or train on a dataset first"
+            )
+        return DTPolicy(self, float(target))
+
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "steps": self.steps,
+            "updates": self.updates,
+            "prepared": self.prepared,
+            "best_return": self.best_return,
+            "sample_gen": self._sample_gen.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.steps, self.updates = int(state["steps"]), int(state["updates"])
+        self.prepared, self.best_return = bool(state["prepared"]), state["best_return"]
+        self._sample_gen.set_state(state["sample_gen"])
+
+
+# ----------------------------------------------------------------------------------------------
+# Numpy-facing policy
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DTState:
+    """Per-episode context of a batch of B episodes: the last ``length`` (<= K) steps, left
+    aligned; ``t`` is the timestep of the next step. Every `DTPolicy.act` returns a new one."""
+
+    observation: np.ndarray | dict[str, np.ndarray]  # (B, K, *obs)
+    action: np.ndarray  # (B, K, A)
+    return_to_go: np.ndarray  # (B, K)
+    timestep: np.ndarray  # (B, K) int64
+    length: int = 0
+    t: int = 0
+
+
+class DTPolicy(Policy):
+    """Acts from the context held in its ``state``; the return-to-go starts at ``target_return``
+    and drops by each ``reward`` handed to `act` (Chen et al. 2021, Algorithm 1)."""
+
+    def __init__(self, agent: DecisionTransformerAgent, target_return: float):
+        self.agent = agent
+        self.observation_space, self.action_space = agent.observation_space, agent.action_space
+        self.target_return = target_return
+        self.k = agent.config.context_len
+
+    def initial_state(self, batch_size: int) -> DTState:
+        def zeros(space: gym.spaces.Box) -> np.ndarray:
+            return np.zeros((batch_size, self.k, *space.shape), dtype=space.dtype)
+
+        space = self.observation_space
+        obs = (
+            {key: zeros(s) for key, s in space.spaces.items()}
+            if isinstance(space, gym.spaces.Dict)
+            else zeros(space)
+        )
+        return DTState(
+            observation=obs,
+            action=np.zeros((batch_size, self.k, self.agent.action_dim), dtype=np.float32),
+            return_to_go=np.zeros((batch_size, self.k), dtype=np.float32),
+            timestep=np.zeros((batch_size, self.k), dtype=np.int64),
+        )
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs: Observation,
+        state: DTState | None = None,
+        *,
+        reward: np.ndarray | None = None,
+        explore: bool = False,
+    ) -> tuple[np.ndarray, DTState]:
+        if isinstance(obs, dict):
+            batch = len(next(iter(obs.values())))
+        else:
+            batch = len(obs)
+        if state is None:
+            state = self.initial_state(batch)
+        if state.length == 0:
+            rtg = np.full(batch, self.target_return, dtype=np.float32)
+        elif reward is None:
+            raise ValueError("DTPolicy.act needs the previous step's reward after the first step")
+        else:
+            rtg = state.return_to_go[:, state.length - 1] - np.asarray(reward, np.float32)
+        # Append step t: shift the window left once it is full, then write at `pos`.
+        full = state.length == self.k
+        pos = self.k - 1 if full else state.length
+
+        def push(ctx: np.ndarray, value: np.ndarray) -> np.ndarray:
+            out = np.concatenate([ctx[:, 1:], ctx[:, :1]], axis=1) if full else ctx.copy()
+            out[:, pos] = value
+            return out
+
+        if isinstance(obs, dict):
+            ctx_obs = {key: push(state.observation[key], obs[key]) for key in state.observation}
+        else:
+            ctx_obs = push(state.observation, obs)
+        ctx_action = push(state.action, 0.0)  # a_t is not known yet; causality hides it anyway
+        ctx_rtg = push(state.return_to_go, rtg)
+        ctx_time = push(state.timestep, state.t)
+
+        net, device = self.agent.net, self.agent.device
+        was_training = net.training
+        net.eval()
+        pred = net(
+            obs_to_torch(ctx_obs, device),
+            torch.as_tensor(ctx_action, device=device),
+            torch.as_tensor(ctx_rtg, device=device).unsqueeze(-1),
+            torch.as_tensor(ctx_time, device=device),
+        )  # (B, K, A)
+        net.train(was_training)
+        action = pred[:, pos].cpu().numpy().astype(np.float32)  # (B, A)
+        ctx_action[:, pos] = action
+        new_state = DTState(
+            observation=ctx_obs,
+            action=ctx_action,
+            return_to_go=ctx_rtg,
+            timestep=ctx_time,
+            length=min(state.length + 1, self.k),
+            t=state.t + 1,
+        )
+        return action.reshape(batch, *self.action_space.shape), new_state
+
+
+__all__ = [
+    "DTConfig",
+    "DTPolicy",
+    "DTState",
+    "DecisionTransformerAgent",
+    "DecisionTransformerNet",
+]

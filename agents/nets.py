@@ -1,0 +1,217 @@
+"""Network parts every agent shares: device choice, MLPs, and the observation encoder.
+
+`ObsEncoder` turns one observation (a vector `Box`, an image `Box`, or a `Dict` of both) into a
+flat feature vector. Images (uint8 ``(H, W, C)`` boxes) go through a small CNN; vectors go through
+a running mean/std normaliser; everything is concatenated and fused by ``Linear + ReLU``.
+
+The normaliser is updated **explicitly** (``encoder.update_normalizer(obs)``), never inside
+``forward``: an on-policy agent must evaluate the old and the new policy under the same
+normalisation within one update, and an off-policy agent must not shift its targets while it
+samples a replay batch. Agents call it once per collected batch. Its statistics are buffers, so
+they are part of ``state_dict`` and travel with checkpoints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+#: Normalised vector features are clipped to this many standard deviations (as SB3's VecNormalize).
+NORM_CLIP = 10.0
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    """``"auto"`` -> CUDA when available, else CPU; anything else -> ``torch.device(device)``."""
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def mlp(
+    in_dim: int,
+    out_dim: int,
+    hidden: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.ReLU,
+) -> nn.Sequential:
+    """``in_dim -> hidden... -> out_dim`` with `activation` between layers (none at the end)."""
+    layers: list[nn.Module] = []
+    dims = [in_dim, *hidden]
+    for a, b in zip(dims[:-1], dims[1:], strict=True):
+        layers += [nn.Linear(a, b), activation()]
+    layers.append(nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*layers)
+
+
+def is_image_space(space: gym.Space) -> bool:
+    """A uint8 ``Box`` of shape ``(H, W, C)`` (HWC, as cameras and gymnasium give them)."""
+    return isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
+
+
+class RunningNorm(nn.Module):
+    """Running mean/variance of a vector feature (Chan et al.'s parallel update), as buffers."""
+
+    def __init__(self, dim: int, eps: float = 1e-4):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+        # Starts at eps (as SB3's RunningMeanStd) so the first update dominates the prior.
+        self.register_buffer("count", torch.tensor(eps, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, self.mean.shape[0]).to(torch.float64)  # (N, D)
+        n = x.shape[0]
+        if n == 0:
+            return
+        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        delta = batch_mean - self.mean
+        total = self.count + n
+        m2 = self.var * self.count + batch_var * n + delta.square() * self.count * n / total
+        self.mean.add_(delta * n / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        mean, std = self.mean.to(x.dtype), (self.var.sqrt() + 1e-8).to(x.dtype)
+        return ((x - mean) / std).clamp(-NORM_CLIP, NORM_CLIP)
+
+
+class ImageCNN(nn.Module):
+    """Two 3x3 convolutions for small HWC uint8 images (10x10 head cameras); larger ones are
+    average-pooled to 5x5 after the convolutions, so the feature size stays fixed."""
+
+    def __init__(self, shape: tuple[int, int, int], channels: tuple[int, int] = (16, 32)):
+        super().__init__()
+        h, w, c = shape
+        self.net = nn.Sequential(
+            nn.Conv2d(c, channels[0], 3, stride=1, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool2d((min(5, (h + 1) // 2), min(5, (w + 1) // 2))),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            self.out_dim = int(self.net(torch.zeros(1, c, h, w)).shape[-1])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.permute(0, 3, 1, 2).to(torch.float32) / 255.0  # (N, C, H, W) in [0, 1]
+        return self.net(x)  # (N, out_dim)
+
+
+class ObsEncoder(nn.Module):
+    """Observation -> features ``(*B, out_dim)``.
+
+    ``obs`` is a Tensor for a `Box` space, or a TensorDict (or dict) with one entry per key of a
+    `gym.spaces.Dict` space. Any number of leading batch dims ``*B`` is accepted.
+    """
+
+    def __init__(self, observation_space: gym.Space, hidden: int = 256, normalize: bool = True):
+        super().__init__()
+        self.observation_space = observation_space
+        self.normalize = normalize
+        if isinstance(observation_space, gym.spaces.Dict):
+            spaces = dict(observation_space.spaces)
+            self._is_dict = True
+        elif isinstance(observation_space, gym.spaces.Box):
+            spaces = {"observation": observation_space}
+            self._is_dict = False
+        else:
+            raise TypeError(f"ObsEncoder needs a Box or a Dict of Box, got {observation_space}")
+        self.keys = list(spaces)
+        self.event_shapes = {k: tuple(s.shape) for k, s in spaces.items()}
+        self.cnns = nn.ModuleDict()
+        self.norms = nn.ModuleDict()
+        in_dim = 0
+        for key, space in spaces.items():
+            if not isinstance(space, gym.spaces.Box):
+                raise TypeError(f"observation entry {key!r} must be a Box, got {space}")
+            if is_image_space(space):
+                self.cnns[key] = ImageCNN(tuple(space.shape))
+                in_dim += self.cnns[key].out_dim
+            else:
+                dim = int(np.prod(space.shape))
+                if normalize:
+                    self.norms[key] = RunningNorm(dim)
+                in_dim += dim
+        self.fuse = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU())
+        self.out_dim = hidden
+
+    def _entries(self, obs) -> dict[str, torch.Tensor]:
+        if self._is_dict:
+            if not isinstance(obs, Mapping | TensorDict):
+                raise TypeError("a Dict observation space needs a TensorDict/dict observation")
+            return {k: obs[k] for k in self.keys}
+        return {"observation": obs}
+
+    def _batch_shape(self, key: str, x: torch.Tensor) -> torch.Size:
+        n = len(self.event_shapes[key])
+        return x.shape[: x.dim() - n]
+
+    @torch.no_grad()
+    def update_normalizer(self, obs) -> None:
+        """Fold a batch of observations (any leading dims) into the running statistics."""
+        for key, x in self._entries(obs).items():
+            if key in self.norms:
+                self.norms[key].update(x.reshape(-1, *self.event_shapes[key]).flatten(1))
+
+    def forward(self, obs) -> torch.Tensor:
+        entries = self._entries(obs)
+        batch_shape = self._batch_shape(self.keys[0], entries[self.keys[0]])
+        feats = []
+        for key in self.keys:
+            x = entries[key].reshape(-1, *self.event_shapes[key])  # (N, *event)
+            if key in self.cnns:
+                feats.append(self.cnns[key](x))
+            else:
+                x = x.flatten(1).to(torch.float32)  # (N, D)
+                feats.append(self.norms[key](x) if key in self.norms else x)
+        out = self.fuse(torch.cat(feats, dim=-1))  # (N, out_dim)
+        return out.reshape(*batch_shape, self.out_dim)
+
+
+def obs_to_torch(
+    obs: np.ndarray | Mapping[str, np.ndarray], device: str | torch.device = "cpu"
+) -> torch.Tensor | TensorDict:
+    """A batched numpy observation (``(B, ...)`` array or dict of them) -> Tensor/TensorDict."""
+    device = resolve_device(device)
+
+    def conv(x: np.ndarray) -> torch.Tensor:
+        x = np.asarray(x)
+        if not x.flags.writeable or not x.flags.c_contiguous:
+            x = np.ascontiguousarray(x).copy()
+        return torch.as_tensor(x, device=device)
+
+    if isinstance(obs, Mapping):
+        tensors = {k: conv(v) for k, v in obs.items()}
+        batch = next(iter(tensors.values())).shape[:1]
+        return TensorDict(tensors, batch_size=batch, device=device)
+    return conv(obs)
+
+
+class FixedExploration(TensorDictModuleBase):
+    """Runs a tensordict module under a fixed exploration type, whatever the caller's context.
+
+    torchrl's probabilistic actors and exploration modules read the global exploration type;
+    `Agent.collector_policy(explore=False)` wraps its actor in this so it acts greedily even
+    inside a collector (which sets ``RANDOM`` around its policy calls).
+    """
+
+    def __init__(self, module: TensorDictModuleBase, explore: bool):
+        super().__init__()
+        self.module = module
+        self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
+        self.exploration = ExplorationType.RANDOM if explore else ExplorationType.DETERMINISTIC
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(self.exploration):
+            return self.module(tensordict)

@@ -1,0 +1,285 @@
+"""PPO with a clipped surrogate (Schulman et al. 2017, https://arxiv.org/abs/1707.06347).
+
+Read top to bottom: config -> networks -> loss -> agent.
+
+- Actions: a tanh-squashed Gaussian (torchrl `TanhNormal`) in ``[-1, 1]``; the mean comes from
+  the network, the log std is a state-independent parameter (as in the paper's MuJoCo setup).
+  Acting greedily gives ``tanh(mean)``.
+- Actor and critic each own an `ObsEncoder` (CNN for images, running-normalised vectors); they do
+  not share weights, so the value loss cannot disturb the policy's features (cleanrl's default for
+  continuous control).
+- Advantages: torchrl's `GAE` over the whole ``[N_envs, T]`` rollout, once per update.
+  Truncation vs termination: GAE bootstraps ``r + gamma * V(s')`` unless ``("next",
+  "terminated")``; its lambda-trace stops at ``("next", "done")``. The collector stores the real
+  final observation of a truncated episode in ``("next", "observation")`` (the reset observation
+  goes to the next step's root), so ``V(s')`` is the value of the state where time ran out —
+  "bootstrap on truncated, not on terminated".
+- Loss: torchrl's `ClipPPOLoss` (surrogate + value + entropy terms), minibatch epochs,
+  per-minibatch advantage normalisation, global gradient-norm clipping.
+- Observation normalisation: the encoders' running statistics are updated once per rollout, at
+  the *end* of `update`, so the log-probs stored at collection, the GAE values and every epoch's
+  loss see the same normalisation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from agents.base import Agent, Observation, Policy, register
+from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch, resolve_device
+
+# --------------------------------------------------------------------------------------------
+# Config
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyper-parameters of `PPOAgent` (defaults: cleanrl's continuous PPO, smaller nets)."""
+
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda (bias/variance trade-off of the advantage)."""
+    clip_epsilon: float = 0.2
+    """Surrogate clipping range: the ratio pi/pi_old is clipped to [1 - eps, 1 + eps]."""
+    epochs: int = 10
+    """Passes over each rollout."""
+    minibatch_size: int = 256
+    """Transitions per gradient step (the rollout is shuffled and split)."""
+    lr: float = 3e-4
+    """Adam learning rate (actor and critic)."""
+    entropy_coeff: float = 0.0
+    """Weight of the entropy bonus (Monte-Carlo estimate for the tanh-Gaussian)."""
+    critic_coeff: float = 0.5
+    """Weight of the value loss."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    normalize_advantage: bool = True
+    """Standardise advantages per minibatch."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden sizes of the actor and critic heads (after the encoder)."""
+    encoder_dim: int = 64
+    """Feature size of each `ObsEncoder`."""
+    normalize_obs: bool = True
+    """Running mean/std normalisation of vector observations."""
+    init_log_std: float = -0.5
+    """Initial log std of the pre-tanh Gaussian."""
+
+
+# --------------------------------------------------------------------------------------------
+# Networks
+
+
+class GaussianActorNet(nn.Module):
+    """obs -> (loc, scale) of the pre-tanh Gaussian; scale is a state-independent parameter."""
+
+    def __init__(self, observation_space: gym.Space, action_dim: int, config: PPOConfig):
+        super().__init__()
+        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
+        self.head = mlp(self.encoder.out_dim, action_dim, config.hidden, nn.Tanh)
+        # Small last layer: the initial policy is near-uniform around 0 (cleanrl's std=0.01 init).
+        nn.init.orthogonal_(self.head[-1].weight, gain=0.01)
+        nn.init.zeros_(self.head[-1].bias)
+        self.log_std = nn.Parameter(torch.full((action_dim,), config.init_log_std))
+
+    def forward(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.head(self.encoder(obs))  # (*B, A)
+        scale = self.log_std.clamp(-5.0, 2.0).exp().expand_as(loc)  # (*B, A)
+        return loc, scale
+
+
+class ValueNet(nn.Module):
+    """obs -> V(obs) of shape (*B, 1)."""
+
+    def __init__(self, observation_space: gym.Space, config: PPOConfig):
+        super().__init__()
+        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
+        self.head = mlp(self.encoder.out_dim, 1, config.hidden, nn.Tanh)
+
+    def forward(self, obs) -> torch.Tensor:
+        return self.head(self.encoder(obs))
+
+
+def make_actor(observation_space: gym.Space, action_dim: int, config: PPOConfig):
+    """torchrl `ProbabilisticActor`: reads ``"observation"``, writes ``"action"`` + log-prob."""
+    net = TensorDictModule(
+        GaussianActorNet(observation_space, action_dim, config),
+        in_keys=["observation"],
+        out_keys=["loc", "scale"],
+    )
+    return ProbabilisticActor(
+        net,
+        in_keys=["loc", "scale"],
+        out_keys=["action"],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -1.0, "high": 1.0},
+        return_log_prob=True,
+    )
+
+
+def make_critic(observation_space: gym.Space, config: PPOConfig) -> ValueOperator:
+    """torchrl `ValueOperator`: reads ``"observation"``, writes ``"state_value"``."""
+    return ValueOperator(ValueNet(observation_space, config), in_keys=["observation"])
+
+
+# --------------------------------------------------------------------------------------------
+# Loss
+
+
+def make_loss(actor, critic, config: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
+    """The clipped PPO loss and the GAE estimator that fills ``"advantage"``/``"value_target"``."""
+    loss = ClipPPOLoss(
+        actor,
+        critic,
+        clip_epsilon=config.clip_epsilon,
+        entropy_bonus=config.entropy_coeff > 0,
+        entropy_coeff=config.entropy_coeff if config.entropy_coeff > 0 else None,
+        critic_coeff=config.critic_coeff,
+        loss_critic_type="l2",
+        normalize_advantage=config.normalize_advantage,
+    )
+    gae = GAE(gamma=config.gamma, lmbda=config.gae_lambda, value_network=critic, average_gae=False)
+    return loss, gae
+
+
+# --------------------------------------------------------------------------------------------
+# Agent
+
+
+class PPOPolicy(Policy):
+    """Numpy face of a PPO actor (shares the agent's modules, hence its weights)."""
+
+    def __init__(self, actor, observation_space: gym.Space, action_space: gym.spaces.Box, device):
+        self.actor, self.device = actor, device
+        self.observation_space, self.action_space = observation_space, action_space
+        self._greedy = FixedExploration(actor, explore=False)
+        self._sample = FixedExploration(actor, explore=True)
+
+    @torch.no_grad()
+    def act(
+        self, obs: Observation, state: Any = None, *, reward=None, explore: bool = False
+    ) -> tuple[np.ndarray, Any]:
+        x = obs_to_torch(obs, self.device)
+        td = TensorDict(observation=x, batch_size=x.shape[:1], device=self.device)
+        td = (self._sample if explore else self._greedy)(td)
+        return td["action"].clamp(-1.0, 1.0).cpu().numpy().astype(np.float32), state
+
+
+@register("ppo", "Proximal Policy Optimisation (clipped surrogate, GAE, tanh-Gaussian actions).")
+class PPOAgent(Agent):
+    """On-policy PPO; `update` runs `epochs` passes of minibatch steps on each rollout."""
+
+    name = "ppo"
+    description = "Proximal Policy Optimisation (clipped surrogate, GAE, tanh-Gaussian actions)."
+    kind = "on-policy"
+    config_class = PPOConfig
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        config: PPOConfig | None = None,
+        *,
+        device: str = "auto",
+        seed: int = 0,
+    ):
+        self.observation_space, self.action_space = observation_space, action_space
+        self.config = config = config or PPOConfig()
+        self.device = resolve_device(device)
+        self.seed = seed
+        action_dim = int(np.prod(action_space.shape))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.actor = make_actor(observation_space, action_dim, config).to(self.device)
+            self.critic = make_critic(observation_space, config).to(self.device)
+        self.loss, self.gae = make_loss(self.actor, self.critic, config)
+        self.optimizer = torch.optim.Adam(
+            [*self.actor.parameters(), *self.critic.parameters()], lr=config.lr, eps=1e-5
+        )
+        self.updates = 0
+        self.steps = 0
+
+    # -- acting ---------------------------------------------------------------------------------
+
+    def policy(self) -> Policy:
+        return PPOPolicy(self.actor, self.observation_space, self.action_space, self.device)
+
+    def collector_policy(self, explore: bool = True):
+        # The actor itself when exploring: the collector sets ExplorationType.RANDOM around it.
+        return self.actor if explore else FixedExploration(self.actor, explore=False)
+
+    # -- learning -------------------------------------------------------------------------------
+
+    def _encoders(self) -> list[ObsEncoder]:
+        return [self.actor.module[0].module.encoder, self.critic.module.encoder]
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """GAE on the rollout ``[N_envs, T]``, then `epochs` passes of shuffled minibatches."""
+        cfg = self.config
+        batch = batch.to(self.device)
+        with torch.no_grad():
+            self.gae(batch)  # writes "advantage", "value_target", "state_value"
+        flat = batch.reshape(-1)  # (N*T,)
+        n = flat.shape[0]
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(n, device=self.device)
+            for start in range(0, n, cfg.minibatch_size):
+                mb = flat[perm[start : start + cfg.minibatch_size]]
+                terms = self.loss(mb)
+                total = terms["loss_objective"] + terms["loss_critic"]
+                if "loss_entropy" in terms.keys():
+                    total = total + terms["loss_entropy"]
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                grad_norm = nn.utils.clip_grad_norm_(
+                    [*self.actor.parameters(), *self.critic.parameters()], cfg.max_grad_norm
+                )
+                self.optimizer.step()
+                for key, value in (
+                    ("loss/actor", terms["loss_objective"]),
+                    ("loss/critic", terms["loss_critic"]),
+                    ("ppo/clip_fraction", terms["clip_fraction"]),
+                    ("ppo/kl_approx", terms["kl_approx"]),
+                    ("ppo/grad_norm", grad_norm),
+                ):
+                    sums[key] = sums.get(key, 0.0) + float(value.detach())
+                count += 1
+        self.updates += 1
+        for encoder in self._encoders():
+            encoder.update_normalizer(batch["observation"])
+        metrics = {k: v / count for k, v in sums.items()}
+        metrics["ppo/std"] = float(self.actor.module[0].module.log_std.exp().mean())
+        return metrics
+
+    # -- checkpoints ----------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+
+    def __repr__(self) -> str:
+        return f"PPOAgent({dataclasses.asdict(self.config)}, steps={self.steps})"

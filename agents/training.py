@@ -1,0 +1,203 @@
+"""The generic training loop every agent uses, its evaluation, and a Gymnasium env helper.
+
+`train` runs a torchrl `Collector` over a batched env with ``agent.collector_policy(explore=True)``
+and hands each batch (shape ``[*env_batch, T]``) to ``agent.update``. What the agent does with it
+depends on its ``kind`` (see `agents.base.Agent`): on-policy agents run their epochs on the
+rollout, off-policy agents add it to their replay buffer and take gradient steps.
+
+Weight sync: the collector runs the agent's own modules (same parameter objects) in this process,
+so every update is seen by the next collected step without any copying. Rollout workers in other
+processes would instead receive ``agent.state_dict()`` (see DESIGN.md, "Growing past one machine").
+
+Sampling uses torch's global generator; `train` and `evaluate` run inside
+``torch.random.fork_rng`` seeded with ``seed``, so they are reproducible and leave the caller's
+global RNG state untouched.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase, GymEnv, SerialEnv, TransformedEnv
+from torchrl.envs.transforms import ActionScaling
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from agents.base import Agent
+
+log = logging.getLogger(__name__)
+
+
+class _EpisodeTracker:
+    """Running undiscounted returns per env; reports the episodes a batch finishes."""
+
+    def __init__(self) -> None:
+        self.acc: torch.Tensor | None = None  # (N,)
+        self.length: torch.Tensor | None = None  # (N,)
+
+    def __call__(self, batch: TensorDictBase) -> tuple[list[float], list[int]]:
+        time_len = batch.shape[-1]
+        reward = batch["next", "reward"].reshape(-1, time_len).float()  # (N, T)
+        done = batch["next", "done"].reshape(-1, time_len)  # (N, T)
+        if self.acc is None:
+            self.acc = torch.zeros(reward.shape[0], device=reward.device)
+            self.length = torch.zeros(reward.shape[0], dtype=torch.long, device=reward.device)
+        returns: list[float] = []
+        lengths: list[int] = []
+        for t in range(time_len):
+            self.acc += reward[:, t]
+            self.length += 1
+            d = done[:, t]
+            if d.any():
+                returns += self.acc[d].tolist()
+                lengths += self.length[d].tolist()
+                self.acc[d] = 0.0
+                self.length[d] = 0
+        return returns, lengths
+
+
+def train(
+    agent: Agent,
+    env: EnvBase,
+    total_frames: int,
+    frames_per_batch: int,
+    *,
+    seed: int = 0,
+    init_random_frames: int = 0,
+    callback: Callable[[dict[str, float]], Any] | None = None,
+) -> list[dict[str, float]]:
+    """Train `agent` on `env` for `total_frames` env steps; return one metrics dict per batch.
+
+    Each dict holds ``frames`` (total so far), ``steps`` (``agent.steps``), ``time/fps``,
+    ``train/episode_return`` and ``train/episode_length`` (means over episodes finished in the
+    batch, NaN if none finished) and whatever ``agent.update`` returned. ``callback(metrics)`` is
+    called after every batch; a callback returning ``True`` stops training early.
+    ``init_random_frames`` uniform random frames come first (off-policy warm-up).
+    """
+    metrics: list[dict[str, float]] = []
+    tracker = _EpisodeTracker()
+    with torch.random.fork_rng(devices=_cuda_devices(env)):
+        torch.manual_seed(seed)
+        env.set_seed(seed)
+        collector = Collector(
+            env,
+            agent.collector_policy(explore=True),
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            init_random_frames=init_random_frames or None,
+            exploration_type=ExplorationType.RANDOM,
+            # Our policies read the env's keys only; they need no InitTracker or other transform.
+            auto_register_policy_transforms=False,
+        )
+        frames = 0
+        try:
+            tic = time.perf_counter()
+            for batch in collector:
+                n = batch.numel()
+                frames += n
+                agent.steps += n
+                returns, lengths = tracker(batch)
+                info = agent.update(batch)
+                toc = time.perf_counter()
+                m = {
+                    "frames": float(frames),
+                    "steps": float(agent.steps),
+                    "time/fps": n / max(toc - tic, 1e-9),
+                    "train/episode_return": float(np.mean(returns)) if returns else math.nan,
+                    "train/episode_length": float(np.mean(lengths)) if lengths else math.nan,
+                    **{k: float(v) for k, v in info.items()},
+                }
+                tic = toc
+                metrics.append(m)
+                log.debug("frames=%d %s", frames, m)
+                if callback is not None and callback(m) is True:
+                    break
+        finally:
+            collector.shutdown()
+    return metrics
+
+
+def _cuda_devices(env: EnvBase) -> list[int]:
+    dev = env.device
+    return [dev.index or 0] if dev is not None and dev.type == "cuda" else []
+
+
+@torch.no_grad()
+def evaluate(
+    agent_or_policy: Agent | Callable[[TensorDictBase], TensorDictBase],
+    env: EnvBase,
+    episodes: int,
+    *,
+    seed: int | None = 0,
+    max_steps: int = 100_000,
+) -> float:
+    """Mean undiscounted return over `episodes` episodes, acting deterministically.
+
+    `agent_or_policy` is an `Agent` (its ``collector_policy(explore=False)`` is used) or a
+    tensordict module. On a batched env each sub-env contributes its first
+    ``ceil(episodes / N)`` episodes, so short episodes are not over-represented.
+    """
+    policy = (
+        agent_or_policy.collector_policy(explore=False)
+        if isinstance(agent_or_policy, Agent)
+        else agent_or_policy
+    )
+    n_envs = max(1, env.batch_size.numel())
+    per_env = math.ceil(episodes / n_envs)
+    returns: list[list[float]] = [[] for _ in range(n_envs)]
+    acc = torch.zeros(n_envs)
+    with (
+        torch.random.fork_rng(devices=_cuda_devices(env)),
+        set_exploration_type(ExplorationType.DETERMINISTIC),
+    ):
+        if seed is not None:
+            torch.manual_seed(seed)
+            env.set_seed(seed)
+        td = env.reset()
+        for _ in range(max_steps):
+            td = policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            acc += td["next", "reward"].reshape(n_envs).float().cpu()
+            done = td["next", "done"].reshape(n_envs).cpu()
+            for i in done.nonzero().flatten().tolist():
+                returns[i].append(float(acc[i]))
+            acc[done] = 0.0
+            td = td_next
+            if all(len(r) >= per_env for r in returns):
+                break
+        else:
+            raise RuntimeError(f"evaluate: fewer than {episodes} episodes in {max_steps} steps")
+    return float(np.mean([r for rs in returns for r in rs[:per_env]]))
+
+
+def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> EnvBase:
+    """A torchrl env over Gymnasium's `env_id` with actions rescaled to ``[-1, 1]``.
+
+    ``num_envs > 1`` gives a `SerialEnv` (one process; batch ``[num_envs]``). The returned env
+    carries ``observation_space`` / ``action_space`` of ONE env as gymnasium spaces (the action
+    space is the rescaled ``[-1, 1]`` box), which is what agents are built from.
+    Observations are under ``"observation"`` for Box observation spaces (e.g. Pendulum-v1).
+    """
+
+    def one() -> EnvBase:
+        return GymEnv(env_id, **kwargs)
+
+    base = one() if num_envs == 1 else SerialEnv(num_envs, one)
+    env = TransformedEnv(base, ActionScaling())
+    env.set_seed(seed)
+    probe = gym.make(env_id)
+    try:
+        env.observation_space = probe.observation_space
+        shape = probe.action_space.shape
+        env.action_space = gym.spaces.Box(-1.0, 1.0, shape, np.float32)
+    finally:
+        probe.close()
+    return env

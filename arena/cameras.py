@@ -1,0 +1,127 @@
+"""Head cameras: a ray-cast camera (default, no OpenGL) and an OpenGL one.
+
+Both paint the scene *egocentrically*: the viewer's own geoms in "self" colours and the other
+fighter's in "opponent" colours, whatever their team. Red's view of a situation therefore equals
+blue's view of the mirrored situation, and one policy can play either colour.
+
+The ray-cast camera shoots one ray per pixel with `mujoco.mj_multiRay` and colours each hit by
+its geom's class, darkened with distance: fast (about 19,000 10x10 images/s), no OpenGL, and
+identical on every machine.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+from arena.physics import KIND_BODY, KIND_SHIELD, KIND_SWORD, Layout
+
+# Egocentric palette (RGB, 0-1). Classes: 0 floor, 1 wall, 2 self body, 3 self sword, 4 self shield,
+# 5 opponent body, 6 opponent sword, 7 opponent shield, 8 sky (no hit).
+PALETTE = np.array(
+    [
+        [0.42, 0.45, 0.40],  # floor
+        [0.55, 0.50, 0.45],  # walls
+        [0.20, 0.45, 0.85],  # self body
+        [0.85, 0.87, 0.90],  # self sword
+        [0.35, 0.75, 0.95],  # self shield
+        [0.90, 0.25, 0.20],  # opponent body
+        [1.00, 0.95, 0.55],  # opponent sword
+        [0.95, 0.60, 0.10],  # opponent shield
+        [0.60, 0.75, 0.90],  # sky
+    ],
+    dtype=np.float64,
+)
+SKY = 8
+CUTOFF = 12.0  #: metres; geoms further away are not seen
+_SHADE = 0.6  #: brightness lost at the cutoff distance
+
+
+def geom_classes(layout: Layout, viewer: int) -> np.ndarray:
+    """``(ngeom + 1,)`` palette class of each geom as seen by fighter `viewer`; index -1 is sky."""
+    owner, kind = layout.geom_owner, layout.geom_kind
+    cls = np.where(np.arange(len(owner)) == 0, 0, 1)  # geom 0 is the floor, other world geoms walls
+    for who, offset in ((viewer, 2), (1 - viewer, 5)):
+        mine = owner == who
+        cls = np.where(mine & (kind == KIND_BODY), offset, cls)
+        cls = np.where(mine & (kind == KIND_SWORD), offset + 1, cls)
+        cls = np.where(mine & (kind == KIND_SHIELD), offset + 2, cls)
+    return np.append(cls, SKY)
+
+
+def ray_directions(height: int, width: int, fovy_deg: float) -> np.ndarray:
+    """``(H*W, 3)`` unit ray directions in the camera frame (MuJoCo cameras look along -z)."""
+    t = np.tan(np.radians(fovy_deg) / 2)
+    ys = (1 - 2 * (np.arange(height) + 0.5) / height) * t
+    xs = (2 * (np.arange(width) + 0.5) / width - 1) * t * width / height
+    gx, gy = np.meshgrid(xs, ys)  # row 0 is the top of the image
+    dirs = np.stack([gx, gy, -np.ones_like(gx)], axis=-1).reshape(-1, 3)
+    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+class RayCastCamera:
+    """Renders both fighters' head cameras of one `mujoco.MjData` by ray casting."""
+
+    def __init__(self, model: mujoco.MjModel, layout: Layout, height: int, width: int):
+        self.model, self.layout, self.shape = model, layout, (height, width, 3)
+        self.dirs = ray_directions(height, width, float(model.cam_fovy[layout.camera[0]]))
+        self.classes = [geom_classes(layout, v) for v in (0, 1)]
+        self.n = height * width
+        self._geomid = np.empty(self.n, np.int32)
+        self._dist = np.empty(self.n, np.float64)
+
+    def render(self, data: mujoco.MjData, viewer: int, out: np.ndarray) -> None:
+        """Write fighter `viewer`'s image into `out` ((H, W, 3) uint8)."""
+        cam = self.layout.camera[viewer]
+        rot = data.cam_xmat[cam].reshape(3, 3)
+        vec = self.dirs @ rot.T  # (H*W, 3) world directions
+        mujoco.mj_multiRay(
+            self.model, data, data.cam_xpos[cam], vec.reshape(-1), None, True,
+            int(self.layout.head[viewer]), self._geomid, self._dist, None, self.n, CUTOFF,
+        )  # fmt: skip
+        cls = self.classes[viewer][self._geomid]  # -1 (miss) indexes sky
+        dist = np.where(self._geomid < 0, CUTOFF, self._dist)
+        shade = 1.0 - _SHADE * np.minimum(dist, CUTOFF) / CUTOFF
+        shade[self._geomid < 0] = 1.0
+        rgb = PALETTE[cls] * shade[:, None] * 255.0
+        out[...] = rgb.reshape(self.shape).astype(np.uint8)
+
+
+class OpenGLCamera:
+    """Renders head cameras with `mujoco.Renderer` and cheap visual settings.
+
+    Geom colours are swapped to the egocentric palette for each viewer (and restored after), so
+    the images are as side-agnostic as the ray-cast ones. Needs an OpenGL context: set
+    ``MUJOCO_GL=egl`` (headless GPU/Mesa) or ``osmesa``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, layout: Layout, height: int, width: int):
+        self.model, self.layout = model, layout
+        try:
+            self.renderer = mujoco.Renderer(model, height, width)
+        except Exception as exc:  # no GL context
+            raise RuntimeError(
+                f"camera='opengl' needs OpenGL, which failed to start ({exc}). Set MUJOCO_GL=egl "
+                "(or MUJOCO_GL=osmesa) before importing mujoco, or use camera='raycast'."
+            ) from exc
+        flags = self.renderer.scene.flags
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                     mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG):  # fmt: skip
+            flags[flag] = 0
+        self.rgba = []
+        for viewer in (0, 1):
+            rgba = np.ones((model.ngeom, 4), np.float32)
+            rgba[:, :3] = PALETTE[geom_classes(layout, viewer)[:-1]]
+            self.rgba.append(rgba)
+
+    def render(self, data: mujoco.MjData, viewer: int, out: np.ndarray) -> None:
+        original = self.model.geom_rgba.copy()
+        self.model.geom_rgba[:] = self.rgba[viewer]
+        try:
+            self.renderer.update_scene(data, camera=int(self.layout.camera[viewer]))
+            out[...] = self.renderer.render()
+        finally:
+            self.model.geom_rgba[:] = original
+
+    def close(self) -> None:
+        self.renderer.close()

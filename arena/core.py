@@ -1,0 +1,375 @@
+"""The batched simulation core: N swordfights stepped in one call, on numpy arrays.
+
+Both env faces (PettingZoo in `swordfight_v0`, torchrl in `torchrl_env`) are thin views over this
+class; all physics, observation, reward and episode logic lives here once.
+
+Per match the core steps MuJoCo, reads contacts and renders the two head cameras; everything
+else (egocentric features, rewards, episode ends) is computed vectorised over all N matches.
+Arrays are shaped ``(N, 2, ...)``: match, then fighter (0 red, 1 blue).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from arena.cameras import OpenGLCamera, RayCastCamera
+from arena.physics import (
+    FIGHTERS, FRAME_SKIP, JOINTS, KIND_BODY, KIND_SHIELD, KIND_SWORD, TIMESTEP, Layout, build_spec,
+)  # fmt: skip
+from arena.rewards import TERMS, RewardConfig, reward_terms
+
+NU = len(JOINTS)  #: actuators per fighter
+START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
+_DIVERGED_SPEED = 1e3  #: a dof velocity above this (m/s or rad/s) counts as a blow-up
+
+# Event codes of a contact pair, see `_event_table`.
+_NO_EVENT, _HIT, _BLOCK = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class SwordfightConfig:
+    """Everything that defines a swordfight; both faces take these as keyword arguments."""
+
+    arena_size: float = 3.0  #: half width of the square floor inside the walls, metres
+    max_steps: int = 1000  #: truncation, env steps (25 s at 40 Hz)
+    hits_to_win: int = 3  #: a fighter reaching this many hits ends the episode
+    start_distance: float = 2.0  #: torso-to-torso distance at reset, metres
+    start_noise: float = 0.03  #: std of the seeded reset noise (rad for joints and yaw, m for xy)
+    camera: str = "raycast"  #: "raycast" (no OpenGL) or "opengl" (mujoco.Renderer)
+    camera_height: int = 10  #: head camera image height, pixels
+    camera_width: int = 10  #: head camera image width, pixels
+    opponent_state: bool = True  #: False hides the opponent from "proprio": vision only
+    frame_skip: int = FRAME_SKIP  #: physics steps per env step (physics dt is 0.005 s)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.rewards, dict):
+            object.__setattr__(self, "rewards", RewardConfig(**self.rewards))
+        if self.camera not in ("raycast", "opengl"):
+            raise ValueError(f"camera must be 'raycast' or 'opengl', got {self.camera!r}")
+        for name in ("max_steps", "hits_to_win", "camera_height", "camera_width", "frame_skip"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.start_distance >= 2 * self.arena_size - 0.5:
+            raise ValueError("start_distance does not fit inside the arena")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> SwordfightConfig:
+        """Build from keyword arguments; ``shaping=`` is accepted as a shortcut for the rewards."""
+        shaping = kwargs.pop("shaping", None)
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise TypeError(f"unknown swordfight option(s) {unknown}; valid: {sorted(names)}")
+        config = cls(**kwargs)
+        if shaping is not None:
+            r = config.rewards
+            config = cls(**{**kwargs, "rewards": RewardConfig(**{**r.__dict__, "shaping": shaping})})
+        return config
+
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return TIMESTEP * self.frame_skip
+
+    @property
+    def proprio_dim(self) -> int:
+        return len(proprio_names(self.opponent_state))
+
+
+def proprio_names(opponent_state: bool = True) -> list[str]:
+    """Name of every entry of the "proprio" vector, in order (all in the fighter's heading frame:
+    origin at its torso, x forward, z up)."""
+    names = [f"qpos/{j}" for j in JOINTS] + [f"qvel/{j}" for j in JOINTS]
+    names += ["torso_height", "up/x", "up/y", "up/z", "vel/x", "vel/y", "vel/z"]
+    names += ["angvel/x", "angvel/y", "angvel/z", "sword_tip/x", "sword_tip/y", "sword_tip/z"]
+    if opponent_state:
+        names += ["opp_pos/x", "opp_pos/y", "opp_pos/z", "opp_vel/x", "opp_vel/y", "opp_vel/z"]
+        names += ["opp_heading/cos", "opp_heading/sin"]
+        names += ["opp_sword_tip/x", "opp_sword_tip/y", "opp_sword_tip/z"]
+    return names
+
+
+def _event_table(layout: Layout) -> np.ndarray:
+    """``(2, ngeom, ngeom)``: for attacker f, what a contact between geoms (a, b) means."""
+    owner, kind = layout.geom_owner, layout.geom_kind
+    n = len(owner)
+    table = np.zeros((2, n, n), np.int8)
+    for f in (0, 1):
+        sword = (owner == f) & (kind == KIND_SWORD)
+        body = (owner == 1 - f) & (kind == KIND_BODY)
+        shield = (owner == 1 - f) & (kind == KIND_SHIELD)
+        for target, code in ((body, _HIT), (shield, _BLOCK)):
+            pair = sword[:, None] & target[None, :]
+            table[f][pair | pair.T] = code
+    return table
+
+
+def _heading_rotation(xmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World->heading-frame rotations ``(..., 3, 3)`` and yaw ``(...)`` from torso xmat (..., 9)."""
+    fwd_x, fwd_y = xmat[..., 0], xmat[..., 3]  # the torso's x axis in world coordinates
+    yaw = np.arctan2(fwd_y, fwd_x)
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.zeros((*yaw.shape, 3, 3))
+    rot[..., 0, 0], rot[..., 0, 1] = c, s
+    rot[..., 1, 0], rot[..., 1, 1] = -s, c
+    rot[..., 2, 2] = 1.0
+    return rot, yaw
+
+
+class SwordfightCore:
+    """N independent swordfights over one compiled model.
+
+    `reset(i, seed)` starts match i; `step(actions)` advances every match that is not done (a
+    finished match stays frozen until it is reset). Results are fresh arrays every call.
+    """
+
+    def __init__(self, config: SwordfightConfig | None = None, num_matches: int = 1):
+        self.config = config or SwordfightConfig()
+        self.num_matches = n = int(num_matches)
+        self.model = build_spec(self.config.arena_size).compile()
+        self.layout = L = Layout.of(self.model)
+        self.datas = [mujoco.MjData(self.model) for _ in range(n)]
+        self.events_table = _event_table(L)
+        h, w = self.config.camera_height, self.config.camera_width
+        cam_cls = RayCastCamera if self.config.camera == "raycast" else OpenGLCamera
+        self.camera = cam_cls(self.model, L, h, w)
+        self.reward_weights = self.config.rewards.weights()
+        self.rngs = [np.random.default_rng(i) for i in range(n)]
+        # Episode state, (N, ...) arrays.
+        self.steps = np.zeros(n, np.int64)
+        self.score = np.zeros((n, 2), np.int64)  # hits landed
+        self.blocks = np.zeros((n, 2), np.int64)  # opponent blades stopped by this fighter's shield
+        self.touching = np.zeros((n, 2, 3), bool)  # attacker f's blade on [_, body, shield] now
+        self.dist = np.zeros(n)
+        self.done = np.ones(n, bool)
+        self.diverged = np.zeros(n, bool)
+        self._last_obs: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, index: int, seed: int | None = None) -> None:
+        """Start a new episode in match `index` (reseeding its generator when `seed` is given)."""
+        if seed is not None:
+            self.rngs[index] = np.random.default_rng(seed)
+        rng, cfg, L = self.rngs[index], self.config, self.layout
+        d = self.datas[index]
+        mujoco.mj_resetData(self.model, d)
+        # Mirrored start: blue's pose is red's rotated 180 degrees about the vertical axis, so the
+        # seeded noise is shared and neither side starts better placed.
+        joint_noise = rng.normal(0.0, cfg.start_noise, NU)
+        xy_noise = rng.normal(0.0, cfg.start_noise, 2)
+        yaw_noise = rng.normal(0.0, cfg.start_noise)
+        for f, sign in ((0, -1.0), (1, 1.0)):
+            adr = L.root_qpos[f]
+            x, y = sign * (cfg.start_distance / 2 + xy_noise[0]), sign * xy_noise[1]
+            yaw = yaw_noise + (0.0 if f == 0 else math.pi)
+            d.qpos[adr : adr + 3] = (x, y, START_HEIGHT)
+            d.qpos[adr + 3 : adr + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+            d.qpos[L.joint_qpos[f]] = np.clip(joint_noise, L.ctrl_low[f], L.ctrl_high[f])
+        mujoco.mj_forward(self.model, d)
+        self.steps[index] = 0
+        self.score[index] = 0
+        self.blocks[index] = 0
+        self.touching[index] = False
+        self.done[index] = False
+        self.diverged[index] = False
+        torso = d.xpos[L.torso]
+        self.dist[index] = np.linalg.norm(torso[0, :2] - torso[1, :2])
+
+    def reset_all(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Reset every match (match i seeded with ``seed + i``); return all observations."""
+        for i in range(self.num_matches):
+            self.reset(i, None if seed is None else seed + i)
+        return self.observe()
+
+    # ------------------------------------------------------------------ actions
+    def action_to_ctrl(self, actions: np.ndarray) -> np.ndarray:
+        """``(N, 2, 21)`` actions in [-1, 1] -> servo targets (radians).
+
+        Piecewise linear so that the zero action is the upright reference pose (joint angle 0):
+        [-1, 0] spans [low, 0] and [0, 1] spans [0, high] of each joint's range.
+        """
+        L = self.layout
+        return np.where(actions >= 0, actions * L.ctrl_high, -actions * L.ctrl_low)
+
+    def validate_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Check shape and finiteness (raising ValueError naming the fighter), then clip."""
+        actions = np.asarray(actions, dtype=np.float64)
+        expected = (self.num_matches, 2, NU)
+        if actions.shape != expected:
+            raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
+        bad = ~np.isfinite(actions).all(axis=2)  # (N, 2)
+        if bad.any():
+            m, f = np.argwhere(bad)[0]
+            raise ValueError(f"action for fighter {FIGHTERS[f]!r} (match {m}) holds NaN or inf")
+        return np.clip(actions, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray) -> dict[str, Any]:
+        """Advance every running match by one env step (``frame_skip`` physics steps).
+
+        Returns a dict of fresh arrays: ``obs`` ({"vision": (N,2,H,W,3), "proprio": (N,2,D)}),
+        ``reward`` (N,2), ``terms`` (N,2,4) in `TERMS` order, ``terminated``/``truncated``
+        (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``events`` (a list per match of
+        {"type", "attacker", "target", "part"} dicts), ``winner`` (N,) -1 draw/none, 0, 1.
+        """
+        actions = self.validate_actions(actions)
+        n, L, m = self.num_matches, self.layout, self.model
+        running = ~self.done
+        ctrl = self.action_to_ctrl(actions)
+        new_hits = np.zeros((n, 2))
+        events: list[list[dict[str, str]]] = [[] for _ in range(n)]
+        bad_qacc = mujoco.mjtWarning.mjWARN_BADQACC
+        for i in np.flatnonzero(running):
+            d = self.datas[i]
+            d.ctrl[L.actuator] = ctrl[i]
+            warnings_before = d.warning[bad_qacc].number
+            mujoco.mj_step(m, d, nstep=self.config.frame_skip)
+            if (
+                d.warning[bad_qacc].number != warnings_before
+                or not np.isfinite(d.qpos).all()
+                or np.abs(d.qvel).max() > _DIVERGED_SPEED
+            ):
+                self.diverged[i] = True
+                continue
+            if d.ncon:
+                self._contacts(i, d, new_hits, events[i])
+        self.steps[running] += 1
+        obs = self.observe()
+        proprio_feats = self._features
+        dist_prev, self.dist = self.dist, np.where(running, proprio_feats["dist"], self.dist)
+        terms = reward_terms(
+            self.reward_weights, new_hits, proprio_feats["head_above_pelvis"], dist_prev,
+            self.dist, np.mean(actions**2, axis=2),
+        )  # fmt: skip
+        terms[~running] = 0.0
+        terms[self.diverged & running] = 0.0
+        reward = terms.sum(axis=2)
+        terminated = running & (self.score.max(axis=1) >= self.config.hits_to_win)
+        truncated = running & ~terminated & (
+            (self.steps >= self.config.max_steps) | self.diverged
+        )  # fmt: skip
+        ended = terminated | truncated
+        self.done |= ended
+        winner = np.where(
+            self.score[:, 0] > self.score[:, 1], 0, np.where(self.score[:, 1] > self.score[:, 0], 1, -1)
+        )
+        return {
+            "obs": obs,
+            "reward": reward,
+            "terms": terms,
+            "terminated": terminated,
+            "truncated": truncated,
+            "ended": ended,
+            "diverged": self.diverged.copy(),
+            "score": self.score.copy(),
+            "blocks": self.blocks.copy(),
+            "events": events,
+            "winner": winner,
+        }
+
+    def _contacts(self, i: int, d: mujoco.MjData, new_hits: np.ndarray, events: list) -> None:
+        pairs = d.contact.geom[: d.ncon]  # (ncon, 2)
+        touching = np.zeros((2, 3), bool)
+        first_target = [[-1, -1, -1], [-1, -1, -1]]
+        for f in (0, 1):
+            codes = self.events_table[f][pairs[:, 0], pairs[:, 1]]
+            for code in (_HIT, _BLOCK):
+                where = np.flatnonzero(codes == code)
+                if len(where):
+                    touching[f, code] = True
+                    a, b = pairs[where[0]]
+                    first_target[f][code] = b if self.layout.geom_owner[b] == 1 - f else a
+        # A contact counts once: a new hit (or block) needs the blade to have left first.
+        rising = touching & ~self.touching[i]
+        self.touching[i] = touching
+        for f, code in zip(*np.nonzero(rising), strict=True):
+            target = 1 - f
+            if code == _HIT:
+                self.score[i, f] += 1
+                new_hits[i, f] += 1
+            else:
+                self.blocks[i, target] += 1
+            events.append(
+                {
+                    "type": "hit" if code == _HIT else "block",
+                    "attacker": FIGHTERS[f],
+                    "target": FIGHTERS[target],
+                    "part": self.layout.geom_part[first_target[f][code]],
+                }
+            )
+
+    def clear_touching(self, i: int) -> None:
+        """Forget blade contacts (after a diverged match's reset the old contacts are stale)."""
+        self.touching[i] = False
+
+    # ------------------------------------------------------------------ observations
+    def observe(self) -> dict[str, np.ndarray]:
+        """Fresh observations of every match: {"vision": (N,2,H,W,3) uint8, "proprio": (N,2,D)}."""
+        n, L, cfg = self.num_matches, self.layout, self.config
+        qpos = np.empty((n, self.model.nq))
+        qvel = np.empty((n, self.model.nv))
+        xpos = np.empty((n, 3, 2, 3))  # torso, head, pelvis
+        xmat = np.empty((n, 2, 9))
+        tips = np.empty((n, 2, 3))
+        vision = np.empty((n, 2, cfg.camera_height, cfg.camera_width, 3), np.uint8)
+        bodies = np.stack([L.torso, L.head, L.pelvis])  # (3, 2)
+        for i, d in enumerate(self.datas):
+            qpos[i], qvel[i] = d.qpos, d.qvel
+            xpos[i] = d.xpos[bodies]
+            xmat[i] = d.xmat[L.torso]
+            tips[i] = d.site_xpos[L.sword_tip]
+            for f in (0, 1):
+                self.camera.render(d, f, vision[i, f])
+        torso, head, pelvis = xpos[:, 0], xpos[:, 1], xpos[:, 2]  # (N, 2, 3)
+        rot, yaw = _heading_rotation(xmat)  # (N, 2, 3, 3), (N, 2)
+
+        def local(v: np.ndarray) -> np.ndarray:  # world vectors (N, 2, 3) -> heading frame
+            return np.einsum("nfij,nfj->nfi", rot, v)
+
+        root_dof = L.root_dof  # (2,)
+        linvel = np.stack([qvel[:, a : a + 3] for a in root_dof], axis=1)  # world frame
+        angvel = np.stack([qvel[:, a + 3 : a + 6] for a in root_dof], axis=1)  # body frame
+        parts = [
+            qpos[:, L.joint_qpos],
+            qvel[:, L.joint_dof],
+            torso[..., 2:3],
+            xmat[..., [2, 5, 8]],  # the torso's z axis: the up vector
+            local(linvel),
+            angvel,
+            local(tips - torso),
+        ]
+        if cfg.opponent_state:
+            d_yaw = yaw[:, ::-1] - yaw
+            parts += [
+                local(torso[:, ::-1] - torso),
+                local(linvel[:, ::-1] - linvel),
+                np.stack([np.cos(d_yaw), np.sin(d_yaw)], axis=-1),
+                local(tips[:, ::-1] - torso),
+            ]
+        proprio = np.concatenate(parts, axis=-1)
+        # No NaN ever reaches an observation (a diverged match ends this step anyway).
+        proprio = np.nan_to_num(proprio, nan=0.0, posinf=1e6, neginf=-1e6).astype(np.float32)
+        self._features = {
+            "dist": np.linalg.norm(torso[:, 0, :2] - torso[:, 1, :2], axis=-1),
+            "head_above_pelvis": head[..., 2] - pelvis[..., 2],
+            "head_height": head[..., 2],
+        }
+        return {"vision": vision, "proprio": proprio}
+
+    # ------------------------------------------------------------------ drawing
+    def head_heights(self) -> np.ndarray:
+        """``(N, 2)`` head heights above the floor, metres (from the last observation)."""
+        return self._features["head_height"].copy()
+
+    def close(self) -> None:
+        if isinstance(self.camera, OpenGLCamera):
+            self.camera.close()
+
+
+__all__ = ["SwordfightConfig", "SwordfightCore", "NU", "TERMS", "proprio_names"]

@@ -1,0 +1,61 @@
+"""Weighted reward terms. A fighter's reward is exactly the sum of its terms.
+
+- ``hit``: +``hit`` to the attacker and -``hit`` to the one hit, for each new blade contact with the
+  opponent's body (not its sword or shield). Zero-sum: the outcome never inflates Elo.
+- ``upright``: head height above the pelvis, metres (about 0.6 standing, 0 or less fallen).
+- ``approach``: decrease of the torso-to-torso distance since the last step, metres.
+- ``control``: minus the mean squared action.
+
+The non-outcome terms are multiplied by ``shaping`` in [0, 1], so a trainer can anneal from dense
+to sparse rewards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TERMS = ("hit", "upright", "approach", "control")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the reward terms."""
+
+    hit: float = 1.0  #: per hit landed (and minus per hit taken)
+    upright: float = 0.01  #: per metre of head height above the pelvis, per step
+    approach: float = 0.5  #: per metre the distance to the opponent shrank this step
+    control: float = 0.001  #: per unit of mean squared action, per step
+    shaping: float = 1.0  #: scale in [0, 1] on upright, approach and control
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.shaping <= 1.0:
+            raise ValueError(f"RewardConfig.shaping must be in [0, 1], got {self.shaping}")
+
+    def weights(self) -> np.ndarray:
+        """``(4,)`` effective weight of each term in `TERMS` order."""
+        s = self.shaping
+        return np.array([self.hit, s * self.upright, s * self.approach, -s * self.control])
+
+
+def reward_terms(
+    weights: np.ndarray,
+    new_hits: np.ndarray,
+    head_above_pelvis: np.ndarray,
+    dist_prev: np.ndarray,
+    dist_now: np.ndarray,
+    action_sq: np.ndarray,
+) -> np.ndarray:
+    """``(..., 2, 4)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
+    ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step."""
+    raw = np.stack(
+        [
+            new_hits - new_hits[..., ::-1],
+            head_above_pelvis,
+            np.broadcast_to((dist_prev - dist_now)[..., None], head_above_pelvis.shape),
+            action_sq,
+        ],
+        axis=-1,
+    )
+    return raw * weights

@@ -1,0 +1,542 @@
+"""One match between two policies in any two-player PettingZoo parallel env.
+
+A match is a pure job: a `MatchJob` (two `Entrant` references, a seed, an `EnvSpec`, the
+colours) goes in, a `MatchResult` comes out; both are picklable and hold no live objects, so a
+process pool or Ray tasks can run them. The same job always gives the same result: the env reset
+and every seeded policy draw from the match seed.
+
+The env may offer more than the PettingZoo surface (the swordfight env does); each extra is
+optional and has a default:
+
+- ``info[agent]["score"]`` ``{colour: hits}`` (default: hits counted from events),
+- ``info[agent]["events"]`` ``[{"type": "hit"|"block", "attacker", "target", "part"}]``,
+- ``info[agent]["diverged"]``, and at the last step ``info[agent]["winner"]`` (a colour or None)
+  and ``info[agent]["end_reason"]`` (default winner: higher score, else higher return).
+
+A policy that raises, or returns NaN, inf or the wrong shape, forfeits: the game ends there and
+the other side wins, with the reason recorded ("blue forfeits: policy returned NaN").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Default colour names; an env whose agents are named otherwise maps red -> its first agent.
+COLOURS = ("red", "blue")
+
+
+# -- references ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EnvSpec:
+    """A picklable recipe for an env: ``"package.module:factory"`` called with ``config``."""
+
+    entry: str  #: "module" (factory `parallel_env`) or "module:function"
+    config: Mapping[str, Any] = field(default_factory=dict)  #: keyword arguments of the factory
+
+    def make(self) -> Any:
+        """Import the module and build a fresh env."""
+        module, _, fn = self.entry.partition(":")
+        return getattr(importlib.import_module(module), fn or "parallel_env")(**dict(self.config))
+
+    def with_config(self, **overrides: Any) -> EnvSpec:
+        """A copy with some config keys replaced."""
+        return EnvSpec(self.entry, {**dict(self.config), **overrides})
+
+
+@dataclass(frozen=True)
+class Entrant:
+    """A player: a registered agent name or a checkpoint path, under a display name."""
+
+    name: str  #: unique display name in a tournament
+    ref: str  #: agent registry name, or checkpoint path
+    kind: str = "agent"  #: "agent" | "checkpoint"
+
+    @classmethod
+    def parse(cls, text: str) -> Entrant:
+        """``"random"``, ``"runs/sac/last.pt"`` or ``"champ=runs/sac/last.pt"`` (explicit name).
+
+        A reference that names an existing path, or looks like one (has a separator or a file
+        suffix), is a checkpoint; anything else is an agent name.
+        """
+        name, sep, ref = text.partition("=")
+        if not sep:
+            name, ref = "", text
+        looks_like_path = (
+            os.sep in ref or "/" in ref or Path(ref).suffix != "" or Path(ref).exists()
+        )
+        kind = "checkpoint" if looks_like_path else "agent"
+        if not name:
+            name = Path(ref).stem if kind == "checkpoint" else ref
+        return cls(name=name, ref=ref, kind=kind)
+
+
+@dataclass(frozen=True)
+class MatchJob:
+    """Everything a worker needs to play one game; picklable, no live objects."""
+
+    index: int  #: schedule index in its tournament (0 outside one)
+    a: Entrant
+    b: Entrant
+    seed: int
+    env: EnvSpec
+    a_colour: str = "red"  #: the colour `a` plays; `b` plays the other
+    max_steps: int | None = None  #: runner-side cap on env steps (None: the env decides)
+    record_path: str | None = None  #: write an .rrd recording here
+    keep_episodes: bool = False  #: return both fighters' trajectories with the result
+    meta: Mapping[str, Any] = field(default_factory=dict)  #: round, bracket, ... (passed on)
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """What a game produced. Keyed by colour where a side is meant; `winner` is an entrant name."""
+
+    a: str  #: entrant name playing `a_colour`
+    b: str
+    a_colour: str
+    b_colour: str
+    winner: str | None  #: entrant name, or None for a draw
+    winner_colour: str | None
+    score: dict[str, int]  #: {colour: score} (hits landed)
+    hits: dict[str, int]  #: {colour: hits landed}
+    blocks: dict[str, int]  #: {colour: blocks made (as the target of an attack)}
+    hits_by_part: dict[str, dict[str, int]]  #: {colour: {part: hits landed there}}
+    steps: int
+    end_reason: str  #: env's reason, "forfeit", "max_steps", "terminated" or "truncated"
+    forfeit: str | None  #: e.g. "blue forfeits: policy returned NaN"
+    returns: dict[str, float]  #: {colour: undiscounted return}
+    seed: int
+    index: int = 0
+    recording: str | None = None
+    meta: Mapping[str, Any] = field(default_factory=dict)
+    wall_s: float = field(default=0.0, compare=False)
+    #: `matches.archive.Episode` per fighter when asked for (``keep_episodes``); not stored
+    episodes: tuple[Any, ...] | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def score_a(self) -> float:
+        """1 if `a` won, 0 if it lost, 0.5 for a draw (the Elo outcome)."""
+        return 0.5 if self.winner is None else float(self.winner == self.a)
+
+    @property
+    def draw(self) -> bool:
+        return self.winner is None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (for the store and reports)."""
+        return dataclasses.asdict(self)
+
+
+class MatchObserver(Protocol):
+    """Something that watches a match: the recorder and the trajectory archive."""
+
+    def on_reset(self, env: Any, obs: dict, infos: dict, colours: Mapping[str, str]) -> None:
+        """``colours`` maps colour -> entrant name."""
+
+    def on_step(
+        self,
+        step: int,
+        prev_obs: dict,
+        actions: dict,
+        obs: dict,
+        rewards: dict,
+        terminations: dict,
+        truncations: dict,
+        infos: dict,
+    ) -> None:
+        """Called after env step `step` (1-based)."""
+
+    def on_end(self, result: MatchResult) -> str | None:
+        """Finish; return the path written, if any."""
+
+
+class Forfeit(Exception):
+    """A policy broke the rules; carries the colour that forfeits and why."""
+
+    def __init__(self, colour: str, reason: str):
+        super().__init__(f"{colour} forfeits: {reason}")
+        self.colour, self.reason = colour, reason
+
+
+# -- loading entrants --------------------------------------------------------------------------
+def seed_for(seed: int, *path: int) -> int:
+    """A 32-bit seed derived from the match seed (so policies and env draw independent streams)."""
+    return int(np.random.SeedSequence([seed, *path]).generate_state(1)[0])
+
+
+_CHECKPOINT_CACHE: dict[tuple[str, float], Any] = {}
+
+
+def _load_checkpoint(path: str) -> Any:
+    """`agents.load(path)`, cached per process by (path, mtime) so a worker loads it once."""
+    key = (str(Path(path).resolve()), Path(path).stat().st_mtime)
+    if key not in _CHECKPOINT_CACHE:
+        import agents
+
+        load = getattr(agents, "load", None)
+        if load is None:  # agents/checkpoint.py exists but is not re-exported yet
+            from agents.checkpoint import load
+        _CHECKPOINT_CACHE[key] = load(path)
+    return _CHECKPOINT_CACHE[key]
+
+
+def load_policy(entrant: Entrant, observation_space: Any, action_space: Any, *, seed: int) -> Any:
+    """Build the entrant's `agents.Policy` for one side of a match."""
+    if entrant.kind == "checkpoint":
+        obj = _load_checkpoint(entrant.ref)
+    else:
+        import agents
+
+        try:  # baselines and most agents take a seed; those that don't are deterministic
+            obj = agents.make(entrant.ref, observation_space, action_space, seed=seed)
+        except TypeError as exc:
+            if "seed" not in str(exc):
+                raise
+            obj = agents.make(entrant.ref, observation_space, action_space)
+    policy = obj.policy() if hasattr(obj, "policy") and callable(obj.policy) else obj
+    rng = getattr(policy, "rng", None)
+    if isinstance(rng, np.random.Generator):  # seeded from the match, not from the checkpoint
+        policy.rng = np.random.default_rng(seed)
+    return policy
+
+
+# -- playing -------------------------------------------------------------------------------------
+def _batch(obs: Any) -> Any:
+    """One observation -> a batch of one (dict entries batched separately)."""
+    if isinstance(obs, Mapping):
+        return {k: _batch(v) for k, v in obs.items()}
+    return np.asarray(obs)[None]
+
+
+def _checked_action(colour: str, out: Any, action_space: Any) -> np.ndarray:
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise Forfeit(colour, f"policy returned {type(out).__name__}, expected (actions, state)")
+    try:
+        act = np.asarray(out[0], dtype=np.float32)
+    except (TypeError, ValueError) as exc:
+        raise Forfeit(colour, f"policy returned non-numeric actions ({exc})") from None
+    want = (1, *action_space.shape)
+    if act.shape != want:
+        raise Forfeit(colour, f"policy returned shape {act.shape}, expected {want}")
+    if np.isnan(act).any():
+        raise Forfeit(colour, "policy returned NaN")
+    if np.isinf(act).any():
+        raise Forfeit(colour, "policy returned inf")
+    low, high = getattr(action_space, "low", None), getattr(action_space, "high", None)
+    if low is not None:
+        act = np.clip(act, low, high)
+    return act[0]
+
+
+def _resolve_colour(a_colour: str, agents: Sequence[str]) -> tuple[str, str]:
+    if len(agents) != 2:
+        raise ValueError(f"a match needs a two-player env, got agents {list(agents)}")
+    if a_colour in agents:
+        a = a_colour
+    elif a_colour in COLOURS:  # "red"/"blue" name the first/second side of any env
+        a = agents[COLOURS.index(a_colour)]
+    else:
+        raise ValueError(f"unknown colour {a_colour!r}; the env's agents are {list(agents)}")
+    return a, agents[1 - list(agents).index(a)]
+
+
+def play_match(
+    env_fn_or_spec: EnvSpec | Callable[[], Any],
+    policy_a: Any,
+    policy_b: Any,
+    *,
+    seed: int,
+    a_colour: str = "red",
+    max_steps: int | None = None,
+    recorder: MatchObserver | str | os.PathLike | None = None,
+    archive: Any = None,
+    keep_episodes: bool = False,
+    names: tuple[str, str] = ("a", "b"),
+    index: int = 0,
+    meta: Mapping[str, Any] | None = None,
+) -> MatchResult:
+    """Play one game of `policy_a` (as `a_colour`) against `policy_b`; return its result.
+
+    ``recorder`` is a `matches.recorder.MatchRecorder` or a path to write an .rrd to;
+    ``archive`` a `matches.archive.MatchArchive` that receives both fighters' episodes;
+    ``keep_episodes`` returns them in ``result.episodes`` instead. ``names`` are the entrant
+    names the result uses for the winner.
+    """
+    t0 = time.perf_counter()
+    env = env_fn_or_spec.make() if isinstance(env_fn_or_spec, EnvSpec) else env_fn_or_spec()
+    if isinstance(recorder, str | os.PathLike):
+        from matches.recorder import MatchRecorder
+
+        recorder = MatchRecorder(recorder)
+    collector = None
+    if archive is not None or keep_episodes:
+        from matches.archive import EpisodeCollector
+
+        collector = EpisodeCollector()
+    observers = [o for o in (recorder, collector) if o is not None]
+    try:
+        obs, infos = env.reset(seed=seed)
+        ca, cb = _resolve_colour(a_colour, env.possible_agents)
+        policies = {ca: policy_a, cb: policy_b}
+        colours = {ca: names[0], cb: names[1]}
+        spaces = {c: env.action_space(c) for c in (ca, cb)}
+        states = {c: p.initial_state(1) for c, p in policies.items()}
+        last_reward: dict[str, np.ndarray | None] = {ca: None, cb: None}
+        returns = {ca: 0.0, cb: 0.0}
+        hits, blocks = {ca: 0, cb: 0}, {ca: 0, cb: 0}
+        hits_by_part: dict[str, dict[str, int]] = {ca: {}, cb: {}}
+        final_info: dict[str, Any] = _shared_info(infos, (ca, cb))
+        for o in observers:
+            o.on_reset(env, obs, infos, colours)
+
+        steps, forfeit, end_reason = 0, None, None
+        terms = truncs = {}
+        while env.agents:
+            if max_steps is not None and steps >= max_steps:
+                end_reason = "max_steps"
+                break
+            actions, failed = {}, []
+            for c in env.agents:
+                try:
+                    out = policies[c].act(
+                        _batch(obs[c]), states[c], reward=last_reward[c], explore=False
+                    )
+                    actions[c] = _checked_action(c, out, spaces[c])
+                    states[c] = out[1]
+                except Forfeit as f:
+                    failed.append(f)
+                except Exception as exc:  # any error in a policy is that side's forfeit
+                    log.info("policy for %s raised", c, exc_info=True)
+                    failed.append(Forfeit(c, f"policy raised {type(exc).__name__}: {exc}"))
+            if failed:
+                forfeit = "; ".join(str(f) for f in failed)
+                end_reason = "forfeit"
+                break
+            prev_obs = obs
+            obs, rewards, terms, truncs, infos = env.step(actions)
+            steps += 1
+            for c in (ca, cb):
+                r = float(rewards.get(c, 0.0))
+                returns[c] += r
+                last_reward[c] = np.array([r], dtype=np.float32)
+            info = _shared_info(infos, (ca, cb))
+            final_info.update(info)
+            for ev in info.get("events", ()) or ():
+                if ev.get("type") == "hit" and ev.get("attacker") in hits:
+                    hits[ev["attacker"]] += 1
+                    part = str(ev.get("part", "?"))
+                    by_part = hits_by_part[ev["attacker"]]
+                    by_part[part] = by_part.get(part, 0) + 1
+                elif ev.get("type") == "block" and ev.get("target") in blocks:
+                    blocks[ev["target"]] += 1
+            for o in observers:
+                o.on_step(steps, prev_obs, actions, obs, rewards, terms, truncs, infos)
+    finally:
+        env.close()
+
+    score = {c: int(v) for c, v in (final_info.get("score") or hits).items() if c in (ca, cb)}
+    score = {ca: score.get(ca, 0), cb: score.get(cb, 0)}
+    if forfeit is not None:
+        losers = {f.colour for f in failed}
+        winner_colour = None if len(losers) == 2 else (cb if ca in losers else ca)
+    else:
+        if end_reason is None:
+            end_reason = final_info.get("end_reason") or _default_end_reason(terms, truncs)
+            if final_info.get("diverged") and "end_reason" not in final_info:
+                end_reason = "diverged"
+        if end_reason != "max_steps" and "winner" in final_info:
+            winner_colour = final_info["winner"]
+        elif "score" in final_info or any(hits.values()):
+            winner_colour = _larger(score, ca, cb)
+        else:
+            winner_colour = _larger(returns, ca, cb)
+    result = MatchResult(
+        a=names[0],
+        b=names[1],
+        a_colour=ca,
+        b_colour=cb,
+        winner=colours.get(winner_colour) if winner_colour is not None else None,
+        winner_colour=winner_colour,
+        score=score,
+        hits=hits,
+        blocks=blocks,
+        hits_by_part=hits_by_part,
+        steps=steps,
+        end_reason=str(end_reason),
+        forfeit=forfeit,
+        returns=returns,
+        seed=seed,
+        index=index,
+        meta=dict(meta or {}),
+    )
+    path = None
+    for o in observers:
+        written = o.on_end(result)
+        if o is recorder:
+            path = written
+    episodes = None
+    if collector is not None:
+        if archive is not None:
+            archive.add(collector.episodes)
+        if keep_episodes:
+            episodes = tuple(collector.episodes)
+    return dataclasses.replace(
+        result, recording=path, episodes=episodes, wall_s=time.perf_counter() - t0
+    )
+
+
+def _shared_info(infos: Mapping[str, Any], colours: Sequence[str]) -> dict[str, Any]:
+    """The match-level keys (score, events, winner, ...) from the first side that has them."""
+    out: dict[str, Any] = {}
+    for c in colours:
+        for k, v in (infos.get(c) or {}).items():
+            out.setdefault(k, v)
+    out.pop("reward_terms", None)  # per-agent, not match-level
+    return out
+
+
+def _default_end_reason(terms: Mapping[str, bool], truncs: Mapping[str, bool]) -> str:
+    if any(terms.values()):
+        return "terminated"
+    return "truncated" if any(truncs.values()) else "ended"
+
+
+def _larger(values: Mapping[str, float], ca: str, cb: str) -> str | None:
+    if math.isclose(values[ca], values[cb], abs_tol=1e-9):
+        return None
+    return ca if values[ca] > values[cb] else cb
+
+
+# -- jobs ---------------------------------------------------------------------------------------
+def run_job(job: MatchJob) -> MatchResult:
+    """Play `job` start to finish in this process (the function worker processes run).
+
+    Loading errors become a forfeit of the side that failed to load, so one broken checkpoint
+    cannot stop a tournament after validation passed.
+    """
+    env = job.env.make()
+    try:
+        ca, cb = _resolve_colour(job.a_colour, env.possible_agents)
+        obs_spaces = {c: env.observation_space(c) for c in (ca, cb)}
+        act_spaces = {c: env.action_space(c) for c in (ca, cb)}
+    finally:
+        env.close()
+    policies, broken = {}, []
+    for side, (colour, entrant) in enumerate(((ca, job.a), (cb, job.b))):
+        try:
+            policies[colour] = load_policy(
+                entrant, obs_spaces[colour], act_spaces[colour], seed=seed_for(job.seed, side)
+            )
+        except Exception as exc:
+            log.warning("could not load %s: %s", entrant.name, exc)
+            broken.append(f"{colour} forfeits: could not load {entrant.ref!r} ({exc})")
+    if broken:
+        return _forfeit_before_start(job, ca, cb, broken)
+
+    return play_match(
+        job.env,
+        policies[ca],
+        policies[cb],
+        seed=job.seed,
+        a_colour=ca,
+        max_steps=job.max_steps,
+        recorder=job.record_path,
+        keep_episodes=job.keep_episodes,
+        names=(job.a.name, job.b.name),
+        index=job.index,
+        meta=job.meta,
+    )
+
+
+def _forfeit_before_start(job: MatchJob, ca: str, cb: str, reasons: list[str]) -> MatchResult:
+    losers = {r.split(" ", 1)[0] for r in reasons}
+    winner_colour = None if len(losers) == 2 else (cb if ca in losers else ca)
+    names = {ca: job.a.name, cb: job.b.name}
+    return MatchResult(
+        a=job.a.name,
+        b=job.b.name,
+        a_colour=ca,
+        b_colour=cb,
+        winner=names.get(winner_colour) if winner_colour else None,
+        winner_colour=winner_colour,
+        score={ca: 0, cb: 0},
+        hits={ca: 0, cb: 0},
+        blocks={ca: 0, cb: 0},
+        hits_by_part={ca: {}, cb: {}},
+        steps=0,
+        end_reason="forfeit",
+        forfeit="; ".join(reasons),
+        returns={ca: 0.0, cb: 0.0},
+        seed=job.seed,
+        index=job.index,
+        meta=dict(job.meta),
+    )
+
+
+def pairing_jobs(
+    a: Entrant,
+    b: Entrant,
+    *,
+    seed: int,
+    env: EnvSpec,
+    games: int = 2,
+    first_index: int = 0,
+    max_steps: int | None = None,
+    meta: Mapping[str, Any] | None = None,
+) -> list[MatchJob]:
+    """The games of one pairing: colours alternate and each colour-swapped pair shares a seed,
+    so both sides see the same start and side advantage cancels."""
+    jobs = []
+    for g in range(games):
+        jobs.append(
+            MatchJob(
+                index=first_index + g,
+                a=a,
+                b=b,
+                seed=seed_for(seed, g // 2),
+                env=env,
+                a_colour=COLOURS[g % 2],
+                max_steps=max_steps,
+                meta={**dict(meta or {}), "game": g},
+            )
+        )
+    return jobs
+
+
+def play_pairing(
+    env_fn_or_spec: EnvSpec | Callable[[], Any],
+    policy_a: Any,
+    policy_b: Any,
+    *,
+    seed: int,
+    games: int = 2,
+    max_steps: int | None = None,
+    names: tuple[str, str] = ("a", "b"),
+) -> list[MatchResult]:
+    """Play `games` games between two live policies, `policy_a` taking red in even games and
+    blue in odd ones (each swapped pair shares a seed)."""
+    return [
+        play_match(
+            env_fn_or_spec,
+            policy_a,
+            policy_b,
+            seed=seed_for(seed, g // 2),
+            a_colour=COLOURS[g % 2],
+            max_steps=max_steps,
+            names=names,
+            index=g,
+        )
+        for g in range(games)
+    ]

@@ -1,0 +1,311 @@
+"""Record a match to a Rerun ``.rrd`` file, buffered in numpy and written in columns at the end.
+
+What is drawn comes from the env (`matches.drawing.Drawable` on ``env.unwrapped``); an env
+without it still gets its cameras, rewards, score, events and actions recorded. Entity paths:
+
+- ``/red/body/<part>``: the body's static shapes (Capsules3D / Boxes3D / Ellipsoids3D, in the
+  body frame, logged once) and its world pose per step (Transform3D),
+- ``/red/camera``: the head camera image per step,
+- ``/score/red``, ``/reward/red/<term>``, ``/reward/red/total``, ``/action/red``: Scalars,
+- ``/events``: TextLog lines for hits, blocks and the result, naming the body part,
+- ``/match``: a static TextDocument with the entrants, seed and result.
+
+Timelines ``step`` (env steps; 0 is the state after reset) and ``time`` (seconds, ``env.dt`` per
+step, 1 if the env has no ``dt``). Logging a whole match with `send_columns` costs about 120 us
+per frame against 1-5 ms per frame with one `log` call per step (DESIGN.md), hence the buffers.
+Each recorder owns its own `rr.RecordingStream` writing to its file, so matches recorded in
+parallel worker processes never share a stream; the file appears atomically when complete.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import uuid
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from matches.drawing import Shape
+
+log = logging.getLogger(__name__)
+
+
+def _quat_xyzw(wxyz: np.ndarray) -> np.ndarray:
+    """MuJoCo's (w, x, y, z) -> Rerun's (x, y, z, w); works on (..., 4)."""
+    return np.concatenate([wxyz[..., 1:], wxyz[..., :1]], axis=-1)
+
+
+def _rotate(q_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vector `v` (3,) by the unit quaternion `q_wxyz` (4,)."""
+    w, u = q_wxyz[0], q_wxyz[1:]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def _image_of(ob: Any) -> np.ndarray | None:
+    """The camera image inside one agent's observation, if it has one (uint8 (H, W, 3))."""
+    if isinstance(ob, Mapping):
+        if "vision" in ob:
+            return _image_of(ob["vision"])
+        for v in ob.values():
+            img = _image_of(v)
+            if img is not None:
+                return img
+        return None
+    if isinstance(ob, np.ndarray) and ob.dtype == np.uint8 and ob.ndim == 3 and ob.shape[2] == 3:
+        return ob
+    return None
+
+
+class MatchRecorder:
+    """A `matches.match.MatchObserver` that writes one match to `path` (.rrd)."""
+
+    def __init__(self, path: str | os.PathLike, *, images: bool = True, application_id="arena"):
+        self.path = Path(path)
+        self.images = images
+        self.application_id = application_id
+
+    # -- buffering ---------------------------------------------------------------------------
+    def on_reset(self, env: Any, obs: dict, infos: dict, colours: Mapping[str, str]) -> None:
+        self.env = getattr(env, "unwrapped", env)
+        self.colours = dict(colours)  # colour -> entrant name
+        self.dt = float(getattr(self.env, "dt", 1.0) or 1.0)
+        self.drawable = all(
+            callable(getattr(self.env, m, None))
+            for m in ("draw_bodies", "draw_shapes", "draw_poses")
+        )
+        self.bodies: list[str] = list(self.env.draw_bodies()) if self.drawable else []
+        self.shapes: list[Shape] = list(self.env.draw_shapes()) if self.drawable else []
+        # Images come from the observation when it holds them (free); otherwise from the env's
+        # camera_images(), which renders again and costs about as much as the obs did.
+        self.image_source = None
+        if self.images:
+            if all(_image_of(obs.get(c)) is not None for c in self.colours):
+                self.image_source = "obs"
+            elif callable(getattr(self.env, "camera_images", None)):
+                self.image_source = "camera"
+        self.steps: list[int] = [0]
+        self.pos: list[np.ndarray] = []
+        self.quat: list[np.ndarray] = []
+        self.frames: dict[str, list[np.ndarray]] = {c: [] for c in self.colours}
+        self.frame_steps: dict[str, list[int]] = {c: [] for c in self.colours}
+        self.score: dict[str, list[float]] = {c: [] for c in self.colours}
+        self.score_steps: list[int] = []
+        self.hits = dict.fromkeys(self.colours, 0)
+        self.rewards: dict[str, list[float]] = {c: [] for c in self.colours}
+        self.terms: dict[str, dict[str, list[tuple[int, float]]]] = {c: {} for c in self.colours}
+        self.actions: dict[str, list[np.ndarray]] = {c: [] for c in self.colours}
+        self.action_steps: dict[str, list[int]] = {c: [] for c in self.colours}
+        self.events: list[tuple[int, str, str]] = []
+        self._capture(0, obs, infos)
+
+    def on_step(self, step, prev_obs, actions, obs, rewards, terminations, truncations, infos):
+        self.steps.append(step)
+        for c, a in actions.items():
+            if c in self.actions:
+                self.actions[c].append(np.asarray(a, dtype=np.float32).reshape(-1))
+                self.action_steps[c].append(step)
+        for c in self.colours:
+            self.rewards[c].append(float(rewards.get(c, 0.0)))
+            for term, value in ((infos.get(c) or {}).get("reward_terms") or {}).items():
+                self.terms[c].setdefault(term, []).append((step, float(value)))
+        seen = next((i["events"] for i in infos.values() if i and "events" in i), ())
+        for ev in seen or ():
+            self.events.append((step, *_describe(ev)))
+            if ev.get("type") == "hit" and ev.get("attacker") in self.hits:
+                self.hits[ev["attacker"]] += 1
+        self._capture(step, obs, infos)
+
+    def _capture(self, step: int, obs: dict, infos: dict) -> None:
+        if self.drawable:
+            p, q = self.env.draw_poses()
+            self.pos.append(np.asarray(p, dtype=np.float32))
+            self.quat.append(np.asarray(q, dtype=np.float32))
+        if self.image_source == "obs":
+            for c in self.colours:
+                if c in obs:
+                    self.frames[c].append(np.array(_image_of(obs[c])))
+                    self.frame_steps[c].append(step)
+        elif self.image_source == "camera":
+            for c, img in self.env.camera_images().items():
+                if c in self.frames:
+                    self.frames[c].append(np.asarray(img, dtype=np.uint8))
+                    self.frame_steps[c].append(step)
+        score = next((i["score"] for i in infos.values() if i and "score" in i), None)
+        score = score if score is not None else self.hits
+        self.score_steps.append(step)
+        for c in self.colours:
+            self.score[c].append(float(score.get(c, 0)))
+
+    # -- writing -----------------------------------------------------------------------------
+    def on_end(self, result: Any) -> str:
+        """Write everything buffered to the .rrd file; return its path."""
+        import rerun as rr
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".part")
+        rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
+        rec.save(tmp)
+
+        def index(steps: list[int]) -> list:
+            s = np.asarray(steps, dtype=np.int64)
+            return [rr.TimeColumn("step", sequence=s), rr.TimeColumn("time", duration=s * self.dt)]
+
+        rec.log("/match", rr.TextDocument(_summary(result, self.colours)), static=True)
+        self._write_bodies(rec, index(self.steps))
+        for c in self.colours:
+            if self.frames[c]:
+                frames = np.stack(self.frames[c])  # (T, H, W, 3)
+                h, w = frames.shape[1:3]
+                fmt = rr.components.ImageFormat(
+                    width=w, height=h, color_model="RGB", channel_datatype="U8"
+                )
+                rec.log(f"/{c}/camera", rr.Image.from_fields(format=fmt), static=True)
+                rec.send_columns(
+                    f"/{c}/camera",
+                    indexes=index(self.frame_steps[c]),
+                    columns=rr.Image.columns(buffer=frames.reshape(len(frames), -1)),
+                )
+            rec.send_columns(
+                f"/score/{c}",
+                indexes=index(self.score_steps),
+                columns=rr.Scalars.columns(scalars=np.asarray(self.score[c])),
+            )
+            if self.rewards[c]:
+                rec.send_columns(
+                    f"/reward/{c}/total",
+                    indexes=index(self.steps[1:]),
+                    columns=rr.Scalars.columns(scalars=np.asarray(self.rewards[c])),
+                )
+            for term, pairs in self.terms[c].items():
+                steps, values = zip(*pairs, strict=True)
+                rec.send_columns(
+                    f"/reward/{c}/{term}",
+                    indexes=index(list(steps)),
+                    columns=rr.Scalars.columns(scalars=np.asarray(values)),
+                )
+            if self.actions[c]:
+                rec.send_columns(
+                    f"/action/{c}",
+                    indexes=index(self.action_steps[c]),
+                    columns=rr.Scalars.columns(scalars=np.stack(self.actions[c])),  # (T, A)
+                )
+        events = list(self.events)
+        events.append((self.steps[-1], *_result_line(result)))
+        rec.send_columns(
+            "/events",
+            indexes=index([e[0] for e in events]),
+            columns=rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]),
+        )
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, self.path)
+        return str(self.path)
+
+    def _write_bodies(self, rec: Any, indexes: list) -> None:
+        import rerun as rr
+
+        if not self.bodies:
+            return
+        by_body: dict[int, dict[str, list[Shape]]] = {}
+        for s in self.shapes:
+            by_body.setdefault(s.body, {}).setdefault(s.kind, []).append(s)
+        for b, kinds in by_body.items():
+            for archetype in _shape_archetypes(kinds):
+                rec.log(f"/{self.bodies[b].lstrip('/')}", archetype, static=True)
+        pos = np.stack(self.pos)  # (T, n_bodies, 3)
+        quat = _quat_xyzw(np.stack(self.quat))  # (T, n_bodies, 4)
+        for b, body in enumerate(self.bodies):
+            rec.send_columns(
+                f"/{body.lstrip('/')}",
+                indexes=indexes,
+                columns=rr.Transform3D.columns(translation=pos[:, b], quaternion=quat[:, b]),
+            )
+
+
+def _shape_archetypes(kinds: Mapping[str, list[Shape]]) -> list[Any]:
+    """One Rerun archetype per shape kind of one body, in the body frame."""
+    import rerun as rr
+
+    out = []
+    for kind, shapes in kinds.items():
+        quats = np.array([s.quat for s in shapes], dtype=np.float64)
+        pos = np.array([s.pos for s in shapes], dtype=np.float64)
+        colors = [s.color for s in shapes]
+        labels = [s.name for s in shapes]
+        if kind == "capsule":
+            # MuJoCo: centred, half-length along local z. Rerun: from the origin to +z * length.
+            radius = np.array([s.size[0] for s in shapes])
+            half = np.array([s.size[1] for s in shapes])
+            start = np.array(
+                [
+                    p - _rotate(q, np.array([0.0, 0.0, h]))
+                    for p, q, h in zip(pos, quats, half, strict=True)
+                ]
+            )
+            out.append(
+                rr.Capsules3D(
+                    lengths=2 * half,
+                    radii=radius,
+                    translations=start,
+                    quaternions=_quat_xyzw(quats),
+                    colors=colors,
+                    labels=labels,
+                    show_labels=False,
+                )
+            )
+        elif kind == "box":
+            out.append(
+                rr.Boxes3D(
+                    half_sizes=[s.size for s in shapes],
+                    centers=pos,
+                    quaternions=_quat_xyzw(quats),
+                    colors=colors,
+                    labels=labels,
+                    show_labels=False,
+                    fill_mode="solid",
+                )
+            )
+        elif kind == "sphere":
+            out.append(
+                rr.Ellipsoids3D(
+                    half_sizes=[(s.size[0],) * 3 for s in shapes],
+                    centers=pos,
+                    quaternions=_quat_xyzw(quats),
+                    colors=colors,
+                    labels=labels,
+                    show_labels=False,
+                    fill_mode="solid",
+                )
+            )
+        else:
+            log.warning("cannot draw shape kind %r; skipped", kind)
+    return out
+
+
+def _describe(ev: Mapping[str, Any]) -> tuple[str, str]:
+    a, t, part = ev.get("attacker", "?"), ev.get("target", "?"), ev.get("part", "?")
+    if ev.get("type") == "hit":
+        return f"{a} hits {t} on the {part}", "INFO"
+    if ev.get("type") == "block":
+        return f"{t} blocks {a} with the {part}", "DEBUG"
+    return str(dict(ev)), "DEBUG"
+
+
+def _result_line(result: Any) -> tuple[str, str]:
+    if result.forfeit:
+        return result.forfeit, "WARN"
+    if result.winner is None:
+        return f"draw ({result.end_reason})", "INFO"
+    return f"{result.winner_colour} ({result.winner}) wins ({result.end_reason})", "INFO"
+
+
+def _summary(result: Any, colours: Mapping[str, str]) -> str:
+    sides = ", ".join(f"{c}: {n}" for c, n in colours.items())
+    score = " - ".join(str(result.score.get(c, 0)) for c in colours)
+    return (
+        f"{sides}\nseed {result.seed}, {result.steps} steps\nscore {score}\n"
+        f"{_result_line(result)[0]}"
+    )
