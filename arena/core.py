@@ -27,6 +27,11 @@ NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
 _DIVERGED_SPEED = 1e3  #: a dof velocity above this (m/s or rad/s) counts as a blow-up
 
+# MuJoCo resets the data (and warns) when the state blows up.
+_UNSTABLE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+)  # fmt: skip
+
 # Event codes of a contact pair, see `_event_table`.
 _NO_EVENT, _HIT, _BLOCK = 0, 1, 2
 
@@ -224,14 +229,18 @@ class SwordfightCore:
         ctrl = self.action_to_ctrl(actions)
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, str]]] = [[] for _ in range(n)]
-        bad_qacc = mujoco.mjtWarning.mjWARN_BADQACC
+        unstable = [int(w) for w in _UNSTABLE_WARNINGS]
         for i in np.flatnonzero(running):
             d = self.datas[i]
             d.ctrl[L.actuator] = ctrl[i]
-            warnings_before = d.warning[bad_qacc].number
+            warnings_before = sum(d.warning[w].number for w in unstable)
             mujoco.mj_step(m, d, nstep=self.config.frame_skip)
+            # mj_step leaves positions (xpos, cam_xpos, ...) one substep behind qpos; bring them
+            # level so observations and cameras describe the state that was reached.
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
             if (
-                d.warning[bad_qacc].number != warnings_before
+                sum(d.warning[w].number for w in unstable) != warnings_before
                 or not np.isfinite(d.qpos).all()
                 or np.abs(d.qvel).max() > _DIVERGED_SPEED
             ):
@@ -285,6 +294,8 @@ class SwordfightCore:
                     touching[f, code] = True
                     a, b = pairs[where[0]]
                     first_target[f][code] = b if self.layout.geom_owner[b] == 1 - f else a
+        # A blade on the shield is a block, even where it also grazes the body behind it.
+        touching[:, _HIT] &= ~touching[:, _BLOCK]
         # A contact counts once: a new hit (or block) needs the blade to have left first.
         rising = touching & ~self.touching[i]
         self.touching[i] = touching
@@ -303,10 +314,6 @@ class SwordfightCore:
                     "part": self.layout.geom_part[first_target[f][code]],
                 }
             )
-
-    def clear_touching(self, i: int) -> None:
-        """Forget blade contacts (after a diverged match's reset the old contacts are stale)."""
-        self.touching[i] = False
 
     # ------------------------------------------------------------------ observations
     def observe(self) -> dict[str, np.ndarray]:
@@ -339,7 +346,7 @@ class SwordfightCore:
             qpos[:, L.joint_qpos],
             qvel[:, L.joint_dof],
             torso[..., 2:3],
-            xmat[..., [2, 5, 8]],  # the torso's z axis: the up vector
+            local(xmat[..., [2, 5, 8]]),  # the torso's z axis: the up vector
             local(linvel),
             angvel,
             local(tips - torso),

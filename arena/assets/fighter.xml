@@ -101,8 +101,8 @@
         <body name="left_lower_arm" pos=".18 .18 -.18">
           <joint name="left_elbow" axis="0 -1 -1" range="-90 50"/>
           <geom name="left_lower_arm" fromto=".01 -.01 .01 .17 -.17 .17" size=".031" rgba=".7 .42 .38 1"/>
-          <!-- the shield: a plate on the outside of the forearm, facing forward -->
-          <geom name="shield" type="box" pos=".12 -.06 .1" size=".012 .2 .24" euler="0 0 0" density="250" rgba=".8 .65 .2 1"/>
+          <!-- the shield: a plate held in front of the left fist, facing forward -->
+          <geom name="shield" type="box" pos=".24 -.12 .0" size=".012 .15 .18" density="250" rgba=".8 .65 .2 1"/>
           <body name="left_hand" pos=".18 -.18 .18">
             <geom name="left_hand" type="sphere" size=".04" rgba=".6 .35 .3 1"/>
           </body>

@@ -1,0 +1,457 @@
+"""The swordfight env: API, invariants, rewards, fairness, bad input, both faces."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+from torchrl.envs.utils import check_env_specs
+
+from arena import swordfight_v0
+from arena.core import NU, SwordfightConfig, SwordfightCore, proprio_names
+from arena.physics import JOINTS
+from arena.rewards import TERMS
+from arena.torchrl_env import SwordfightTorchEnv
+from matches.drawing import Drawable
+
+
+def random_actions(rng, env):
+    return {a: rng.uniform(-1, 1, NU).astype(np.float32) for a in env.possible_agents}
+
+
+def zero_actions():
+    return {a: np.zeros(NU, np.float32) for a in ("red", "blue")}
+
+
+# ---------------------------------------------------------------- API and model
+
+
+def test_pettingzoo_parallel_api():
+    parallel_api_test(swordfight_v0.parallel_env(max_steps=150), num_cycles=200)
+
+
+def test_pettingzoo_seed():
+    parallel_seed_test(lambda: swordfight_v0.parallel_env(max_steps=60))
+
+
+def test_aec_env_runs():
+    env = swordfight_v0.env(max_steps=20)
+    env.reset(seed=0)
+    steps = 0
+    for agent in env.agent_iter():
+        _, _, term, trunc, _ = env.last()
+        env.step(None if term or trunc else np.zeros(NU, np.float32))
+        steps += 1
+    assert steps >= 40
+
+
+def test_torchrl_batched_face_specs():
+    env = SwordfightTorchEnv(3, max_steps=20)
+    check_env_specs(env)
+    rollout = env.rollout(30, break_when_any_done=False)
+    assert rollout.shape == (3, 30)
+    assert rollout["red", "observation", "vision"].dtype == torch.uint8
+    # the next observation is not the current one (the classic "next state == state" bug)
+    assert not torch.equal(
+        rollout["red", "observation", "proprio"], rollout["next", "red", "observation", "proprio"]
+    )
+
+
+def test_pinned_model_counts():
+    env = swordfight_v0.parallel_env()
+    m = env.model
+    assert m.nu == 2 * 21 and len(JOINTS) == 21
+    assert m.nbody == 1 + 2 * 16
+    assert m.njnt == 2 * 22  # a free joint and 21 hinges per fighter
+    assert m.ncam == 2
+    for colour in ("red", "blue"):
+        for j in JOINTS:
+            assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{colour}/{j}") >= 0
+    assert env.frame_skip == 5 and math.isclose(env.dt, 0.025)
+    obs_space = env.observation_space("red")
+    assert obs_space["vision"].shape == (10, 10, 3) and obs_space["proprio"].shape == (66,)
+    assert env.observation_space("red") is env.observation_space("blue")  # built once
+    assert len(proprio_names()) == 66 and len(proprio_names(False)) == 55
+
+
+# ---------------------------------------------------------------- invariants over rollouts
+
+
+def test_long_random_rollout_no_nan_obs_in_space_not_constant():
+    env = swordfight_v0.parallel_env(max_steps=400)
+    space = env.observation_space("red")
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=1)
+    history = []
+    for t in range(1200):
+        obs, rewards, term, trunc, infos = env.step(random_actions(rng, env))
+        for a in env.possible_agents:
+            assert np.isfinite(obs[a]["proprio"]).all()
+            assert space.contains(obs[a]), f"observation of {a} outside its space at step {t}"
+            assert np.isfinite(rewards[a])
+        history.append(obs["red"])
+        if any(term.values()) or any(trunc.values()):
+            obs, _ = env.reset()
+    proprio = np.stack([o["proprio"] for o in history])
+    vision = np.stack([o["vision"] for o in history])
+    constant = [n for n, s in zip(proprio_names(), proprio.std(axis=0), strict=True) if s == 0]
+    assert not constant, f"proprio entries constant over a random rollout: {constant}"
+    assert (vision.reshape(len(vision), -1).std(axis=0) > 0).mean() > 0.5
+
+
+def test_observations_do_not_alias_internal_buffers():
+    env = swordfight_v0.parallel_env()
+    obs, _ = env.reset(seed=0)
+    saved = {a: {k: v.copy() for k, v in o.items()} for a, o in obs.items()}
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        env.step(random_actions(rng, env))
+    for a in obs:
+        for k in obs[a]:
+            np.testing.assert_array_equal(obs[a][k], saved[a][k])
+    obs2, *_ = env.step(random_actions(rng, env))
+    obs2["red"]["proprio"][:] = 123.0
+    assert not np.allclose(env.core.datas[0].qpos[:5], 123.0)
+
+
+def test_randomised_resets():
+    env = swordfight_v0.parallel_env()
+    a, _ = env.reset(seed=1)
+    b, _ = env.reset(seed=2)
+    c, _ = env.reset(seed=1)
+    assert not np.array_equal(a["red"]["proprio"], b["red"]["proprio"])
+    np.testing.assert_array_equal(a["red"]["proprio"], c["red"]["proprio"])
+
+
+def test_reward_is_exactly_sum_of_terms():
+    env = swordfight_v0.parallel_env(max_steps=300)
+    rng = np.random.default_rng(3)
+    env.reset(seed=3)
+    seen = dict.fromkeys(TERMS, False)
+    for _ in range(300):
+        _, rewards, term, trunc, infos = env.step(random_actions(rng, env))
+        for a in env.possible_agents:
+            terms = infos[a]["reward_terms"]
+            assert set(terms) == set(TERMS)
+            assert rewards[a] == sum(terms[t] for t in TERMS)
+            for t in TERMS:
+                seen[t] |= terms[t] != 0.0
+        if any(term.values()) or any(trunc.values()):
+            break
+    assert seen["upright"] and seen["approach"] and seen["control"]
+
+
+def test_shaping_scales_non_outcome_terms():
+    w1 = SwordfightConfig.from_kwargs(shaping=1.0).rewards.weights()
+    w0 = SwordfightConfig.from_kwargs(shaping=0.0).rewards.weights()
+    assert w0[0] == w1[0] != 0 and (w0[1:] == 0).all() and (w1[1:] != 0).all()
+    with pytest.raises(ValueError, match="shaping"):
+        SwordfightConfig.from_kwargs(shaping=1.5)
+
+
+# ---------------------------------------------------------------- hits and blocks
+
+
+def _place_blue_on_red_blade(env, target: str, from_tip: float = 0.15) -> None:
+    """Move blue bodily so that its `target` geom's centre sits on red's blade, `from_tip` metres
+    from the tip."""
+    m, d, L = env.model, env.data, env.core.layout
+    tip = d.site_xpos[L.sword_tip[0]]
+    hand = d.xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "red/right_hand")]
+    point = tip - from_tip * (tip - hand) / np.linalg.norm(tip - hand)
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"blue/{target}")
+    adr = L.root_qpos[1]
+    d.qpos[adr : adr + 3] += point - d.geom_xpos[g]
+    mujoco.mj_forward(m, d)
+
+
+@pytest.mark.parametrize("target,kind", [("torso", "hit"), ("head", "hit"), ("shield", "block")])
+def test_hit_and_block_on_hand_built_states(target, kind):
+    env = swordfight_v0.parallel_env(hits_to_win=3)
+    env.reset(seed=0)
+    # the tip just pierces the (thin) shield; it reaches well into a body
+    _place_blue_on_red_blade(env, target, from_tip=0.0 if target == "shield" else 0.15)
+    _, rewards, _, _, infos = env.step(zero_actions())
+    events = infos["red"]["events"]
+    assert len(events) == 1, events
+    assert events, "no contact event from a blade inside the opponent"
+    assert events[0]["type"] == kind and events[0]["attacker"] == "red"
+    assert events[0]["target"] == "blue"
+    if kind == "hit":
+        assert events[0]["part"] == target
+        assert infos["red"]["reward_terms"]["hit"] == 1.0
+        assert infos["blue"]["reward_terms"]["hit"] == -1.0
+        assert infos["red"]["score"] == {"red": 1, "blue": 0}
+    else:
+        assert infos["blue"]["blocks"] == 1
+        assert infos["red"]["reward_terms"]["hit"] == 0.0 == infos["blue"]["reward_terms"]["hit"]
+        assert infos["red"]["score"] == {"red": 0, "blue": 0}
+    # zero-sum outcome
+    assert infos["red"]["reward_terms"]["hit"] + infos["blue"]["reward_terms"]["hit"] == 0.0
+
+
+def test_contact_counts_once_until_blade_leaves():
+    env = swordfight_v0.parallel_env(hits_to_win=10)
+    env.reset(seed=0)
+    _place_blue_on_red_blade(env, "torso")
+    hits = 0
+    for _ in range(2):  # still inside: the same contact
+        _, _, _, _, infos = env.step(zero_actions())
+        hits += sum(e["type"] == "hit" for e in infos["red"]["events"])
+        _place_blue_on_red_blade(env, "torso")
+    assert hits == 1
+    # the blade leaves, then comes back: a new hit
+    d, adr = env.data, env.core.layout.root_qpos[1]
+    d.qpos[adr] += 1.5
+    mujoco.mj_forward(env.model, d)
+    env.step(zero_actions())
+    _place_blue_on_red_blade(env, "torso")
+    _, _, _, _, infos = env.step(zero_actions())
+    assert [e["type"] for e in infos["red"]["events"]] == ["hit"]
+    assert infos["red"]["score"]["red"] == 2
+
+
+def test_no_hit_when_apart():
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=0)
+    for _ in range(40):
+        _, _, _, _, infos = env.step(zero_actions())
+        assert infos["red"]["events"] == [] and infos["red"]["reward_terms"]["hit"] == 0.0
+
+
+def test_reaching_hits_to_win_terminates_with_winner():
+    env = swordfight_v0.parallel_env(hits_to_win=1)
+    env.reset(seed=0)
+    _place_blue_on_red_blade(env, "torso")
+    _, _, term, trunc, infos = env.step(zero_actions())
+    assert term == {"red": True, "blue": True} and not any(trunc.values())
+    assert infos["blue"]["winner"] == "red" and infos["blue"]["end_reason"] == "hits_to_win"
+    assert env.agents == []
+
+
+def test_truncation_after_max_steps_is_a_draw():
+    env = swordfight_v0.parallel_env(max_steps=25)
+    env.reset(seed=0)
+    for t in range(25):
+        _, _, term, trunc, infos = env.step(zero_actions())
+    assert trunc["red"] and not term["red"]
+    assert infos["red"]["winner"] is None and infos["red"]["end_reason"] == "time_limit"
+
+
+# ---------------------------------------------------------------- fairness
+
+
+def _rotate_and_swap(env) -> np.ndarray:
+    """The mirrored situation: swap the fighters and turn the world 180 degrees about z."""
+    m, d, L = env.model, env.data, env.core.layout
+    qpos, qvel = d.qpos.copy(), d.qvel.copy()
+    for f in (0, 1):
+        src, dst = L.root_qpos[1 - f], L.root_qpos[f]
+        x, y, z = qpos[src : src + 3]
+        d.qpos[dst : dst + 3] = (-x, -y, z)
+        quat = np.empty(4)
+        mujoco.mju_mulQuat(quat, np.array([0.0, 0.0, 0.0, 1.0]), qpos[src + 3 : src + 7])
+        d.qpos[dst + 3 : dst + 7] = quat
+        sv, dv = L.root_dof[1 - f], L.root_dof[f]
+        vx, vy, vz = qvel[sv : sv + 3]
+        d.qvel[dv : dv + 3] = (-vx, -vy, vz)  # world frame: rotates
+        d.qvel[dv + 3 : dv + 6] = qvel[sv + 3 : sv + 6]  # body frame: unchanged
+        d.qpos[L.joint_qpos[f]] = qpos[L.joint_qpos[1 - f]]
+        d.qvel[L.joint_dof[f]] = qvel[L.joint_dof[1 - f]]
+    mujoco.mj_forward(m, d)
+
+
+def test_mirror_fairness_of_observations():
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    for _ in range(30):  # a generic, asymmetric situation
+        obs, *_ = env.step(random_actions(rng, env))
+    before = env.core.observe()
+    _rotate_and_swap(env)
+    after = env.core.observe()
+    for f in (0, 1):
+        np.testing.assert_allclose(
+            after["proprio"][0, 1 - f], before["proprio"][0, f], atol=1e-4, rtol=1e-4
+        )
+        diff = np.abs(after["vision"][0, 1 - f].astype(int) - before["vision"][0, f].astype(int))
+        assert (diff > 2).mean() < 0.03  # identical up to rays grazing an edge
+
+
+def test_mirrored_start_is_symmetric():
+    env = swordfight_v0.parallel_env()
+    obs, _ = env.reset(seed=11)
+    np.testing.assert_allclose(obs["red"]["proprio"], obs["blue"]["proprio"], atol=1e-5)
+    assert np.abs(obs["red"]["vision"].astype(int) - obs["blue"]["vision"].astype(int)).max() <= 2
+
+
+# ---------------------------------------------------------------- determinism and bad input
+
+
+def test_same_seed_same_actions_identical_trajectory():
+    def run():
+        env = swordfight_v0.parallel_env(max_steps=120)
+        env.reset(seed=42)
+        rng = np.random.default_rng(7)
+        out = []
+        for _ in range(120):
+            obs, rewards, *_ = env.step(random_actions(rng, env))
+            out.append((obs["red"]["proprio"].copy(), obs["blue"]["vision"].copy(), rewards["red"]))
+        return out
+
+    for (p1, v1, r1), (p2, v2, r2) in zip(run(), run(), strict=True):
+        np.testing.assert_array_equal(p1, p2)
+        np.testing.assert_array_equal(v1, v2)
+        assert r1 == r2
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        (np.zeros(20), "blue.*shape"),
+        (np.full(NU, np.nan), "blue.*NaN"),
+        (np.array([np.inf] + [0.0] * (NU - 1)), "blue.*inf"),
+    ],
+)
+def test_bad_actions_raise_naming_the_fighter(bad, match):
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step({"red": np.zeros(NU), "blue": bad})
+
+
+def test_out_of_range_actions_are_clipped():
+    def run(scale):
+        env = swordfight_v0.parallel_env()
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            acts = {a: np.sign(rng.uniform(-1, 1, NU)) * scale for a in env.possible_agents}
+            obs, *_ = env.step(acts)
+        return obs["red"]["proprio"]
+
+    np.testing.assert_array_equal(run(1.0), run(7.0))
+
+
+def test_divergence_ends_episode_without_nan():
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=0)
+    env.data.qvel[:] = 1e12  # blow the simulation up
+    obs, rewards, term, trunc, infos = env.step(zero_actions())
+    assert infos["red"]["diverged"] and trunc["red"]
+    assert infos["red"]["end_reason"] == "diverged"
+    for a in env.possible_agents:
+        assert np.isfinite(obs[a]["proprio"]).all() and np.isfinite(rewards[a])
+
+
+def test_unknown_option_is_rejected():
+    with pytest.raises(TypeError, match="arena_sise"):
+        swordfight_v0.parallel_env(arena_sise=3)
+
+
+# ---------------------------------------------------------------- options, cameras, drawing
+
+
+def test_opponent_state_false_hides_the_opponent():
+    env = swordfight_v0.parallel_env(opponent_state=False)
+    obs, _ = env.reset(seed=0)
+    assert obs["red"]["proprio"].shape == (55,)
+    before = env.core.observe()["proprio"][0, 0]
+    adr = env.core.layout.root_qpos[1]
+    env.data.qpos[adr : adr + 2] += (0.5, 0.7)  # move blue
+    mujoco.mj_forward(env.model, env.data)
+    after = env.core.observe()
+    np.testing.assert_array_equal(after["proprio"][0, 0], before)
+    assert not np.array_equal(after["vision"][0, 0], env.core.observe()["vision"][0, 1])
+
+
+def test_camera_resolution_is_configurable():
+    env = swordfight_v0.parallel_env(camera_height=16, camera_width=24)
+    obs, _ = env.reset(seed=0)
+    assert obs["red"]["vision"].shape == (16, 24, 3)
+
+
+def _opponent_columns(image: np.ndarray, opponent_rgb: np.ndarray) -> np.ndarray:
+    """Columns of pixels whose chromaticity is nearest the opponent body's colour."""
+    from arena.cameras import PALETTE
+
+    img = image.astype(float) + 1.0
+    chroma = img / img.sum(-1, keepdims=True)
+    pal = (PALETTE + 1e-3) / (PALETTE + 1e-3).sum(-1, keepdims=True)
+    nearest = np.argmin(((chroma[..., None, :] - pal) ** 2).sum(-1), axis=-1)
+    target = int(np.argmin(((pal - opponent_rgb / opponent_rgb.sum()) ** 2).sum(-1)))
+    return np.nonzero(nearest == target)[1]
+
+
+def test_raycast_and_opengl_cameras_agree_coarsely():
+    from arena.cameras import PALETTE
+
+    try:
+        gl = swordfight_v0.parallel_env(camera="opengl", camera_height=24, camera_width=24)
+    except RuntimeError as exc:
+        pytest.fail(f"OpenGL camera unavailable (MUJOCO_GL=egl expected to work here): {exc}")
+    rc = swordfight_v0.parallel_env(camera_height=24, camera_width=24)
+    og, _ = gl.reset(seed=3)
+    orc, _ = rc.reset(seed=3)
+    for a in ("red", "blue"):
+        cols_gl = _opponent_columns(og[a]["vision"], PALETTE[5])
+        cols_rc = _opponent_columns(orc[a]["vision"], PALETTE[5])
+        assert len(cols_gl) >= 5 and len(cols_rc) >= 5
+        assert abs(cols_gl.mean() - cols_rc.mean()) < 3.0  # same region of the image
+
+
+def test_render_rgb_array_and_clear_error_without_gl(monkeypatch):
+    env = swordfight_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (480, 640, 3) and frame.std() > 0
+    env.close()
+
+    def no_gl(*args, **kwargs):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    env = swordfight_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="MUJOCO_GL"):
+        env.render()
+    with pytest.raises(RuntimeError, match="MUJOCO_GL"):
+        swordfight_v0.parallel_env(camera="opengl")
+
+
+def test_drawable_geometry_and_poses():
+    env = swordfight_v0.parallel_env()
+    assert isinstance(env, Drawable)
+    env.reset(seed=0)
+    bodies, shapes = env.draw_bodies(), env.draw_shapes()
+    assert len(bodies) == 32 and bodies[0] == "red/body/torso" and "blue/body/head" in bodies
+    assert {s.kind for s in shapes} == {"capsule", "sphere", "box"}
+    assert {s.name for s in shapes} >= {"sword", "shield", "head", "torso"}
+    assert all(0 <= s.body < len(bodies) for s in shapes)
+    pos0, quat0 = env.draw_poses()
+    assert pos0.shape == (32, 3) and quat0.shape == (32, 4)
+    env.step(random_actions(np.random.default_rng(0), env))
+    pos1, _ = env.draw_poses()
+    assert not np.array_equal(pos0, pos1)
+    images = env.camera_images()
+    assert images["red"].shape == (10, 10, 3)
+
+
+def test_batched_core_matches_single_match():
+    """The torchrl face and the PettingZoo face run the same simulation."""
+    core = SwordfightCore(SwordfightConfig(), num_matches=2)
+    core.reset(0, seed=9)
+    core.reset(1, seed=9)
+    single = swordfight_v0.parallel_env()
+    single.reset(seed=9)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        act = rng.uniform(-1, 1, (2, NU))
+        out = core.step(np.stack([act, act]))
+        obs, *_ = single.step({"red": act[0], "blue": act[1]})
+        np.testing.assert_array_equal(out["obs"]["proprio"][1, 0], obs["red"]["proprio"])
+        np.testing.assert_array_equal(out["obs"]["proprio"][0], out["obs"]["proprio"][1])
