@@ -35,6 +35,7 @@ PALETTE = np.array(
 SKY = 8
 CUTOFF = 12.0  #: metres; geoms further away are not seen
 _SHADE = 0.6  #: brightness lost at the cutoff distance
+_BINS = 64  #: distance shading levels
 
 
 def geom_classes(layout: Layout, viewer: int) -> np.ndarray:
@@ -66,6 +67,11 @@ class RayCastCamera:
         self.model, self.layout, self.shape = model, layout, (height, width, 3)
         self.dirs = ray_directions(height, width, float(model.cam_fovy[layout.camera[0]]))
         self.classes = [geom_classes(layout, v) for v in (0, 1)]
+        # Colour lookup table (class, distance bin) -> RGB, so shading a frame is one gather.
+        bins = (np.arange(_BINS) + 0.5) / _BINS  # fraction of the cutoff distance
+        lut = PALETTE[:, None, :] * (1.0 - _SHADE * bins)[None, :, None]
+        lut[SKY] = PALETTE[SKY]  # the sky is not shaded (misses report distance -1)
+        self.lut = np.round(lut * 255).astype(np.uint8)  # (classes, _BINS, 3)
         self.n = height * width
         self._geomid = np.empty(self.n, np.int32)
         self._dist = np.empty(self.n, np.float64)
@@ -80,11 +86,8 @@ class RayCastCamera:
             int(self.layout.head[viewer]), self._geomid, self._dist, None, self.n, CUTOFF,
         )  # fmt: skip
         cls = self.classes[viewer][self._geomid]  # -1 (miss) indexes sky
-        dist = np.where(self._geomid < 0, CUTOFF, self._dist)
-        shade = 1.0 - _SHADE * np.minimum(dist, CUTOFF) / CUTOFF
-        shade[self._geomid < 0] = 1.0
-        rgb = PALETTE[cls] * shade[:, None] * 255.0
-        out[...] = rgb.reshape(self.shape).astype(np.uint8)
+        dist_bin = np.minimum((self._dist * (_BINS / CUTOFF)).astype(np.intp), _BINS - 1)
+        out[...] = self.lut[cls, dist_bin].reshape(self.shape)
 
 
 class OpenGLCamera:

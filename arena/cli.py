@@ -44,3 +44,6 @@ def agents_cmd() -> None:
     for name, description in agents.describe().items():
         table.add_row(name, description)
     console.print(table)
+
+
+from arena import cli_league  # noqa: E402, F401  (registers tournament, leaderboard, replay)

@@ -28,8 +28,9 @@ START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor
 _DIVERGED_SPEED = 1e3  #: a dof velocity above this (m/s or rad/s) counts as a blow-up
 
 # MuJoCo resets the data (and warns) when the state blows up.
-_UNSTABLE_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+_UNSTABLE_WARNINGS = np.array(
+    [int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQPOS),
+     int(mujoco.mjtWarning.mjWARN_BADQVEL)]
 )  # fmt: skip
 
 # Event codes of a contact pair, see `_event_table`.
@@ -115,18 +116,6 @@ def _event_table(layout: Layout) -> np.ndarray:
     return table
 
 
-def _heading_rotation(xmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World->heading-frame rotations ``(..., 3, 3)`` and yaw ``(...)`` from torso xmat (..., 9)."""
-    fwd_x, fwd_y = xmat[..., 0], xmat[..., 3]  # the torso's x axis in world coordinates
-    yaw = np.arctan2(fwd_y, fwd_x)
-    c, s = np.cos(yaw), np.sin(yaw)
-    rot = np.zeros((*yaw.shape, 3, 3))
-    rot[..., 0, 0], rot[..., 0, 1] = c, s
-    rot[..., 1, 0], rot[..., 1, 1] = -s, c
-    rot[..., 2, 2] = 1.0
-    return rot, yaw
-
-
 class SwordfightCore:
     """N independent swordfights over one compiled model.
 
@@ -154,7 +143,10 @@ class SwordfightCore:
         self.dist = np.zeros(n)
         self.done = np.ones(n, bool)
         self.diverged = np.zeros(n, bool)
-        self._last_obs: dict[str, np.ndarray] | None = None
+        self._bodies = np.stack([L.torso, L.head, L.pelvis])  # (3, 2)
+        self._linvel = L.root_dof[:, None] + np.arange(3)  # (2, 3) qvel indices
+        self._angvel = self._linvel + 3
+        self._is_sword = L.geom_kind == KIND_SWORD
 
     # ------------------------------------------------------------------ reset
     def reset(self, index: int, seed: int | None = None) -> None:
@@ -229,20 +221,20 @@ class SwordfightCore:
         ctrl = self.action_to_ctrl(actions)
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, str]]] = [[] for _ in range(n)]
-        unstable = [int(w) for w in _UNSTABLE_WARNINGS]
+        unstable = _UNSTABLE_WARNINGS
         for i in np.flatnonzero(running):
             d = self.datas[i]
             d.ctrl[L.actuator] = ctrl[i]
-            warnings_before = sum(d.warning[w].number for w in unstable)
+            warnings_before = d.warning.number[unstable].sum()
             mujoco.mj_step(m, d, nstep=self.config.frame_skip)
             # mj_step leaves positions (xpos, cam_xpos, ...) one substep behind qpos; bring them
             # level so observations and cameras describe the state that was reached.
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
-            if (
-                sum(d.warning[w].number for w in unstable) != warnings_before
-                or not np.isfinite(d.qpos).all()
-                or np.abs(d.qvel).max() > _DIVERGED_SPEED
+            # MuJoCo warns (and resets the data) on NaN or huge values; also catch a blow-up that
+            # has not reached its limit yet (NaN compares false, so it fails the test too).
+            if d.warning.number[unstable].sum() != warnings_before or not (
+                np.abs(d.qvel).max() < _DIVERGED_SPEED
             ):
                 self.diverged[i] = True
                 continue
@@ -250,14 +242,15 @@ class SwordfightCore:
                 self._contacts(i, d, new_hits, events[i])
         self.steps[running] += 1
         obs = self.observe()
-        proprio_feats = self._features
-        dist_prev, self.dist = self.dist, np.where(running, proprio_feats["dist"], self.dist)
+        feats = self._features
+        dist_prev, self.dist = self.dist, np.where(running, feats["dist"], self.dist)
         terms = reward_terms(
-            self.reward_weights, new_hits, proprio_feats["head_above_pelvis"], dist_prev,
+            self.reward_weights, new_hits, feats["head_above_pelvis"], dist_prev,
             self.dist, np.mean(actions**2, axis=2),
         )  # fmt: skip
-        terms[~running] = 0.0
-        terms[self.diverged & running] = 0.0
+        frozen = ~running | self.diverged
+        if frozen.any():
+            terms[frozen] = 0.0
         reward = terms.sum(axis=2)
         terminated = running & (self.score.max(axis=1) >= self.config.hits_to_win)
         truncated = running & ~terminated & (
@@ -265,9 +258,8 @@ class SwordfightCore:
         )  # fmt: skip
         ended = terminated | truncated
         self.done |= ended
-        winner = np.where(
-            self.score[:, 0] > self.score[:, 1], 0, np.where(self.score[:, 1] > self.score[:, 0], 1, -1)
-        )
+        lead = self.score[:, 0] - self.score[:, 1]
+        winner = np.where(lead > 0, 0, np.where(lead < 0, 1, -1))
         return {
             "obs": obs,
             "reward": reward,
@@ -284,6 +276,8 @@ class SwordfightCore:
 
     def _contacts(self, i: int, d: mujoco.MjData, new_hits: np.ndarray, events: list) -> None:
         pairs = d.contact.geom[: d.ncon]  # (ncon, 2)
+        if not self._is_sword[pairs].any() and not self.touching[i].any():
+            return  # the common case: feet on the floor, no blade touching anything
         touching = np.zeros((2, 3), bool)
         first_target = [[-1, -1, -1], [-1, -1, -1]]
         for f in (0, 1):
@@ -321,53 +315,47 @@ class SwordfightCore:
         n, L, cfg = self.num_matches, self.layout, self.config
         qpos = np.empty((n, self.model.nq))
         qvel = np.empty((n, self.model.nv))
-        xpos = np.empty((n, 3, 2, 3))  # torso, head, pelvis
-        xmat = np.empty((n, 2, 9))
-        tips = np.empty((n, 2, 3))
+        points = np.empty((n, 4, 2, 3))  # torso, head, pelvis, sword tip; world frame
+        xmat = np.empty((n, 2, 9))  # torso orientations
         vision = np.empty((n, 2, cfg.camera_height, cfg.camera_width, 3), np.uint8)
-        bodies = np.stack([L.torso, L.head, L.pelvis])  # (3, 2)
         for i, d in enumerate(self.datas):
-            qpos[i], qvel[i] = d.qpos, d.qvel
-            xpos[i] = d.xpos[bodies]
-            xmat[i] = d.xmat[L.torso]
-            tips[i] = d.site_xpos[L.sword_tip]
-            for f in (0, 1):
-                self.camera.render(d, f, vision[i, f])
-        torso, head, pelvis = xpos[:, 0], xpos[:, 1], xpos[:, 2]  # (N, 2, 3)
-        rot, yaw = _heading_rotation(xmat)  # (N, 2, 3, 3), (N, 2)
-
-        def local(v: np.ndarray) -> np.ndarray:  # world vectors (N, 2, 3) -> heading frame
-            return np.einsum("nfij,nfj->nfi", rot, v)
-
-        root_dof = L.root_dof  # (2,)
-        linvel = np.stack([qvel[:, a : a + 3] for a in root_dof], axis=1)  # world frame
-        angvel = np.stack([qvel[:, a + 3 : a + 6] for a in root_dof], axis=1)  # body frame
-        parts = [
-            qpos[:, L.joint_qpos],
-            qvel[:, L.joint_dof],
-            torso[..., 2:3],
-            local(xmat[..., [2, 5, 8]]),  # the torso's z axis: the up vector
-            local(linvel),
-            angvel,
-            local(tips - torso),
-        ]
+            qpos[i], qvel[i], xmat[i] = d.qpos, d.qvel, d.xmat[L.torso]
+            points[i, :3] = d.xpos[self._bodies]
+            points[i, 3] = d.site_xpos[L.sword_tip]
+            self.camera.render(d, 0, vision[i, 0])
+            self.camera.render(d, 1, vision[i, 1])
+        torso, head, pelvis, tip = points[:, 0], points[:, 1], points[:, 2], points[:, 3]
+        linvel = qvel[:, self._linvel]  # (N, 2, 3) world frame
+        # World vectors to express in each fighter's heading frame (yaw only, so z stays up).
+        vecs = [xmat[..., 2::3], linvel, tip - torso]  # up vector (torso z axis), velocity, own tip
+        if cfg.opponent_state:
+            vecs += [torso[:, ::-1] - torso, linvel[:, ::-1] - linvel, tip[:, ::-1] - torso]
+        v = np.stack(vecs, axis=2)  # (N, 2, K, 3)
+        yaw = np.arctan2(xmat[..., 3], xmat[..., 0])  # heading of the torso's x axis
+        c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+        local = np.stack([c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0], v[..., 2]], -1)
+        out = np.empty((n, 2, cfg.proprio_dim), np.float32)  # layout: proprio_names()
+        out[..., 0:NU] = qpos[:, L.joint_qpos]
+        out[..., NU : 2 * NU] = qvel[:, L.joint_dof]
+        out[..., 42] = torso[..., 2]
+        out[..., 43:46] = local[:, :, 0]
+        out[..., 46:49] = local[:, :, 1]
+        out[..., 49:52] = qvel[:, self._angvel]  # body frame already
+        out[..., 52:55] = local[:, :, 2]
         if cfg.opponent_state:
             d_yaw = yaw[:, ::-1] - yaw
-            parts += [
-                local(torso[:, ::-1] - torso),
-                local(linvel[:, ::-1] - linvel),
-                np.stack([np.cos(d_yaw), np.sin(d_yaw)], axis=-1),
-                local(tips[:, ::-1] - torso),
-            ]
-        proprio = np.concatenate(parts, axis=-1)
-        # No NaN ever reaches an observation (a diverged match ends this step anyway).
-        proprio = np.nan_to_num(proprio, nan=0.0, posinf=1e6, neginf=-1e6).astype(np.float32)
+            out[..., 55:58] = local[:, :, 3]
+            out[..., 58:61] = local[:, :, 4]
+            out[..., 61], out[..., 62] = np.cos(d_yaw), np.sin(d_yaw)
+            out[..., 63:66] = local[:, :, 5]
+        if not np.isfinite(out).all():  # no NaN ever reaches an observation
+            np.nan_to_num(out, copy=False, nan=0.0, posinf=1e6, neginf=-1e6)
         self._features = {
-            "dist": np.linalg.norm(torso[:, 0, :2] - torso[:, 1, :2], axis=-1),
+            "dist": np.hypot(*(torso[:, 0, :2] - torso[:, 1, :2]).T),
             "head_above_pelvis": head[..., 2] - pelvis[..., 2],
             "head_height": head[..., 2],
         }
-        return {"vision": vision, "proprio": proprio}
+        return {"vision": vision, "proprio": out}
 
     # ------------------------------------------------------------------ drawing
     def head_heights(self) -> np.ndarray:

@@ -1,0 +1,358 @@
+"""League commands on the `arena` CLI: ``tournament``, ``leaderboard``, ``replay``.
+
+Thin typer commands; the work is in `matches.tournament`, `leaderboard.store` and the Rerun
+viewer. Importing this module registers the commands on `arena.cli.app`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from arena.cli import app, console
+
+#: what `arena tournament` plays with no --entrant: the built-in baselines
+DEFAULT_ENTRANTS = ("random", "still")
+SWORDFIGHT = "arena.swordfight_v0"
+
+
+@app.command("tournament")
+def tournament_cmd(
+    entrant: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--entrant",
+            "-e",
+            help="Agent name or checkpoint path (NAME=REF to name it); repeat. "
+            f"Default: {', '.join(DEFAULT_ENTRANTS)}.",
+        ),
+    ] = None,
+    format: Annotated[
+        str, typer.Option("--format", "-f", help="round-robin | single-elim | double-elim | swiss")
+    ] = "round-robin",
+    games: Annotated[int, typer.Option("--games", "-g", help="Games per pairing.")] = 2,
+    db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
+    name: Annotated[
+        str | None, typer.Option("--name", help="Tournament name (default: format and time).")
+    ] = None,
+    record: Annotated[str, typer.Option("--record", help="none | finals | all")] = "none",
+    record_dir: Annotated[
+        Path, typer.Option("--record-dir", help="Where .rrd recordings go.")
+    ] = Path("recordings"),
+    workers: Annotated[
+        int | None, typer.Option("--workers", "-w", help="Worker processes (default: all cores).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seeds the bracket and every game.")] = 0,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue an interrupted tournament.")
+    ] = False,
+    max_steps: Annotated[
+        int, typer.Option("--max-steps", help="Env steps per game (40 steps = 1 s).")
+    ] = 200,
+    hits_to_win: Annotated[int, typer.Option("--hits-to-win", help="Hits that win a game.")] = 3,
+    rounds: Annotated[int | None, typer.Option("--rounds", help="Swiss rounds.")] = None,
+    archive: Annotated[
+        Path | None, typer.Option("--archive", help="Also save trajectories to this dataset.")
+    ] = None,
+) -> None:
+    """Run an Elo-rated tournament between agents on the swordfight env.
+
+    With no options: a short round robin between the built-in baselines, to see it work.
+    """
+    from matches.match import EnvSpec
+    from matches.tournament import TournamentConfig, TournamentError, run_tournament
+
+    config = TournamentConfig(
+        entrants=tuple(entrant or DEFAULT_ENTRANTS),
+        env=EnvSpec(SWORDFIGHT, {"max_steps": max_steps, "hits_to_win": hits_to_win}),
+        format=format,
+        games=games,
+        seed=seed,
+        db=str(db),
+        name=name,
+        record=record,
+        record_dir=str(record_dir),
+        workers=workers or os.cpu_count() or 1,
+        rounds=rounds,
+        archive=None if archive is None else str(archive),
+    )
+    columns = (
+        TextColumn("[bold]games"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        TextColumn("{task.description}"),
+    )
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task("", total=None)
+
+        def progress(done: int, total: int, result) -> None:
+            text = ""
+            if result is not None:
+                outcome = f"{result.winner} wins" if result.winner else "draw"
+                text = f"{result.a} vs {result.b}: {outcome}"
+            bar.update(task, completed=done, total=total, description=text)
+
+        try:
+            summary = run_tournament(config, resume=resume, progress=progress)
+        except TournamentError as exc:
+            bar.stop()
+            console.print(f"[red]{exc}")
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            bar.stop()
+            console.print("[yellow]interrupted; finished games are saved. Resume with --resume.")
+            raise typer.Exit(130) from None
+    verb = "resumed" if summary.resumed else "played"
+    console.print(
+        f"tournament [bold]{summary.name}[/] {verb}: {summary.played} games played"
+        + (f", {summary.skipped} already in {db}" if summary.skipped else "")
+    )
+    table = Table("place", "player", "points", "W", "L", "D", "Elo", "BT", title="standings")
+    rows = {r.name: r for r in summary.standings}
+    for s in summary.placements:
+        r = rows.get(s.player)
+        table.add_row(
+            str(s.place),
+            str(s.player),
+            f"{s.points:g}",
+            str(s.wins),
+            str(s.losses),
+            str(s.draws),
+            f"{r.elo:.0f}" if r else "",
+            f"{r.bt:.0f}" if r else "",
+        )
+    console.print(table)
+    console.print("(W/L/D count pairings; the ratings count games)")
+
+
+def _standings_records(db: Path) -> list[dict]:
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        rows = store.standings()
+    return [
+        {
+            "player": r.name,
+            "elo": round(r.elo, 1),
+            "bt": round(r.bt, 1),
+            "bt_lower": None if r.bt_lower is None else round(r.bt_lower, 1),
+            "bt_upper": None if r.bt_upper is None else round(r.bt_upper, 1),
+            "wins": r.wins,
+            "losses": r.losses,
+            "draws": r.draws,
+            "games": r.games,
+        }
+        for r in rows
+    ]
+
+
+@app.command("leaderboard")
+def leaderboard_cmd(
+    db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
+    format: Annotated[
+        str, typer.Option("--format", "-f", help="table | json | csv | markdown")
+    ] = "table",
+    plot: Annotated[
+        Path | None,
+        typer.Option("--plot", help="Write a PNG: Elo over matches and head-to-head win rates."),
+    ] = None,
+    rrd: Annotated[
+        Path | None, typer.Option("--rrd", help="Write the Elo timeline to a Rerun recording.")
+    ] = None,
+) -> None:
+    """Show the ratings: Elo, Bradley-Terry with a 95% interval, wins/losses/draws, games."""
+    if not db.exists():
+        console.print(f"[red]no league database at {db}; run `arena tournament` first")
+        raise typer.Exit(2)
+    records = _standings_records(db)
+    if format == "json":
+        typer.echo(json.dumps(records, indent=1))
+    elif format == "csv":
+        out = io.StringIO()
+        writer = csv.DictWriter(out, fieldnames=list(records[0]) if records else ["player"])
+        writer.writeheader()
+        writer.writerows(records)
+        typer.echo(out.getvalue().rstrip("\n"))
+    elif format in ("table", "markdown"):
+        head = ["#", "player", "Elo", "BT", "BT 95%", "W", "L", "D", "games"]
+        lines = [
+            [
+                str(i + 1),
+                r["player"],
+                f"{r['elo']:.0f}",
+                f"{r['bt']:.0f}",
+                "" if r["bt_lower"] is None else f"{r['bt_lower']:.0f}..{r['bt_upper']:.0f}",
+                str(r["wins"]),
+                str(r["losses"]),
+                str(r["draws"]),
+                str(r["games"]),
+            ]
+            for i, r in enumerate(records)
+        ]
+        if format == "markdown":
+            typer.echo("| " + " | ".join(head) + " |")
+            typer.echo("|" + "---|" * len(head))
+            for line in lines:
+                typer.echo("| " + " | ".join(line) + " |")
+        else:
+            table = Table(*head, title=f"leaderboard ({db})")
+            for line in lines:
+                table.add_row(*line)
+            console.print(table)
+    else:
+        console.print(f"[red]unknown format {format!r}; choose table, json, csv or markdown")
+        raise typer.Exit(2)
+    if plot is not None:
+        _plot(db, plot)
+        console.print(f"wrote {plot}", style="dim") if format == "table" else None
+    if rrd is not None:
+        _elo_rrd(db, rrd)
+        console.print(f"wrote {rrd}", style="dim") if format == "table" else None
+
+
+def _elo_series(store) -> dict[str, list[tuple[int, float]]]:
+    """{player: [(match number, Elo after it)]}, match numbers in recording order (1-based)."""
+    order = {m.id: k + 1 for k, m in enumerate(store.matches())}
+    return {
+        p.name: [(order[pt.match_id], pt.elo_after) for pt in store.elo_history(p.id)]
+        for p in store.players()
+    }
+
+
+def _plot(db: Path, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        series = _elo_series(store)
+        names = {p.id: p.name for p in store.players()}
+        matches = store.matches()
+    players = sorted(names.values())
+    idx = {n: i for i, n in enumerate(players)}
+    wins = np.zeros((len(players), len(players)))
+    games = np.zeros_like(wins)
+    for m in matches:
+        r, b = idx[names[m.red_id]], idx[names[m.blue_id]]
+        wins[r, b] += m.score
+        wins[b, r] += 1.0 - m.score
+        games[r, b] += 1
+        games[b, r] += 1
+    rate = np.divide(wins, games, out=np.full_like(wins, np.nan), where=games > 0)
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    for name in players:
+        pts = [(0, 1200.0)] + series[name]
+        ax1.plot([x for x, _ in pts], [y for _, y in pts], marker=".", label=name)
+    ax1.set(xlabel="match", ylabel="Elo", title="Elo over matches")
+    ax1.legend(fontsize="small")
+    ax1.grid(alpha=0.3)
+    im = ax2.imshow(rate, vmin=0, vmax=1, cmap="RdBu")
+    ax2.set_xticks(range(len(players)), players, rotation=45, ha="right")
+    ax2.set_yticks(range(len(players)), players)
+    for i in range(len(players)):
+        for j in range(len(players)):
+            if games[i, j]:
+                ax2.text(j, i, f"{rate[i, j]:.2f}", ha="center", va="center", fontsize=8)
+    ax2.set(title="win rate of row vs column (draws count half)")
+    fig.colorbar(im, ax=ax2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _elo_rrd(db: Path, path: Path) -> None:
+    import numpy as np
+    import rerun as rr
+
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        series = _elo_series(store)
+    rec = rr.RecordingStream("arena-leaderboard")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec.save(path)
+    for name, pts in series.items():
+        if not pts:
+            continue
+        rec.send_columns(
+            f"/elo/{name}",
+            indexes=[rr.TimeColumn("match", sequence=np.array([x for x, _ in pts]))],
+            columns=rr.Scalars.columns(scalars=np.array([y for _, y in pts])),
+        )
+    rec.flush()
+    rec.disconnect()
+
+
+def _rerun_binary() -> str:
+    here = Path(sys.executable).parent / "rerun"
+    return str(here) if here.exists() else (shutil.which("rerun") or "rerun")
+
+
+@app.command("replay")
+def replay_cmd(
+    match: Annotated[str, typer.Argument(help="A match id from the league database, or an .rrd.")],
+    db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
+    web: Annotated[
+        bool, typer.Option("--web", help="Serve the web viewer instead of opening a window.")
+    ] = False,
+    port: Annotated[int, typer.Option("--port", help="Web viewer port (with --web).")] = 9090,
+) -> None:
+    """Replay a recorded match in the Rerun viewer."""
+    path = Path(match)
+    if not (path.suffix == ".rrd" or path.exists()):
+        if not match.isdigit():
+            console.print(f"[red]{match!r} is neither an .rrd file nor a match id")
+            raise typer.Exit(2)
+        from leaderboard.store import Store
+
+        if not db.exists():
+            console.print(f"[red]no league database at {db}")
+            raise typer.Exit(2)
+        with Store(db) as store:
+            row = next((m for m in store.matches() if m.id == int(match)), None)
+        if row is None:
+            console.print(f"[red]no match {match} in {db}")
+            raise typer.Exit(2)
+        if not row.recording_path:
+            console.print(
+                f"[red]match {match} was not recorded; run tournaments with --record all "
+                "(or finals) to record matches"
+            )
+            raise typer.Exit(2)
+        path = Path(row.recording_path)
+    if not path.exists():
+        console.print(f"[red]recording {path} does not exist")
+        raise typer.Exit(2)
+    binary = _rerun_binary()
+    if web:
+        cmd = [binary, str(path), "--serve-web", "--web-viewer-port", str(port)]
+        console.print(f"serving the web viewer on http://localhost:{port} (Ctrl-C to stop)")
+        raise typer.Exit(subprocess.call(cmd))
+    cmd = [binary, str(path)]
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        console.print("no display here (DISPLAY / WAYLAND_DISPLAY unset). On a machine with one:")
+        console.print(f"  {shlex.join(['rerun', str(path.resolve())])}")
+        console.print(f"or serve the web viewer from here: arena replay {match} --web")
+        raise typer.Exit(1)
+    subprocess.Popen(cmd, start_new_session=True)  # the viewer outlives this command
+    console.print(f"opened {path} in the Rerun viewer")
