@@ -116,34 +116,37 @@ def _read_meta(path: Path) -> dict[str, Any] | None:
 
 
 def _open_storage(path: Path, capacity: int) -> LazyMemmapStorage:
-    storage = LazyMemmapStorage(capacity, scratch_dir=path / _STORAGE)
+    # existsok: files without a saved storage length are left from an interrupted first write.
+    storage = LazyMemmapStorage(capacity, scratch_dir=path / _STORAGE, existsok=True)
     if (path / _STORAGE / "storage_metadata.json").exists():
         # Zero-copy: `loads` on the storage's own scratch dir maps the files in place.
         storage.loads(path / _STORAGE)
     return storage
 
 
-def _read_index(path: Path, num_steps: int) -> list[dict[str, Any]]:
-    """Episode records whose rows are all inside the storage's saved length.
+def _read_index(path: Path, num_steps: int) -> tuple[list[dict[str, Any]], bool]:
+    """Episode records whose rows are all inside the storage's saved length, and whether any
+    record was dropped.
 
     `add_episode` writes the rows, then the index line, then the storage length; an interrupted
-    write can therefore leave one index line past the saved length, which is dropped here.
+    write can therefore leave one (possibly partial) index line past the saved length.
     """
     file = path / _INDEX
     if not file.exists():
-        return []
+        return [], False
+    lines = [line for line in file.read_text().splitlines() if line.strip()]
     episodes = []
-    for line in file.read_text().splitlines():
-        if not line.strip():
-            continue
-        rec = json.loads(line)
-        if rec["start"] + rec["length"] > num_steps:
-            log.warning(
-                "dropping episode %d of %s: its write was interrupted", rec["episode"], path
-            )
+    for line in lines:
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            rec = None
+        if rec is None or rec["start"] + rec["length"] > num_steps:
+            dropped = len(lines) - len(episodes)
+            log.warning("dropping %d index line(s) of %s: interrupted write", dropped, path)
             break
         episodes.append(rec)
-    return episodes
+    return episodes, len(episodes) < len(lines)
 
 
 def _as_array(x: Any, dtype: np.dtype | None = None) -> np.ndarray:
@@ -172,7 +175,7 @@ class TrajectoryWriter:
     ):
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
-        self._lock = open(self.path / _LOCK, "a")  # noqa: SIM115 (held until close)
+        self._lock = open(self.path / _LOCK, "a")  # held (and locked) until `close`
         try:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -205,11 +208,10 @@ class TrajectoryWriter:
         self.observation_space, self.action_space = observation_space, action_space
         self.capacity = int(meta["capacity"])
         self._storage = _open_storage(self.path, self.capacity)
-        self._episodes = _read_index(self.path, len(self._storage))
-        if self._episodes_end() != len(self._storage):
-            # Rewrite the index so it matches the storage again (see `_read_index`).
+        self._episodes, dropped = _read_index(self.path, len(self._storage))
+        if dropped:  # rewrite the index so it matches the storage again
             self._write_index()
-        self._index_file = open(self.path / _INDEX, "a")  # noqa: SIM115
+        self._index_file = open(self.path / _INDEX, "a")  # appended to by `add_episode`
 
     def _episodes_end(self) -> int:
         return self._episodes[-1]["start"] + self._episodes[-1]["length"] if self._episodes else 0
@@ -263,11 +265,11 @@ class TrajectoryWriter:
         """
         if self._storage is None:
             raise RuntimeError("writer is closed")
-        rewards = _as_array(rewards, np.float32).reshape(-1)
+        rewards = np.ascontiguousarray(_as_array(rewards, np.float32).reshape(-1))
         T = len(rewards)
         if T == 0:
             raise ValueError("an episode needs at least one step")
-        actions = _as_array(actions, np.float32)
+        actions = np.ascontiguousarray(_as_array(actions, np.float32))
         if actions.shape != (T, *self.action_space.shape):
             raise ValueError(f"actions have shape {actions.shape}, expected (T={T}, A)")
         obs = self._observations(observations, T)
@@ -349,7 +351,7 @@ class TrajectoryDataset:
         self.action_space: gym.spaces.Box = space_from_json(meta["action_space"])
         self.capacity = int(meta["capacity"])
         self._storage = _open_storage(self.path, self.capacity)
-        self._episodes = _read_index(self.path, len(self._storage))
+        self._episodes, _ = _read_index(self.path, len(self._storage))
         self._buffers: dict[int, TensorDictReplayBuffer] = {}
 
     def __len__(self) -> int:
@@ -385,7 +387,9 @@ class TrajectoryDataset:
         for i in range(self.num_episodes):
             yield self.episode(i)
 
-    def replay_buffer(self, slice_len: int, batch_size: int | None = None) -> TensorDictReplayBuffer:
+    def replay_buffer(
+        self, slice_len: int, batch_size: int | None = None
+    ) -> TensorDictReplayBuffer:
         """A torchrl buffer over this dataset whose ``sample(n)`` gives ``n // slice_len`` slices
         of ``slice_len`` steps, flat (``[n]``); see `sample` for the ``[B, K]`` form."""
         if len(self) == 0:

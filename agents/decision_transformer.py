@@ -244,8 +244,9 @@ class DecisionTransformerAgent(Agent):
     def fit(
         self, dataset: TrajectoryDataset, steps: int, batch_size: int | None = None
     ) -> dict[str, float]:
-        """Take `steps` gradient steps on windows sampled from `dataset` (seeded by the agent's
-        seed); return the metrics averaged over the last tenth of the steps."""
+        """Take `steps` gradient steps on windows sampled from `dataset`; return the metrics
+        averaged over the last tenth of the steps. Sampling is seeded by the agent's seed (and
+        resumes from checkpoints); dropout draws from torch's global RNG."""
         if not self.prepared:
             self.prepare(dataset)
         batch_size = batch_size or self.config.batch_size

@@ -14,15 +14,19 @@ uses all games at once and does not depend on their order.
   It also makes the fit unique, so no separate normalisation is needed.
 - **Anchor.** After fitting, ratings are shifted so their mean is ``anchor_rating`` (default
   1200, the Elo start), or, with ``anchor_player``, so that player sits at ``anchor_rating``.
-- **Algorithm.** Hunter's (2004) MM iteration, vectorised over the distinct pairs that met:
+- **Algorithm.** Damped Newton on ``ln gamma`` by default: the log-likelihood is concave (strictly,
+  with the prior), so a few Newton steps (each solved by conjugate gradients over the pairs)
+  reach the maximum to ``tol`` Elo points. ``method="mm"`` runs Hunter's (2004) MM
+  iteration instead, vectorised over the distinct pairs that met:
   ``gamma_i <- W_i / sum_j n_ij / (gamma_i + gamma_j)`` (Hunter 2004, eq. 3, with the virtual
-  games added to ``W_i`` and the sum). It increases the likelihood every step and converges for
-  any data once the prior is on. Games are aggregated per pair in a canonical order first, so a
-  shuffled game list gives bit-identical ratings.
+  games added to ``W_i`` and the sum). MM raises the likelihood every step but converges
+  linearly (about 6,000 iterations and 5-20 s for 1,000 players and 100,000 games, against
+  8 Newton iterations and about 0.5 s); it stays as the simple reference. Games are aggregated
+  per pair in a canonical order first, so a shuffled game list gives bit-identical ratings.
 - **Intervals.** A nonparametric bootstrap: resample the games with replacement (drawn as one
   multinomial over the distinct ``(pair, score)`` cells, from a seeded ``numpy`` Generator), refit
-  warm-started from the point estimate, and take percentile intervals of each player's anchored
-  rating. ``n_bootstrap=0`` skips them.
+  warm-started from the point estimate (to 0.01 Elo points), and take percentile intervals of
+  each player's anchored rating. ``n_bootstrap=0`` skips them.
 
 Example::
 
@@ -36,9 +40,10 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Hashable, Iterable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Literal
 
 import numpy as np
 
@@ -137,7 +142,9 @@ def _aggregate(a: np.ndarray, b: np.ndarray, score_a: np.ndarray, n_players: int
     key = pi * n_players + pj
     order = np.lexsort((si, key))
     key, si = key[order], si[order]
-    cell_start = np.flatnonzero(np.r_[True, (key[1:] != key[:-1]) | (si[1:] != si[:-1])])
+    first = np.ones(key.size, dtype=bool)
+    first[1:] = (key[1:] != key[:-1]) | (si[1:] != si[:-1])
+    cell_start = np.flatnonzero(first)
     cell_key = key[cell_start]
     cell_score = si[cell_start]
     cell_count = np.diff(np.r_[cell_start, key.size])
@@ -186,6 +193,91 @@ def _mm(
     return np.log(gamma), max_iter, False
 
 
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))  # = 1 / (1 + exp(-x)), without overflow
+
+
+def _newton(
+    pi: np.ndarray,
+    pj: np.ndarray,
+    n: np.ndarray,
+    wins: np.ndarray,
+    *,
+    prior_games: float,
+    tol: float,
+    max_iter: int,
+    init: np.ndarray | None,
+) -> tuple[np.ndarray, int, bool]:
+    """Damped Newton on ln gamma. Returns ``(ln gamma (P,), iterations, converged)``.
+
+    The log-likelihood is concave, and strictly so with the prior, whose virtual opponent sits
+    at ln gamma = 0 and fixes the scale. Gradient ``g_i = W_i + c/2 - sum_j n_ij p_ij - c s_i``
+    and Hessian ``-(L + diag(c s_i (1 - s_i)))``, with ``L`` the Laplacian of the pair weights
+    ``n_ij p_ij (1 - p_ij)``, ``p_ij = sigmoid(theta_i - theta_j)``, ``s_i = sigmoid(theta_i)``.
+    The step is solved matrix-free by preconditioned conjugate gradients (O(pairs) per CG step,
+    no P x P matrix, which was slower even at P = 1,000); it is halved until the likelihood
+    rises, so no start diverges.
+    """
+    p, c = wins.size, prior_games
+    theta = np.zeros(p) if init is None else init.astype(np.float64, copy=True)
+    tol_log = tol / _ELO_PER_LOG
+
+    def objective(th: np.ndarray) -> float:
+        # Per pair, w_ij th_i + (n_ij - w_ij) th_j summed over pairs is sum_i W_i th_i.
+        real = np.dot(wins, th) - np.sum(n * np.logaddexp(th[pi], th[pj]))
+        return float(real + np.sum(0.5 * c * th - c * np.logaddexp(th, 0.0)))
+
+    f = objective(theta)
+    for it in range(1, max_iter + 1):
+        pij = _sigmoid(theta[pi] - theta[pj])  # (M,)
+        s = _sigmoid(theta)  # (P,)
+        grad = wins + 0.5 * c - np.bincount(pi, n * pij, p) - np.bincount(pj, n * (1 - pij), p)
+        grad -= c * s
+        h = n * pij * (1.0 - pij)  # (M,) Laplacian weights
+        diag = np.bincount(pi, h, p) + np.bincount(pj, h, p) + c * s * (1.0 - s)  # (P,)
+        step = _cg(pi, pj, h, diag, grad)  # solves -Hessian @ step = grad
+        t = 1.0
+        while True:
+            cand = theta + t * step
+            f_cand = objective(cand)
+            if f_cand >= f - 1e-12 * abs(f) or t < 1e-8:
+                break
+            t *= 0.5
+        theta, f = cand, f_cand
+        if np.max(np.abs(t * step), initial=0.0) < tol_log:
+            return theta, it, True
+    return theta, max_iter, False
+
+
+def _cg(
+    pi: np.ndarray, pj: np.ndarray, h: np.ndarray, diag: np.ndarray, rhs: np.ndarray
+) -> np.ndarray:
+    """Solve ``(diag - offdiag(h)) x = rhs`` by Jacobi-preconditioned conjugate gradients."""
+    p = diag.size
+
+    def matvec(x: np.ndarray) -> np.ndarray:
+        return diag * x - np.bincount(pi, h * x[pj], p) - np.bincount(pj, h * x[pi], p)
+
+    x = np.zeros(p)
+    r = rhs.copy()
+    z = r / diag
+    d = z.copy()
+    rz = r @ z
+    stop = 1e-20 * float(rhs @ rhs)  # relative residual 1e-10
+    for _ in range(10 * p):
+        if r @ r <= stop:
+            break
+        ad = matvec(d)
+        alpha = rz / (d @ ad)
+        x += alpha * d
+        r -= alpha * ad
+        z = r / diag
+        rz_new = r @ z
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+    return x
+
+
 def _anchor(log_gamma: np.ndarray, anchor_rating: float, anchor_index: int | None) -> np.ndarray:
     """Elo-scale ratings of ``log_gamma`` (..., P), shifted to the anchor along the last axis."""
     r = log_gamma * _ELO_PER_LOG
@@ -194,6 +286,9 @@ def _anchor(log_gamma: np.ndarray, anchor_rating: float, anchor_index: int | Non
     else:
         ref = r[..., anchor_index : anchor_index + 1]
     return r - ref + anchor_rating
+
+
+_SOLVERS = {"newton": _newton, "mm": _mm}
 
 
 def fit_arrays(
@@ -209,15 +304,22 @@ def fit_arrays(
     confidence: float = 0.95,
     rng: np.random.Generator | int | None = 0,
     tol: float = 1e-6,
-    max_iter: int = 100_000,
+    max_iter: int | None = None,
+    method: Literal["newton", "mm"] = "newton",
 ) -> BradleyTerryFit:
     """Fit Bradley–Terry ratings to games given as integer player indices.
 
     ``a``, ``b`` and ``score_a`` are ``(G,)`` arrays; players are ``0 .. n_players - 1`` and the
     returned fit's ``players`` is ``tuple(range(n_players))``. ``tol`` is the largest rating change
     (Elo points) in an iteration at which MM stops. ``rng`` (a Generator or a seed) draws the
-    bootstrap resamples. See the module docstring for the model, prior and anchor.
+    bootstrap resamples. ``method`` picks the solver: damped Newton (default; a handful of
+    iterations) or Hunter's MM (simple, monotone, but thousands of iterations on big fields); both
+    find the same maximum. See the module docstring for the model, prior and anchor.
     """
+    if method not in _SOLVERS:
+        raise ValueError(f"method must be one of {sorted(_SOLVERS)}, got {method!r}")
+    if max_iter is None:
+        max_iter = 200 if method == "newton" else 100_000
     if prior_games <= 0:
         raise ValueError("prior_games must be > 0 (it keeps undefeated players finite)")
     if not 0.0 < confidence < 1.0:
@@ -226,14 +328,18 @@ def fit_arrays(
         raise ValueError(f"anchor_index {anchor_index} out of range")
     pairs = _aggregate(a, b, score_a, n_players)
     wins, games = pairs.wins_and_games()
+    solver = _SOLVERS[method]
     kw = dict(prior_games=prior_games, tol=tol, max_iter=max_iter)
-    log_gamma, iterations, converged = _mm(pairs.pi, pairs.pj, pairs.n, wins, init=None, **kw)
+    log_gamma, iterations, converged = solver(pairs.pi, pairs.pj, pairs.n, wins, init=None, **kw)
     if not converged:
-        log.warning("Bradley-Terry MM did not converge in %d iterations", max_iter)
+        log.warning("Bradley-Terry %s did not converge in %d iterations", method, max_iter)
     ratings = _anchor(log_gamma, anchor_rating, anchor_index)
     lower = upper = None
     if n_bootstrap > 0:
-        boot = _bootstrap(pairs, log_gamma, n_bootstrap, np.random.default_rng(rng), kw)
+        gen = np.random.default_rng(rng)
+        # Percentiles need no micro-Elo precision: stop each refit at 0.01 Elo points.
+        boot_kw = {**kw, "tol": max(tol, 1e-2)}
+        boot = _bootstrap(pairs, log_gamma, n_bootstrap, gen, solver, boot_kw)
         boot = _anchor(boot, anchor_rating, anchor_index)  # (B, P)
         alpha = (1.0 - confidence) / 2.0
         lower, upper = np.quantile(boot, [alpha, 1.0 - alpha], axis=0)
@@ -251,7 +357,12 @@ def fit_arrays(
 
 
 def _bootstrap(
-    pairs: _Pairs, log_gamma: np.ndarray, n_bootstrap: int, rng: np.random.Generator, kw: dict
+    pairs: _Pairs,
+    log_gamma: np.ndarray,
+    n_bootstrap: int,
+    rng: np.random.Generator,
+    solver: Callable[..., tuple[np.ndarray, int, bool]],
+    kw: dict,
 ) -> np.ndarray:
     """``(B, P)`` ln-gamma fits on games resampled with replacement."""
     p, m = pairs.n_players, pairs.n.size
@@ -263,7 +374,7 @@ def _bootstrap(
         n = np.bincount(pairs.cell_pair, counts.astype(np.float64), m)
         w = np.bincount(pairs.cell_pair, counts * pairs.cell_score, m)
         wins = np.bincount(pairs.pi, w, p) + np.bincount(pairs.pj, n - w, p)
-        out[r], _, _ = _mm(pairs.pi, pairs.pj, n, wins, init=log_gamma, **kw)
+        out[r], _, _ = solver(pairs.pi, pairs.pj, n, wins, init=log_gamma, **kw)
     return out
 
 
@@ -278,7 +389,8 @@ def fit_bradley_terry(
     confidence: float = 0.95,
     rng: np.random.Generator | int | None = 0,
     tol: float = 1e-6,
-    max_iter: int = 100_000,
+    max_iter: int | None = None,
+    method: Literal["newton", "mm"] = "newton",
 ) -> BradleyTerryFit:
     """Fit Bradley–Terry ratings to ``games``, each ``(a, b, score_a)``.
 
@@ -286,6 +398,7 @@ def fit_bradley_terry(
     prior). Player keys must be sortable (all names, or all ids): the fit's ``players`` are sorted
     so the result does not depend on the order games arrive in. With ``n_bootstrap > 0`` the fit
     carries ``confidence`` percentile intervals from that many resamples drawn from ``rng``.
+    Other arguments as in `fit_arrays`.
     """
     rows = list(games)
     keys = sorted({g[0] for g in rows} | {g[1] for g in rows} | set(players))
@@ -308,6 +421,7 @@ def fit_bradley_terry(
         rng=rng,
         tol=tol,
         max_iter=max_iter,
+        method=method,
     )
     return BradleyTerryFit(
         players=tuple(keys),

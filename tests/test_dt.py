@@ -1,0 +1,224 @@
+"""Decision Transformer: causality, policy state, checkpoints, and learning from a toy dataset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import agents
+from agents.datasets import TrajectoryDataset, TrajectoryWriter
+from agents.decision_transformer import DecisionTransformerAgent, DecisionTransformerNet, DTConfig
+from agents.toy import RANDOM_RETURN, SPEED, ReachEnv
+
+SMALL = DTConfig(context_len=5, embed_dim=32, n_layer=2, n_head=2, max_timestep=64, dropout=0.1)
+
+
+def collect_reach(path, num_envs=100, rounds=3, seed=0, noise=(0.0, 0.25, 0.5, 0.75, 1.0)):
+    """Episodes of ReachEnv by a scripted controller (full speed to the target) mixed with
+    uniform noise, ``a = (1 - eps) * expert + eps * uniform``, eps cycling over `noise`: a
+    spread of returns from competent to random. Each episode's eps is in its meta."""
+    env = ReachEnv(num_envs, seed=seed)
+    gen = torch.Generator().manual_seed(seed)
+    eps = torch.tensor(noise).repeat(num_envs // len(noise) + 1)[:num_envs, None]  # (N, 1)
+    with TrajectoryWriter(path, env.observation_space, env.action_space) as writer:
+        for _ in range(rounds):
+            td = env.reset()
+            obs, actions, rewards, ends = [], [], [], {}
+            for t in range(env.horizon):
+                expert = ((env.target - env.pos) / SPEED).clamp(-1, 1)
+                noisy = torch.rand(num_envs, 2, generator=gen) * 2 - 1
+                action = (1 - eps) * expert + eps * noisy
+                obs.append(td["observation"].clone())
+                actions.append(action)
+                td = env.step(td.set("action", action))
+                rewards.append(td["next", "reward"].squeeze(-1))
+                for i in td["next", "done"].squeeze(-1).nonzero().flatten().tolist():
+                    ends.setdefault(i, (t + 1, bool(td["next", "terminated"][i])))
+                td = td["next"].exclude("reward")
+                if len(ends) == num_envs:
+                    break
+            obs_, act_, rew_ = torch.stack(obs, 1), torch.stack(actions, 1), torch.stack(rewards, 1)
+            for i, (T, term) in sorted(ends.items()):
+                writer.add_episode(
+                    obs_[i, :T].numpy(),
+                    act_[i, :T].numpy(),
+                    rew_[i, :T].numpy(),
+                    terminated=term,
+                    truncated=not term,
+                    meta={"eps": float(eps[i])},
+                )
+
+
+def evaluate(policy, episodes=100, seed=123) -> float:
+    """Mean return of a numpy `policy` over one batch of ReachEnv episodes (rewards fed back)."""
+    env = ReachEnv(episodes, seed=seed)
+    td, state, reward = env.reset(), None, None
+    ret, alive = torch.zeros(episodes), torch.ones(episodes, dtype=torch.bool)
+    for _ in range(env.horizon):
+        action, state = policy.act(td["observation"].numpy(), state, reward=reward)
+        td = env.step(td.set("action", torch.from_numpy(action)))
+        r = td["next", "reward"].squeeze(-1)
+        ret += r * alive
+        alive &= ~td["next", "done"].squeeze(-1)
+        reward = r.numpy()
+        td = td["next"].exclude("reward")
+        if not alive.any():
+            break
+    return float(ret.mean())
+
+
+@pytest.fixture(scope="module")
+def reach_dataset(tmp_path_factory) -> TrajectoryDataset:
+    path = tmp_path_factory.mktemp("reach")
+    collect_reach(path)
+    return TrajectoryDataset(path)
+
+
+def test_registered_as_offline():
+    assert "dt" in agents.available()
+    env = ReachEnv(2)
+    agent = agents.make("dt", env.observation_space, env.action_space, config=SMALL, device="cpu")
+    assert isinstance(agent, DecisionTransformerAgent) and agent.kind == "offline"
+
+
+def test_causality():
+    """A token at step 3 changes no prediction before it (the action token: none up to step 3)."""
+    env = ReachEnv(2)
+    torch.manual_seed(0)
+    net = DecisionTransformerNet(env.observation_space, 2, SMALL).eval()
+    B, K = 3, SMALL.context_len
+    inputs = {
+        "observation": torch.randn(B, K, 4),
+        "action": torch.rand(B, K, 2) * 2 - 1,
+        "return_to_go": torch.randn(B, K, 1),
+        "timestep": torch.arange(K).expand(B, K) + 7,
+    }
+    with torch.no_grad():
+        base = net(**inputs)  # (B, K, A)
+        for key, first_affected in (("observation", 3), ("return_to_go", 3), ("action", 4)):
+            changed = {k: v.clone() for k, v in inputs.items()}
+            changed[key][:, 3] += 1.0
+            out = net(**changed)
+            torch.testing.assert_close(out[:, :first_affected], base[:, :first_affected])
+            assert not torch.allclose(out[:, first_affected], base[:, first_affected]), key
+        later = dict(inputs, timestep=inputs["timestep"].clone())
+        later["timestep"][:, 4] += 5
+        torch.testing.assert_close(net(**later)[:, :4], base[:, :4])
+
+
+def test_loss_ignores_padding(reach_dataset):
+    """DTLoss reads ``"mask"``: what sits in padded steps does not change the loss."""
+    env = ReachEnv(2)
+    agent = DecisionTransformerAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    agent.net.eval()
+    batch = reach_dataset.sample(8, SMALL.context_len, generator=0)
+    batch["mask"][:, 3:] = False
+    garbage = batch.clone()
+    garbage["action"][:, 3:] = 100.0
+    garbage["observation"][:, 3:] = -100.0
+    with torch.no_grad():
+        base, other = agent.loss_module(batch)["loss"], agent.loss_module(garbage)["loss"]
+    torch.testing.assert_close(base, other)
+    batch["mask"][:] = True
+    with torch.no_grad():
+        assert not torch.allclose(agent.loss_module(batch)["loss"], base)
+
+
+def test_image_observations_and_policy_state(tmp_path):
+    """Dict (image + vector) observations train and act; the context lives in the state."""
+    env = ReachEnv(4, image=True)
+    rng = np.random.default_rng(0)
+    with TrajectoryWriter(tmp_path, env.observation_space, env.action_space) as w:
+        for T in (3, 9):
+            obs = {
+                "vision": rng.integers(0, 256, (T, 10, 10, 3), dtype=np.uint8),
+                "proprio": rng.uniform(-1, 1, (T, 2)).astype(np.float32),
+            }
+            w.add_episode(
+                obs, rng.uniform(-1, 1, (T, 2)), -np.ones(T), terminated=True, truncated=False
+            )
+    ds = TrajectoryDataset(tmp_path)
+    agent = DecisionTransformerAgent(ds.observation_space, ds.action_space, SMALL, device="cpu")
+    metrics = agent.fit(ds, steps=2, batch_size=4)
+    assert np.isfinite(metrics["loss/action"])
+    assert agent.best_return == -3.0 and float(agent.net.return_scale) == 9.0
+
+    policy = agent.policy(target_return=10.0)
+    obs = {k: v[:4] for k, v in ds.episode(1)["observation"].numpy().items()}
+    state0 = policy.initial_state(4)
+    a0, state = policy.act(obs, state0)
+    assert a0.shape == (4, 2) and a0.dtype == np.float32 and np.all(np.abs(a0) <= 1)
+    rewards = [0.5, 1.0, 2.0, 0.25, 1.0, 1.0, 3.0]
+    for r in rewards:  # more steps than K: the window rolls
+        action, state = policy.act(obs, state, reward=np.full(4, r))
+    assert state.length == SMALL.context_len and state.t == len(rewards) + 1
+    assert state.timestep[0].tolist() == list(range(len(rewards) + 1 - SMALL.context_len, 8))
+    # Return-to-go: the target minus every reward received so far.
+    np.testing.assert_allclose(state.return_to_go[:, -1], 10.0 - sum(rewards))
+    # Acting never mutates a state handed in, so replaying from one gives the same action.
+    again, _ = policy.act(obs, state0)
+    np.testing.assert_array_equal(again, a0)
+    with pytest.raises(ValueError, match="reward"):
+        policy.act(obs, state)
+
+
+def test_save_load_same_actions(tmp_path, reach_dataset):
+    checkpoint = pytest.importorskip("agents.checkpoint")
+    agent = DecisionTransformerAgent(
+        reach_dataset.observation_space, reach_dataset.action_space, SMALL, device="cpu", seed=3
+    )
+    agent.fit(reach_dataset, steps=3, batch_size=8)
+    checkpoint.save(agent, tmp_path / "dt.pt")
+    loaded = checkpoint.load(tmp_path / "dt.pt", device="cpu")
+    assert loaded.config == SMALL and loaded.best_return == agent.best_return
+    obs = reach_dataset.episode(0)["observation"][:1].expand(6, 4).numpy()
+    obs = obs + np.linspace(0, 0.5, 6, dtype=np.float32)[:, None]
+    p, q = agent.policy(), loaded.policy()
+    sp, sq = None, None
+    for step in range(7):
+        reward = None if step == 0 else np.full(6, -0.5, np.float32)
+        ap, sp = p.act(obs, sp, reward=reward)
+        aq, sq = q.act(obs, sq, reward=reward)
+        np.testing.assert_array_equal(ap, aq)
+    # Training resumes identically too (optimiser, scheduler and sampling state restored;
+    # dropout draws from torch's global RNG, seeded here).
+    resumed = []
+    for a in (agent, loaded):
+        torch.manual_seed(0)
+        resumed.append(a.fit(reach_dataset, 2, 8))
+    assert resumed[0] == resumed[1]
+
+
+@pytest.mark.slow
+def test_learns_reach_from_mixed_dataset(reach_dataset):
+    """Conditioned on the dataset's best return, DT acts like the scripted controller; on a low
+    return, like the noisy behaviour. Returns are negative distances, so scores are normalised:
+    0 = uniform random policy, 1 = the best (noise-free) behaviour in the dataset."""
+    returns = reach_dataset.episode_returns()
+    eps = np.array([reach_dataset.episode_info(i)["meta"]["eps"] for i in range(len(returns))])
+    best_behaviour, noisiest = returns[eps == 0].mean(), returns[eps == 1].mean()
+    config = DTConfig(
+        context_len=5,
+        embed_dim=64,
+        n_layer=2,
+        n_head=1,
+        dropout=0.0,
+        lr=1e-3,
+        warmup_steps=100,
+        batch_size=64,
+        max_timestep=64,
+    )
+    agent = DecisionTransformerAgent(
+        reach_dataset.observation_space, reach_dataset.action_space, config, device="cpu"
+    )
+    agent.fit(reach_dataset, steps=500)
+
+    def score(ret: float) -> float:
+        return (ret - RANDOM_RETURN) / (best_behaviour - RANDOM_RETURN)
+
+    high = score(evaluate(agent.policy()))  # default target: the dataset's best episode return
+    low = score(evaluate(agent.policy(target_return=noisiest)))
+    print(f"normalised score: conditioned on the best return {high:.2f}, on a low one {low:.2f}")
+    assert high >= 0.8, (high, low)
+    assert high - low >= 0.3, (high, low)

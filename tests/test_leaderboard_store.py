@@ -1,0 +1,260 @@
+"""SQLite store: round trips, one transaction per match, concurrent writers, resume, errors."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from leaderboard.elo import update
+from leaderboard.store import DuplicateMatchError, Store, StoreError
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    with Store(tmp_path / "league.db") as s:
+        yield s
+
+
+def two_players(store: Store) -> tuple[int, int]:
+    a = store.add_player(
+        "alice", algorithm="sac", checkpoint_path="ck/a.pt", checkpoint_sha256="aa"
+    )
+    b = store.add_player("bob", algorithm="ppo", checkpoint_path="ck/b.pt", checkpoint_sha256="bb")
+    return a.id, b.id
+
+
+def test_pragmas(store: Store) -> None:
+    c = store._conn
+    assert c.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert c.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+    assert c.execute("PRAGMA busy_timeout").fetchone()[0] == 30_000
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "league.db"
+    with Store(path) as s:
+        a, b = two_players(s)
+        t = s.create_tournament("spring", "swiss", 7, {"rounds": 3, "seeding": ["alice", "bob"]})
+        rec = s.record_match(
+            tournament_id=t.id,
+            round=1,
+            schedule_index=0,
+            red_id=a,
+            blue_id=b,
+            seed=123,
+            result="red",
+            score_red=5.0,
+            score_blue=2.5,
+            steps=900,
+            end_reason="knockout",
+            recording_path="rec/0.rrd",
+        )
+        s.record_match(
+            tournament_id=t.id,
+            round=1,
+            schedule_index=1,
+            red_id=b,
+            blue_id=a,
+            result="draw",
+            forfeit_reason=None,
+        )
+    with Store(path) as s:  # survives reopening
+        p = s.get_player("alice")
+        assert (p.id, p.algorithm, p.checkpoint_path, p.checkpoint_sha256) == (
+            a,
+            "sac",
+            "ck/a.pt",
+            "aa",
+        )
+        assert s.get_player(b).name == "bob"
+        t2 = s.get_tournament("spring")
+        assert t2.config == {"rounds": 3, "seeding": ["alice", "bob"]}
+        assert (t2.format, t2.seed, t2.status) == ("swiss", 7, "running")
+        m0, m1 = s.matches(t2.id)
+        assert (m0.id, m0.seed, m0.score_red, m0.steps, m0.end_reason) == (
+            rec.match_id,
+            123,
+            5.0,
+            900,
+            "knockout",
+        )
+        assert m0.recording_path == "rec/0.rrd" and m0.winner_id == a and m0.score == 1.0
+        assert m1.result == "draw" and m1.winner_id is None
+        assert s.played_indices(t2.id) == {0, 1}
+        assert s.games(t2.id) == [(a, b, 1.0), (b, a, 0.5)]
+        ra, rb = update(1200, 1200, 1.0)
+        rb, ra = update(rb, ra, 0.5)
+        assert s.elo(a) == pytest.approx(ra) and s.elo(b) == pytest.approx(rb)
+        assert s.elo_ratings() == {a: pytest.approx(ra), b: pytest.approx(rb)}
+        history = s.elo_history("alice")
+        assert [h.match_id for h in history] == [m0.id, m1.id]
+        assert history[0].elo_before == 1200 and history[1].elo_before == history[0].elo_after
+        s.set_tournament_status(t2.id, "finished")
+        assert s.get_tournament(t2.id).status == "finished"
+
+
+def test_standings(store: Store) -> None:
+    a, b = two_players(store)
+    c = store.add_player("carol").id
+    store.add_player("idle")
+    for i in range(6):
+        store.record_match(red_id=a, blue_id=b, result="red" if i < 5 else "draw")
+        store.record_match(red_id=c, blue_id=b, result="blue" if i < 3 else "red")
+    rows = store.standings(n_bootstrap=50, seed=1)
+    assert [r.name for r in rows][0] == "alice"
+    by_name = {r.name: r for r in rows}
+    assert (by_name["alice"].wins, by_name["alice"].draws, by_name["alice"].games) == (5, 1, 6)
+    assert by_name["bob"].games == 12 and by_name["idle"].games == 0
+    for r in rows:
+        assert r.bt_lower <= r.bt <= r.bt_upper
+        assert r.elo == pytest.approx(store.elo(r.player_id))
+    t = store.create_tournament("t", "round_robin", 0)
+    store.record_match(tournament_id=t.id, schedule_index=0, red_id=a, blue_id=c, result="blue")
+    scoped = store.standings(t.id, n_bootstrap=0)
+    assert {r.name for r in scoped} == {"alice", "carol"}
+    assert scoped[0].name == "carol" and scoped[0].bt_lower is None
+
+
+def test_record_match_is_one_transaction(store: Store, monkeypatch: pytest.MonkeyPatch) -> None:
+    a, b = two_players(store)
+    store.record_match(red_id=a, blue_id=b, result="red")
+
+    def fail(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("crash between the match row and its rating rows")
+
+    monkeypatch.setattr(store, "_insert_ratings", fail)
+    with pytest.raises(RuntimeError):
+        store.record_match(red_id=a, blue_id=b, result="blue", schedule_index=5)
+    assert len(store.matches()) == 1
+    assert len(store.elo_history("alice")) == 1
+    monkeypatch.undo()
+    store.record_match(red_id=a, blue_id=b, result="blue")  # the connection is still usable
+    assert len(store.matches()) == 2
+    assert store.elo(a) + store.elo(b) == pytest.approx(2400)
+
+
+def test_duplicate_schedule_index_rejected(store: Store) -> None:
+    a, b = two_players(store)
+    t = store.create_tournament("t", "swiss", 0)
+    store.record_match(tournament_id=t.id, schedule_index=3, red_id=a, blue_id=b, result="red")
+    before = store.elo_ratings()
+    with pytest.raises(DuplicateMatchError, match="schedule index 3"):
+        store.record_match(tournament_id=t.id, schedule_index=3, red_id=b, blue_id=a, result="red")
+    assert len(store.matches(t.id)) == 1
+    assert store.elo_ratings() == before
+    # Another tournament may use the same index.
+    t2 = store.create_tournament("t2", "swiss", 0)
+    store.record_match(tournament_id=t2.id, schedule_index=3, red_id=a, blue_id=b, result="red")
+
+
+def test_bad_inputs(store: Store) -> None:
+    a, b = two_players(store)
+    with pytest.raises(ValueError):
+        store.record_match(red_id=a, blue_id=a, result="red")
+    with pytest.raises(ValueError):
+        store.record_match(red_id=a, blue_id=b, result="win")
+    with pytest.raises(KeyError):
+        store.record_match(red_id=a, blue_id=999, result="red")
+    with pytest.raises(KeyError):
+        store.get_player("nobody")
+    with pytest.raises(ValueError):
+        store.add_player("alice")
+    assert store.add_player("alice", algorithm="sac", checkpoint_sha256="aa", exist_ok=True).id == a
+    with pytest.raises(ValueError):
+        store.add_player("alice", algorithm="ddpg", exist_ok=True)
+    assert store.matches() == []
+
+
+def test_resume_tournament(store: Store) -> None:
+    t, resumed = store.resume_tournament("cup", "single_elimination", 3, {"seeding": ["x", "y"]})
+    assert not resumed
+    t2, resumed = store.resume_tournament("cup", "single_elimination", 3, {"seeding": ["x", "y"]})
+    assert resumed and t2.id == t.id
+    with pytest.raises(ValueError):
+        store.resume_tournament("cup", "single_elimination", 4, {"seeding": ["x", "y"]})
+    with pytest.raises(ValueError):
+        store.create_tournament("cup", "swiss", 0)
+
+
+def _writer(path: str, first_index: int, n: int, barrier) -> None:
+    with Store(path) as s:
+        a, b = s.get_player("alice").id, s.get_player("bob").id
+        t = s.get_tournament("shared").id
+        barrier.wait(timeout=60)  # start writing together, so the writers really contend
+        for i in range(n):
+            result = ("red", "blue", "draw")[(first_index + i) % 3]
+            s.record_match(
+                tournament_id=t,
+                schedule_index=first_index + i,
+                red_id=a if i % 2 else b,
+                blue_id=b if i % 2 else a,
+                result=result,
+            )
+
+
+def test_concurrent_writers(tmp_path: Path) -> None:
+    path = tmp_path / "league.db"
+    with Store(path) as s:
+        two_players(s)
+        s.create_tournament("shared", "round_robin", 0)
+    ctx = mp.get_context("spawn")  # no fork: the test process has torch loaded
+    barrier = ctx.Barrier(2)
+    procs = [ctx.Process(target=_writer, args=(str(path), k * 50, 50, barrier)) for k in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=120)
+        assert p.exitcode == 0
+    with Store(path) as s:
+        t = s.get_tournament("shared").id
+        assert s.played_indices(t) == set(range(100))
+        assert len(s.matches(t)) == 100
+        for name in ("alice", "bob"):
+            h = s.elo_history(name)
+            assert len(h) == 100
+            # No lost update: each match starts from the rating the previous one left.
+            assert h[0].elo_before == 1200
+            for prev, cur in zip(h, h[1:], strict=False):
+                assert cur.elo_before == prev.elo_after
+        assert sum(s.elo_ratings().values()) == pytest.approx(2400)
+
+
+def test_unwritable_path_is_a_clear_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("x")
+    with pytest.raises(StoreError) as e:
+        Store(blocker / "league.db")
+    assert str(blocker / "league.db") in str(e.value)
+    assert e.value.path == str(blocker / "league.db")
+
+
+def test_corrupt_file_is_a_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "corrupt.db"
+    path.write_bytes(b"this is not sqlite" * 100)
+    with pytest.raises(StoreError, match="corrupt.db"):
+        Store(path)
+
+
+def test_newer_schema_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "future.db"
+    Store(path).close()
+    with sqlite3.connect(path) as c:
+        c.execute("PRAGMA user_version = 99")
+    with pytest.raises(StoreError, match="newer"):
+        Store(path)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write into read-only folders")
+def test_read_only_folder_is_a_clear_error(tmp_path: Path) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        with pytest.raises(StoreError, match="ro"):
+            Store(folder / "league.db")
+    finally:
+        folder.chmod(0o755)
