@@ -23,8 +23,23 @@ from rich.table import Table
 
 from arena.cli import app, console
 
-#: what `arena tournament` plays with no --entrant: the built-in baselines
+#: what `arena tournament` plays with no --entrant: these, plus any other registered agent
+#: that does not learn (kind "none": cheap baselines)
 DEFAULT_ENTRANTS = ("random", "still")
+
+
+def default_entrants() -> tuple[str, ...]:
+    import agents
+    from agents.base import factory
+
+    extra = [
+        n
+        for n in agents.available()
+        if n not in DEFAULT_ENTRANTS and getattr(factory(n), "kind", None) == "none"
+    ]
+    return (*DEFAULT_ENTRANTS, *extra)
+
+
 SWORDFIGHT = "arena.swordfight_v0"
 
 
@@ -36,7 +51,7 @@ def tournament_cmd(
             "--entrant",
             "-e",
             help="Agent name or checkpoint path (NAME=REF to name it); repeat. "
-            f"Default: {', '.join(DEFAULT_ENTRANTS)}.",
+            f"Default: {', '.join(DEFAULT_ENTRANTS)} and other baselines.",
         ),
     ] = None,
     format: Annotated[
@@ -75,7 +90,7 @@ def tournament_cmd(
     from matches.tournament import TournamentConfig, TournamentError, run_tournament
 
     config = TournamentConfig(
-        entrants=tuple(entrant or DEFAULT_ENTRANTS),
+        entrants=tuple(entrant or default_entrants()),
         env=EnvSpec(SWORDFIGHT, {"max_steps": max_steps, "hits_to_win": hits_to_win}),
         format=format,
         games=games,

@@ -179,23 +179,23 @@ def seed_for(seed: int, *path: int) -> int:
 _CHECKPOINT_CACHE: dict[tuple[str, float], Any] = {}
 
 
-def _load_checkpoint(path: str) -> Any:
-    """`agents.load(path)`, cached per process by (path, mtime) so a worker loads it once."""
+def _load_checkpoint(path: str, observation_space: Any, action_space: Any) -> Any:
+    """`agents.load(path)` checked against the env's spaces, cached per process by
+    (path, mtime) so a worker loads each checkpoint once."""
     key = (str(Path(path).resolve()), Path(path).stat().st_mtime)
     if key not in _CHECKPOINT_CACHE:
-        import agents
+        from agents.checkpoint import load  # torch: only when a checkpoint plays
 
-        load = getattr(agents, "load", None)
-        if load is None:  # agents/checkpoint.py exists but is not re-exported yet
-            from agents.checkpoint import load
-        _CHECKPOINT_CACHE[key] = load(path)
+        _CHECKPOINT_CACHE[key] = load(
+            path, observation_space=observation_space, action_space=action_space
+        )
     return _CHECKPOINT_CACHE[key]
 
 
 def load_policy(entrant: Entrant, observation_space: Any, action_space: Any, *, seed: int) -> Any:
     """Build the entrant's `agents.Policy` for one side of a match."""
     if entrant.kind == "checkpoint":
-        obj = _load_checkpoint(entrant.ref)
+        obj = _load_checkpoint(entrant.ref, observation_space, action_space)
     else:
         import agents
 

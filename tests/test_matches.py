@@ -1,4 +1,4 @@
-"""matches.match and matches.archive on the toy tag env: determinism, colours, forfeits, defaults."""
+"""matches.match and matches.archive on the toy tag env: determinism, colours, forfeits."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import toy_tag
 
 from agents.base import Policy
 from matches.match import (
-    EnvSpec,
     Entrant,
+    EnvSpec,
     MatchJob,
     pairing_jobs,
     play_match,
@@ -36,8 +36,11 @@ class Chaser(Policy):
 
 
 class Still(Policy):
+    def __init__(self, dim: int = 3):
+        self.dim = dim
+
     def act(self, obs, state=None, *, reward=None, explore=False):
-        return np.zeros((len(obs["proprio"]), 3), np.float32), state
+        return np.zeros((len(obs["proprio"]), self.dim), np.float32), state
 
 
 class Broken(Policy):
@@ -151,7 +154,6 @@ def test_checkpoint_entrant_plays(tmp_path):
 
 def test_archive_round_trip(tmp_path):
     from agents.datasets import TrajectoryDataset
-
     from matches.archive import MatchArchive
 
     env = toy_tag.parallel_env()
@@ -165,8 +167,19 @@ def test_archive_round_trip(tmp_path):
     assert blue["meta"]["colour"] == "blue" and blue["meta"]["outcome"] == 0.0
     assert red["terminated"] and red["return"] == 3.0
     ep = ds.episode(0)
-    np.testing.assert_array_equal(ep["observation", "vision"].numpy(), kept[0].observations["vision"])
+    np.testing.assert_array_equal(
+        ep["observation", "vision"].numpy(), kept[0].observations["vision"]
+    )
     np.testing.assert_allclose(ep["action"].numpy(), kept[0].actions)
     # observations[t] is what the fighter saw before acting: the first is the reset observation
     first, _ = toy_tag.parallel_env().reset(seed=1)
     np.testing.assert_array_equal(kept[0].observations["proprio"][0], first["red"]["proprio"])
+
+
+def test_swordfight_match_is_deterministic_and_swaps_colours():
+    spec = EnvSpec("arena.swordfight_v0", {"max_steps": 30})
+    jobs = pairing_jobs(Entrant.parse("random"), Entrant.parse("still"), seed=5, env=spec)
+    first = [run_job(j) for j in jobs]
+    assert [r.a_colour for r in first] == ["red", "blue"]
+    assert all(r.steps == 30 and r.end_reason == "time_limit" and r.forfeit is None for r in first)
+    assert [run_job(j) for j in reversed(jobs)][::-1] == first  # order in a worker is irrelevant

@@ -13,6 +13,8 @@ Drawable methods, for testing the defaults of a plain two-player env.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -29,10 +31,16 @@ class BareTag(ParallelEnv):
     metadata = {"name": "toy_tag_v0", "render_modes": []}
 
     def __init__(
-        self, max_steps: int = 60, hits_to_win: int = 3, reach: float = 0.5, bare: bool = False
+        self,
+        max_steps: int = 60,
+        hits_to_win: int = 3,
+        reach: float = 0.5,
+        bare: bool = False,
+        step_delay: float = 0.0,
     ):
         self.max_steps, self.hits_to_win = max_steps, hits_to_win
         self.reach, self.bare = reach, bare
+        self.step_delay = step_delay  # seconds slept per step: slow games for kill tests
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         obs_space = spaces.Dict(
@@ -81,6 +89,8 @@ class BareTag(ParallelEnv):
         return self._obs(), infos
 
     def step(self, actions):
+        if self.step_delay:
+            time.sleep(self.step_delay)
         act = np.stack([np.asarray(actions[a], np.float64) for a in AGENTS])
         self.pos = np.clip(self.pos + 0.1 * act[:, :2], -2.0, 2.0)
         self.t += 1

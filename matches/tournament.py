@@ -1,0 +1,618 @@
+"""Tournaments: brackets of match jobs, played in worker processes, applied in schedule order.
+
+A tournament is a `TournamentConfig` (entrants, env, format, games per pairing, seed, paths).
+`run_tournament` validates everything before the first match (entrants, checkpoints against the
+env's spaces, duplicate names, the database and the recording folder: one error listing every
+problem), then walks the bracket round by round:
+
+1. the bracket (`leaderboard.brackets`) gives the round's pairings from the results so far;
+2. each pairing becomes ``games`` `MatchJob`s (colours alternate, each swapped pair shares a
+   seed) with schedule indices that depend only on the bracket, never on timing;
+3. a `MatchRunner` plays them in worker processes and hands results back in schedule order;
+4. each result is written to the store (`leaderboard.store`) in one transaction together with
+   its Elo update, so a tournament killed at any point holds a prefix of whole matches.
+
+Resume (``resume=True``) replays the bracket from the stored results and skips every schedule
+index already in the store, so no match is lost or counted twice; the Elo ratings continue from
+the stored ones.
+
+Recording: ``record="all"`` writes every game's .rrd to ``record_dir``; ``"finals"`` only the
+games of a bracket's final round; each match row keeps its recording path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import multiprocessing as mp
+import os
+import signal
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from matches.match import (
+    Entrant,
+    EnvSpec,
+    MatchJob,
+    MatchResult,
+    pairing_jobs,
+    run_job,
+    seed_for,
+)
+
+log = logging.getLogger(__name__)
+
+
+def _worker_init() -> None:
+    # One thread per worker: workers are the parallelism, and torch's default of one thread per
+    # core would oversubscribe (N workers x N threads). Ctrl-C is handled by the parent, which
+    # shuts the pool down; a worker dying of KeyboardInterrupt would only add tracebacks.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ["MKL_NUM_THREADS"] = "1"
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+class MatchRunner:
+    """Runs `MatchJob`s and hands back their results in schedule order.
+
+    ``workers`` > 1 (or ``in_process=False``) uses a `ProcessPoolExecutor` with the forkserver
+    start method (spawn where there is none): jobs are pure and picklable, so any executor with
+    ``submit`` works, e.g. a Ray-backed one later. ``workers=1`` plays in this process.
+    """
+
+    def __init__(self, workers: int = 1, *, executor: Executor | None = None):
+        self.workers = max(1, int(workers))
+        self._own = executor is None and self.workers > 1
+        if executor is None and self.workers > 1:
+            method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+            ctx = mp.get_context(method)
+            if method == "forkserver":
+                # Import the heavy modules once in the fork server, not in every worker.
+                ctx.set_forkserver_preload(["matches.match", "agents"])
+            executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init)
+        self.executor = executor
+
+    def run(self, jobs: Iterable[MatchJob]) -> Iterator[MatchResult]:
+        """Yield each job's result in the order of `jobs`, as soon as all before it are done."""
+        jobs = list(jobs)
+        if self.executor is None:
+            for job in jobs:
+                yield run_job(job)
+            return
+        window = 4 * self.workers  # bounded look-ahead keeps memory flat on long schedules
+        pending: dict[int, Future] = {}
+        done: dict[int, MatchResult] = {}
+        nxt = submitted = 0
+        try:
+            while nxt < len(jobs):
+                while submitted < len(jobs) and submitted - nxt < window:
+                    pending[submitted] = self.executor.submit(run_job, jobs[submitted])
+                    submitted += 1
+                if nxt not in done:
+                    wait(list(pending.values()), return_when=FIRST_COMPLETED)
+                for i in [i for i, f in pending.items() if f.done()]:
+                    done[i] = pending.pop(i).result()
+                while nxt in done:
+                    yield done.pop(nxt)
+                    nxt += 1
+        finally:
+            for f in pending.values():
+                f.cancel()
+
+    def close(self) -> None:
+        if self._own and self.executor is not None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+    def __enter__(self) -> MatchRunner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+RECORD_MODES = ("none", "finals", "all")
+
+
+class TournamentError(ValueError):
+    """The tournament cannot start; ``problems`` lists every reason (one line each)."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__(
+            "cannot start the tournament:\n" + "\n".join(f"  - {p}" for p in self.problems)
+        )
+
+
+def _spaces(env: EnvSpec) -> tuple[Any, Any]:
+    e = env.make()
+    try:
+        first = e.possible_agents[0]
+        return e.observation_space(first), e.action_space(first)
+    finally:
+        e.close()
+
+
+def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[Entrant]:
+    """Parse and check every entrant against `env`; raise one `TournamentError` listing each bad
+    entrant and why (unknown agent, missing / corrupt / mismatched checkpoint, duplicate name)."""
+    parsed = [e if isinstance(e, Entrant) else Entrant.parse(e) for e in entrants]
+    problems: list[str] = []
+    if len(parsed) < 2:
+        problems.append(f"a tournament needs at least 2 entrants, got {len(parsed)}")
+    seen: dict[str, int] = {}
+    for i, e in enumerate(parsed):
+        if e.name in seen:
+            problems.append(
+                f"{e.name}: duplicate entrant name (entrants {seen[e.name] + 1} and {i + 1}); "
+                f"name one with NAME={e.ref}"
+            )
+        seen.setdefault(e.name, i)
+    try:
+        obs_space, act_space = _spaces(env)
+    except Exception as exc:
+        raise TournamentError(problems + [f"env {env.entry!r} failed to build: {exc}"]) from exc
+    available = None
+    for e in parsed:
+        if e.kind == "agent":
+            if available is None:
+                import agents
+
+                available = agents.available()
+            if e.ref not in available:
+                problems.append(
+                    f"{e.name}: unknown agent {e.ref!r} (available: {', '.join(available)}; "
+                    "a checkpoint must be a path)"
+                )
+            continue
+        path = Path(e.ref)
+        if not path.is_file():
+            problems.append(f"{e.name}: checkpoint {e.ref} does not exist")
+            continue
+        try:
+            from agents.checkpoint import metadata_of
+
+            meta = metadata_of(path)
+        except Exception as exc:
+            problems.append(f"{e.name}: checkpoint {e.ref} is unreadable ({exc})")
+            continue
+        for what, stored, want in (
+            ("observation", meta["observation_space"], obs_space),
+            ("action", meta["action_space"], act_space),
+        ):
+            if stored != want:
+                problems.append(
+                    f"{e.name}: checkpoint {e.ref} was saved for {what} space {stored}, "
+                    f"but this env has {want}"
+                )
+    if problems:
+        raise TournamentError(problems)
+    return parsed
+
+
+def _check_writable_dir(folder: Path, what: str) -> str | None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".arena-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        return f"{what} {folder} is not writable ({exc.strerror or exc})"
+    return None
+
+
+# -- configuration ------------------------------------------------------------------------------
+#: CLI format names -> `leaderboard.brackets` format names
+BRACKET_FORMATS = {
+    "round-robin": "round_robin",
+    "single-elim": "single_elimination",
+    "double-elim": "double_elimination",
+    "swiss": "swiss",
+}
+
+
+@dataclass(frozen=True)
+class TournamentConfig:
+    """One tournament; the fields that define its schedule are stored with it for resume."""
+
+    entrants: tuple[str, ...]  #: agent names or checkpoint paths, optionally "NAME=REF"
+    env: EnvSpec  #: the env every game is played in
+    format: str = "round-robin"  #: round-robin | single-elim | double-elim | swiss
+    games: int = 2  #: games per pairing; colours alternate, each swapped pair shares a seed
+    seed: int = 0  #: seeds the bracket and, through it, every game
+    db: str = "arena.db"  #: SQLite league store
+    name: str | None = None  #: tournament name in the store (None: a new dated one)
+    record: str = "none"  #: none | finals | all
+    record_dir: str = "recordings"  #: where .rrd files go
+    workers: int = 1  #: worker processes (1: play in this process)
+    max_steps: int | None = None  #: runner-side cap on env steps per game
+    rounds: int | None = None  #: Swiss rounds (None: ceil(log2(players)))
+    archive: str | None = None  #: also append every game's trajectories to this dataset
+
+    def schedule_key(self, entrants: Sequence[Entrant], seeding: Sequence[str]) -> dict:
+        """What a resumed run must share with the original (stored as the tournament config)."""
+        return {
+            "entrants": [dataclasses.asdict(e) for e in entrants],
+            "seeding": list(seeding),
+            "games": self.games,
+            "env": {"entry": self.env.entry, "config": dict(self.env.config)},
+            "max_steps": self.max_steps,
+            "rounds": self.rounds,
+        }
+
+
+@dataclass(frozen=True)
+class TournamentSummary:
+    """The outcome: the store's tournament row, bracket placements and rating standings."""
+
+    tournament_id: int
+    name: str
+    resumed: bool  #: an existing tournament was continued
+    played: int  #: games played by this run
+    skipped: int  #: games found in the store (resume)
+    placements: list[Any]  #: `leaderboard.brackets.Standing` lines, best first
+    standings: list[Any]  #: `leaderboard.store.StandingRow` lines (Elo, Bradley-Terry, W/L/D)
+
+
+ProgressFn = Callable[[int, int, MatchResult | None], None]
+
+
+# -- pre-flight ---------------------------------------------------------------------------------
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _player_identity(e: Entrant) -> tuple[str, str | None, str | None]:
+    """(algorithm, checkpoint path, sha256) as the store keeps them."""
+    if e.kind == "agent":
+        return e.ref, None, None
+    from agents.checkpoint import metadata_of
+
+    return str(metadata_of(e.ref)["algorithm"]), str(Path(e.ref).resolve()), _sha256(e.ref)
+
+
+def preflight(config: TournamentConfig) -> list[Entrant]:
+    """Every check that can fail, before any match: options, entrants, db and record dir.
+
+    Raises one `TournamentError` listing all problems.
+    """
+    problems = []
+    if config.format not in BRACKET_FORMATS:
+        problems.append(
+            f"unknown format {config.format!r}; choose from {', '.join(BRACKET_FORMATS)}"
+        )
+    if config.record not in RECORD_MODES:
+        problems.append(f"unknown record mode {config.record!r}; choose from none, finals, all")
+    if config.games < 1:
+        problems.append(f"games per pairing must be >= 1, got {config.games}")
+    try:
+        entrants = validate_entrants(config.entrants, config.env)
+    except TournamentError as exc:
+        problems += exc.problems
+        entrants = []
+    db = Path(config.db)
+    if db.exists() and not os.access(db, os.W_OK):
+        problems.append(f"database {db} is not writable")
+    elif not db.exists():
+        problem = _check_writable_dir(db.parent, "database folder")
+        if problem:
+            problems.append(problem)
+    if config.record != "none":
+        problem = _check_writable_dir(Path(config.record_dir), "record dir")
+        if problem:
+            problems.append(problem)
+    if config.archive is not None:
+        problem = _check_writable_dir(Path(config.archive).parent, "archive folder")
+        if problem:
+            problems.append(problem)
+    if problems:
+        raise TournamentError(problems)
+    return entrants
+
+
+# -- running ------------------------------------------------------------------------------------
+def _is_final(bracket: Any, pairing: Any) -> bool:
+    """Whether a pairing belongs to the deciding round (what ``record="finals"`` keeps)."""
+    if pairing.stage == "grand_final":
+        return True
+    if bracket.format == "single_elimination":
+        return pairing.stage_round == bracket.levels
+    if bracket.format == "round_robin":
+        return pairing.round == len(bracket.schedule)
+    if bracket.format == "swiss":
+        return pairing.round == bracket.rounds
+    return False
+
+
+def _expected_games(bracket: Any, n: int, games: int) -> int:
+    """Games the tournament will play (double elimination: without the possible reset)."""
+    pairings = {
+        "round_robin": lambda: sum(len(r) for r in getattr(bracket, "schedule", [])),
+        "single_elimination": lambda: n - 1,
+        "double_elimination": lambda: 2 * n - 2,
+        "swiss": lambda: getattr(bracket, "rounds", 1) * (n // 2),
+    }[bracket.format]()
+    return pairings * games
+
+
+@dataclass(frozen=True)
+class _Game:
+    """One played game as both a fresh `MatchResult` and a stored row reduce to."""
+
+    red: str
+    blue: str
+    winner: str | None
+    score_red: float
+    score_blue: float
+
+
+def _game_of_result(r: MatchResult) -> _Game:
+    red = r.a if r.a_colour == "red" else r.b
+    blue = r.b if red == r.a else r.a
+    return _Game(red, blue, r.winner, float(r.score["red"]), float(r.score["blue"]))
+
+
+def _pairing_winner(bracket: Any, pairing: Any, games: list[_Game]) -> str | None:
+    """The pairing's winner over its games: more game points; knockouts break a tie on total
+    score (hits), then seed (`Bracket.resolve_draw`)."""
+    points = {pairing.red: 0.0, pairing.blue: 0.0}
+    hits = {pairing.red: 0.0, pairing.blue: 0.0}
+    for g in games:
+        if g.winner is None:
+            points[g.red] += 0.5
+            points[g.blue] += 0.5
+        else:
+            points[g.winner] += 1.0
+        hits[g.red] += g.score_red
+        hits[g.blue] += g.score_blue
+    if points[pairing.red] != points[pairing.blue]:
+        return pairing.red if points[pairing.red] > points[pairing.blue] else pairing.blue
+    if bracket.allows_draws:
+        return None
+    return bracket.resolve_draw(pairing, hits[pairing.red], hits[pairing.blue])
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text).strip("_") or "t"
+
+
+def run_tournament(
+    config: TournamentConfig,
+    *,
+    resume: bool = False,
+    progress: ProgressFn | None = None,
+    runner: MatchRunner | None = None,
+) -> TournamentSummary:
+    """Validate, then play the tournament (or the rest of it, with ``resume``); see the module
+    docstring. ``progress(done, total, result)`` is called once at the start (result None) and
+    after every recorded game."""
+    from leaderboard.store import Store, StoreError
+
+    entrants = preflight(config)
+    try:
+        store = Store(config.db)
+    except StoreError as exc:
+        raise TournamentError([str(exc)]) from exc
+    try:
+        return _run(config, entrants, store, resume, progress, runner)
+    finally:
+        store.close()
+
+
+def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], bool]:
+    """(tournament row, seeding, resumed): the one to resume, or a new one."""
+    bracket_format = BRACKET_FORMATS[config.format]
+
+    def same_settings(t) -> bool:
+        seeding = t.config.get("seeding", [])
+        key = json.loads(json.dumps(config.schedule_key(entrants, seeding), sort_keys=True))
+        return (t.format, t.seed, t.config) == (bracket_format, config.seed, key)
+
+    existing = {t.name: t for t in store.tournaments()}
+    if config.name is not None and config.name in existing:
+        t = existing[config.name]
+        if not resume:
+            raise TournamentError(
+                [
+                    f"tournament {t.name!r} already exists in {config.db}; pass --resume to "
+                    "continue it, or choose another name"
+                ]
+            )
+        if not same_settings(t):
+            raise TournamentError(
+                [
+                    f"tournament {t.name!r} in {config.db} was started with other settings "
+                    f"(format {t.format}, seed {t.seed}, config {t.config}); cannot resume it"
+                ]
+            )
+        return t, list(t.config["seeding"]), True
+    if resume and config.name is None:
+        for t in reversed(list(existing.values())):
+            if t.status != "finished" and same_settings(t):
+                return t, list(t.config["seeding"]), True
+        log.info("no unfinished tournament with these settings in %s: starting one", config.db)
+    ratings = None
+    if bracket_format != "round_robin":  # seed knockouts and Swiss by current Elo
+        known = {p.name: p.id for p in store.players()}
+        elo = store.elo_ratings()
+        ratings = {e.name: elo.get(known.get(e.name), store.initial_rating) for e in entrants}
+    seeding = list(_bracket(config, [e.name for e in entrants], ratings).seeding)
+    name = config.name
+    if name is None:
+        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+        name = next(
+            n
+            for n in (f"{config.format} {stamp}" + (f" #{k}" if k else "") for k in range(999))
+            if n not in existing
+        )
+    t = store.create_tournament(
+        name, bracket_format, config.seed, config.schedule_key(entrants, seeding)
+    )
+    return t, seeding, False
+
+
+def _bracket(config: TournamentConfig, players: Sequence[str], ratings=None):
+    from leaderboard.brackets import make_bracket
+
+    options = {"rounds": config.rounds} if config.format == "swiss" else {}
+    return make_bracket(
+        BRACKET_FORMATS[config.format], players, seed=config.seed, ratings=ratings, **options
+    )
+
+
+def _register_players(store: Any, entrants: Sequence[Entrant]) -> dict[str, int]:
+    """``{entrant name: player id}``, adding new players to the store."""
+    ids = {}
+    for e in entrants:
+        algorithm, path, sha = _player_identity(e)
+        try:
+            row = store.add_player(
+                e.name,
+                algorithm=algorithm,
+                checkpoint_path=path,
+                checkpoint_sha256=sha,
+                exist_ok=True,
+            )
+        except ValueError as exc:  # the name is taken by another agent or checkpoint
+            raise TournamentError([str(exc)]) from exc
+        ids[e.name] = row.id
+    return ids
+
+
+def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archive):
+    """The round's jobs still to play, and the games already stored per pairing."""
+    jobs, stored = [], {p.index: [] for p in pairings}
+    for p in pairings:
+        for job in pairing_jobs(
+            by_name[p.red],
+            by_name[p.blue],
+            seed=seed_for(config.seed, p.index),
+            env=config.env,
+            games=config.games,
+            first_index=p.index * config.games,
+            max_steps=config.max_steps,
+            meta={"pairing": p.index, "round": p.round, "stage": p.stage},
+        ):
+            if job.index in done_rows:
+                stored[p.index].append(done_rows[job.index])
+                continue
+            if config.record == "all" or (config.record == "finals" and _is_final(bracket, p)):
+                red, blue = (job.a, job.b) if job.a_colour == "red" else (job.b, job.a)
+                name = f"{job.index:05d}_{_slug(red.name)}_vs_{_slug(blue.name)}.rrd"
+                job = dataclasses.replace(job, record_path=str(record_dir / name))
+            if archive is not None:
+                job = dataclasses.replace(job, keep_episodes=True)
+            jobs.append((p, job))
+    return jobs, stored
+
+
+def _record(store, t, players, p, job, result) -> None:
+    """One game into the store: the match row and both Elo updates, one transaction."""
+    from leaderboard.store import DuplicateMatchError
+
+    red = result.a if result.a_colour == "red" else result.b
+    blue = result.b if red == result.a else result.a
+    side = {result.a: result.a_colour, result.b: result.b_colour}
+    try:
+        store.record_match(
+            red_id=players[red],
+            blue_id=players[blue],
+            result="draw" if result.winner is None else side[result.winner],
+            tournament_id=t.id,
+            round=p.round,
+            schedule_index=job.index,
+            seed=job.seed,
+            score_red=result.score["red"],
+            score_blue=result.score["blue"],
+            steps=result.steps,
+            end_reason=result.end_reason,
+            forfeit_reason=result.forfeit,
+            recording_path=result.recording,
+        )
+    except DuplicateMatchError:  # another process resumed the same tournament: keep its row
+        log.warning("game %d of %s was already recorded; kept that one", job.index, t.name)
+
+
+def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary:
+    by_name = {e.name: e for e in entrants}
+    players = _register_players(store, entrants)
+    names_of = {pid: name for name, pid in players.items()}
+    t, seeding, resumed = _open_tournament(config, entrants, store, resume)
+    done_rows = {m.schedule_index: m for m in store.matches(t.id)}
+    bracket = _bracket(config, seeding)
+    total = max(_expected_games(bracket, len(entrants), config.games), len(done_rows))
+    record_dir = Path(config.record_dir) / _slug(t.name)
+    archive = None
+    if config.archive is not None:
+        from matches.archive import MatchArchive
+
+        archive = MatchArchive(config.archive, *_spaces(config.env))
+    own_runner = runner is None
+    runner = runner or MatchRunner(config.workers)
+    played, done = 0, len(done_rows)
+    if progress:
+        progress(done, total, None)
+    store.set_tournament_status(t.id, "running")
+    try:
+        while (pairings := bracket.next_round()) is not None:
+            jobs, stored = _round_jobs(
+                config, bracket, pairings, by_name, done_rows, record_dir, archive
+            )
+            games = {
+                i: [
+                    _Game(
+                        names_of[r.red_id],
+                        names_of[r.blue_id],
+                        names_of.get(r.winner_id),
+                        float(r.score_red or 0.0),
+                        float(r.score_blue or 0.0),
+                    )
+                    for r in rows
+                ]
+                for i, rows in stored.items()
+            }
+            # Results come back in schedule order, whatever order the workers finish in.
+            for (p, job), result in zip(jobs, runner.run(j for _, j in jobs), strict=True):
+                _record(store, t, players, p, job, result)
+                if archive is not None and result.episodes:
+                    archive.add(list(result.episodes))
+                games[p.index].append(_game_of_result(result))
+                played, done = played + 1, done + 1
+                if progress:
+                    progress(done, max(total, done), result)
+            for p in pairings:
+                bracket.report(p, _pairing_winner(bracket, p, games[p.index]))
+    except BaseException:
+        store.set_tournament_status(t.id, "aborted")
+        raise
+    finally:
+        if own_runner:
+            runner.close()
+        if archive is not None:
+            archive.close()
+    store.set_tournament_status(t.id, "finished")
+    return TournamentSummary(
+        tournament_id=t.id,
+        name=t.name,
+        resumed=resumed,
+        played=played,
+        skipped=len(done_rows),
+        placements=bracket.standings(),
+        standings=store.standings(t.id),
+    )

@@ -1,0 +1,107 @@
+"""matches.recorder: a recorded match read back from the .rrd holds what a replay needs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import toy_tag
+from rerun.chunk import RrdReader
+from test_matches import Chaser, Still
+
+from matches.match import play_match
+
+
+def read_rrd(path) -> dict[str, dict[str, list]]:
+    """{entity path: {column: values}} for every chunk, static chunks under "static:<path>"."""
+    out: dict[str, dict[str, list]] = {}
+    for chunk in RrdReader(path).store().stream():
+        key = ("static:" if chunk.is_static else "") + chunk.entity_path
+        cols = out.setdefault(key, {})
+        for name, values in chunk.to_record_batch().to_pydict().items():
+            cols.setdefault(name, []).extend(values)
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "m.rrd"
+    env = lambda: toy_tag.parallel_env(max_steps=60)  # noqa: E731
+    result = play_match(env, Chaser(), Still(), seed=1, recorder=path, names=("chaser", "still"))
+    return result, read_rrd(path), path
+
+
+def test_recording_holds_both_fighters_shapes_and_poses(recorded):
+    result, data, path = recorded
+    assert result.recording == str(path) and not list(path.parent.glob("*.part"))
+    T = result.steps + 1  # reset state plus one pose per step
+    for colour in ("red", "blue"):
+        torso = data[f"static:/{colour}/body/torso"]
+        assert (
+            torso["Capsules3D:radii"] == [[pytest.approx(0.1)]]
+            and len(torso["Boxes3D:half_sizes"][0]) == 1
+        )
+        assert "Ellipsoids3D:half_sizes" in data[f"static:/{colour}/body/head"]
+        poses = data[f"/{colour}/body/torso"]
+        assert poses["step"] == list(range(T)) and len(poses["Transform3D:translation"]) == T
+        assert poses["time"][1] - poses["time"][0] == np.timedelta64(50, "ms")
+    # the first logged pose is the env's pose after reset; quaternions are stored xyzw
+    env = toy_tag.parallel_env(max_steps=60)
+    env.reset(seed=1)
+    pos, _ = env.draw_poses()
+    assert data["/blue/body/head"]["Transform3D:translation"][0][0] == pytest.approx(pos[3])
+    assert data["/red/body/torso"]["Transform3D:quaternion"][0][0] == [0.0, 0.0, 0.0, 1.0]
+
+
+def test_capsules_are_centred_like_mujoco(recorded):
+    _, data, _ = recorded
+    # toy torso: radius 0.1, half length 0.2 centred 0.3 above the body frame -> from z=0.1
+    torso = data["static:/red/body/torso"]
+    assert torso["Capsules3D:lengths"] == [[pytest.approx(0.4)]]
+    assert torso["Capsules3D:translations"][0][0] == pytest.approx([0.0, 0.0, 0.1])
+
+
+def test_recording_holds_both_cameras_score_rewards_actions_and_events(recorded):
+    result, data, _ = recorded
+    T = result.steps + 1
+    for colour in ("red", "blue"):
+        assert data[f"static:/{colour}/camera"]["Image:format"]
+        frames = data[f"/{colour}/camera"]["Image:buffer"]
+        assert len(frames) == T and len(frames[0][0]) == 10 * 10 * 3
+        assert len(data[f"/score/{colour}"]["Scalars:scalars"]) == T
+        assert set(data) >= {f"/reward/{colour}/hit", f"/reward/{colour}/total"}
+        assert len(data[f"/action/{colour}"]["Scalars:scalars"][0]) == 3  # (A,) per step
+    assert data["/score/red"]["Scalars:scalars"][-1] == [3.0]
+    assert data["/score/blue"]["Scalars:scalars"][-1] == [0.0]
+    texts = [t[0] for t in data["/events"]["TextLog:text"]]
+    assert sum("red hits blue on the" in t for t in texts) == 3
+    assert texts[-1] == "red (chaser) wins (hits_to_win)"
+    assert "chaser" in data["static:/match"]["TextDocument:text"][0][0]
+
+
+def test_env_without_drawable_still_records_cameras_and_score(tmp_path):
+    env = lambda: toy_tag.parallel_env(max_steps=20, bare=True)  # noqa: E731
+    r = play_match(env, Still(), Still(), seed=0, recorder=tmp_path / "bare.rrd")
+    data = read_rrd(r.recording)
+    assert not any("/body/" in k for k in data)
+    assert len(data["/red/camera"]["Image:buffer"]) == r.steps + 1 == 21
+    assert data["/score/blue"]["Scalars:scalars"][-1] == [0.0]
+
+
+def test_swordfight_recording_holds_both_fighters(tmp_path):
+    from arena import swordfight_v0
+
+    env = lambda: swordfight_v0.parallel_env(max_steps=10)  # noqa: E731
+    r = play_match(env, Still(21), Still(21), seed=0, recorder=tmp_path / "sf.rrd")
+    assert r.steps == 10 and r.forfeit is None
+    data = read_rrd(r.recording)
+    bodies = swordfight_v0.parallel_env().draw_bodies()
+    for colour in ("red", "blue"):
+        mine = [b for b in bodies if b.startswith(f"{colour}/body/")]
+        assert len(mine) == 16 and all(len(data[f"/{b}"]["step"]) == 11 for b in mine)
+        assert any(k.startswith(f"static:/{colour}/body/") for k in data)
+        assert len(data[f"/{colour}/camera"]["Image:buffer"]) == 11
+        assert len(data[f"/score/{colour}"]["Scalars:scalars"]) == 11
+        assert any(
+            k.startswith(f"/reward/{colour}/") and k != f"/reward/{colour}/total" for k in data
+        )
+    assert data["/red/body/torso"]["time"][1] == np.timedelta64(25, "ms")

@@ -1,0 +1,249 @@
+"""matches.tournament and the league CLI: end to end, resume, concurrency, validation."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from leaderboard.store import Store
+from matches.match import EnvSpec
+from matches.tournament import TournamentConfig, TournamentError, run_tournament
+
+TESTS = Path(__file__).parent
+TOY = EnvSpec("toy_tag", {"max_steps": 30})
+
+
+def config(tmp_path, **kw) -> TournamentConfig:
+    base = dict(
+        entrants=("random", "still", "random2=random"),
+        env=TOY,
+        games=2,
+        db=str(tmp_path / "league.db"),
+        name="t",
+        record_dir=str(tmp_path / "rec"),
+    )
+    return TournamentConfig(**{**base, **kw})
+
+
+def stored(db, name="t") -> list:
+    with Store(db) as store:
+        return store.matches(store.get_tournament(name).id)
+
+
+def assert_elo_chains_consistent(db) -> None:
+    """Every match has two rating rows and each player's ratings form one unbroken chain."""
+    with Store(db) as store:
+        for p in store.players():
+            hist = store.elo_history(p.id)
+            for prev, nxt in zip(hist, hist[1:], strict=False):
+                assert nxt.elo_before == pytest.approx(prev.elo_after)
+        ratings = store.elo_ratings()
+        assert sum(ratings.values()) == pytest.approx(1200.0 * len(ratings))  # zero-sum
+
+
+def test_round_robin_end_to_end_records_every_game_once_with_recordings(tmp_path):
+    cfg = config(tmp_path, record="all")
+    seen = []
+    summary = run_tournament(cfg, progress=lambda d, t, r: seen.append((d, t)))
+    rows = stored(cfg.db)
+    assert [m.schedule_index for m in rows] == list(range(6)) == list(range(summary.played))
+    assert seen[0] == (0, 6) and seen[-1] == (6, 6)
+    assert all(Path(m.recording_path).exists() for m in rows)
+    first = (rows[0].red_id, rows[0].blue_id)
+    assert [(m.red_id, m.blue_id) for m in rows[:2]] == [first, first[::-1]]  # colours swapped
+    assert {s.player for s in summary.placements} == {"random", "still", "random2"}
+    assert sum(r.games for r in summary.standings) == 2 * 6
+    assert_elo_chains_consistent(cfg.db)
+
+
+@pytest.mark.parametrize("fmt", ["single-elim", "double-elim", "swiss"])
+def test_other_formats_run_to_a_champion(tmp_path, fmt):
+    entrants = ("random", "still", "r2=random", "s2=still")
+    summary = run_tournament(config(tmp_path, format=fmt, entrants=entrants, record="finals"))
+    cfg = config(tmp_path)
+    rows = stored(cfg.db)
+    assert [m.schedule_index for m in rows] == list(range(len(rows))) and len(rows) >= 4
+    assert summary.placements[0].place == 1
+    recorded = [m for m in rows if m.recording_path]
+    # finals only: the last games (double elimination: grand final and its possible reset)
+    assert 0 < len(recorded) < len(rows) and recorded == rows[-len(recorded) :]
+
+
+def test_two_workers_give_the_same_results_as_one(tmp_path):
+    one = run_tournament(config(tmp_path / "a"))
+    two = run_tournament(config(tmp_path / "b", workers=2))
+    key = lambda db: [(m.schedule_index, m.result, m.score_red, m.steps) for m in stored(db)]  # noqa: E731
+    assert key(config(tmp_path / "a").db) == key(config(tmp_path / "b").db)
+    assert [r.elo for r in one.standings] == [r.elo for r in two.standings]
+
+
+def test_resume_after_an_exception_plays_every_index_exactly_once(tmp_path):
+    reference = run_tournament(config(tmp_path / "ref"))
+    cfg = config(tmp_path)
+
+    def stop_after_3(done, total, result):
+        if done == 3 and result is not None:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_tournament(cfg, progress=stop_after_3)
+    assert [m.schedule_index for m in stored(cfg.db)] == [0, 1, 2]
+    with Store(cfg.db) as store:
+        assert store.get_tournament("t").status == "aborted"
+    with pytest.raises(TournamentError, match="--resume"):
+        run_tournament(cfg)
+    summary = run_tournament(cfg, resume=True)
+    assert summary.resumed and (summary.played, summary.skipped) == (3, 3)
+    assert [m.schedule_index for m in stored(cfg.db)] == list(range(6))
+    assert [r.elo for r in summary.standings] == pytest.approx([r.elo for r in reference.standings])
+    again = run_tournament(cfg, resume=True)  # finished: nothing more to play
+    assert again.played == 0 and len(stored(cfg.db)) == 6
+
+
+def test_resume_after_sigkill(tmp_path):
+    cfg = config(tmp_path, env=EnvSpec("toy_tag", {"max_steps": 30, "step_delay": 0.01}))
+    script = (
+        "import dataclasses, json, sys\n"
+        "from matches.match import EnvSpec\n"
+        "from matches.tournament import TournamentConfig, run_tournament\n"
+        "d = json.loads(sys.argv[1]); d['env'] = EnvSpec(**d['env'])\n"
+        "d['entrants'] = tuple(d['entrants'])\n"
+        "run_tournament(TournamentConfig(**d))\n"
+    )
+    arg = json.dumps(dataclasses.asdict(cfg))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(TESTS.parent)])}
+    proc = subprocess.Popen([sys.executable, "-c", script, arg], env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+            if Path(cfg.db).exists():
+                try:
+                    with sqlite3.connect(cfg.db, timeout=5) as c:
+                        if c.execute("SELECT COUNT(*) FROM matches").fetchone()[0] >= 2:
+                            break
+                except sqlite3.OperationalError:
+                    pass  # tables not created yet
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    before = [m.schedule_index for m in stored(cfg.db)]
+    assert 2 <= len(before) < 6 and before == list(range(len(before)))
+    run_tournament(cfg, resume=True)
+    assert [m.schedule_index for m in stored(cfg.db)] == list(range(6))
+    assert_elo_chains_consistent(cfg.db)
+
+
+def test_concurrent_tournaments_share_one_store(tmp_path):
+    errors = []
+
+    def play(name):
+        try:
+            run_tournament(config(tmp_path, name=name))
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=play, args=(n,)) for n in ("a", "b", "c")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    for name in ("a", "b", "c"):
+        assert [m.schedule_index for m in stored(config(tmp_path).db, name)] == list(range(6))
+    assert_elo_chains_consistent(config(tmp_path).db)
+
+
+def test_archive_holds_two_episodes_per_game_in_schedule_order(tmp_path):
+    from agents.datasets import TrajectoryDataset
+
+    cfg = config(tmp_path, archive=str(tmp_path / "ds"), entrants=("random", "still"), games=4)
+    run_tournament(cfg)
+    ds = TrajectoryDataset(tmp_path / "ds")
+    metas = [ds.episode_info(i)["meta"] for i in range(ds.num_episodes)]
+    assert [m["match"] for m in metas] == [0, 0, 1, 1, 2, 2, 3, 3]
+    assert {m["entrant"] for m in metas} == {"random", "still"}
+
+
+def test_validation_lists_every_bad_entrant_before_any_match(tmp_path):
+    import toy_tag
+
+    import agents
+
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"garbage")
+    env = toy_tag.parallel_env()
+    from gymnasium import spaces
+
+    wrong = agents.make("random", env.observation_space("red"), spaces.Box(-1, 1, (7,)))
+    mismatched = agents.save(wrong, tmp_path / "wrong.pt")
+    cfg = config(
+        tmp_path,
+        entrants=(
+            *("random", "nosuchagent", str(tmp_path / "missing.pt")),
+            *(str(corrupt), str(mismatched), "random"),
+        ),
+    )
+    with pytest.raises(TournamentError) as info:
+        run_tournament(cfg)
+    text = str(info.value)
+    assert len(info.value.problems) == 5, text
+    assert "nosuchagent: unknown agent" in text and "missing: checkpoint" in text
+    assert "corrupt: checkpoint" in text and "unreadable" in text
+    assert "wrong: checkpoint" in text and "action space" in text
+    assert "random: duplicate entrant name" in text
+    assert not Path(cfg.db).exists()
+
+
+def test_unwritable_db_and_record_dir_fail_before_any_match(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    cfg = config(tmp_path, db=str(blocker / "x.db"), record="all", record_dir=str(blocker / "r"))
+    with pytest.raises(TournamentError) as info:
+        run_tournament(cfg)
+    assert len(info.value.problems) == 2
+    assert "database folder" in str(info.value) and "record dir" in str(info.value)
+
+
+# -- CLI on the swordfight env -----------------------------------------------------------------
+def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
+    from arena.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    runner = CliRunner()
+    res = runner.invoke(
+        app, ["tournament", "--max-steps", "15", "--workers", "1", "--record", "all"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "standings" in res.output and "random" in res.output and "still" in res.output
+    assert Path("arena.db").exists() and list(Path("recordings").rglob("*.rrd"))
+
+    res = runner.invoke(
+        app, ["leaderboard", "--format", "json", "--plot", "p.png", "--rrd", "e.rrd"]
+    )
+    assert res.exit_code == 0, res.output
+    board = json.loads(res.output)
+    assert {r["player"] for r in board} >= {"random", "still"}
+    assert all(r["games"] == 2 * (len(board) - 1) for r in board)  # 2 games per pairing
+    assert Path("p.png").stat().st_size > 0 and Path("e.rrd").stat().st_size > 0
+    for fmt in ("csv", "markdown", "table"):
+        assert runner.invoke(app, ["leaderboard", "--format", fmt]).exit_code == 0
+
+    res = runner.invoke(app, ["replay", "1"])
+    assert res.exit_code == 1 and "no display" in res.output and "rerun " in res.output
+
+    res = runner.invoke(app, ["tournament", "--entrant", "random", "--entrant", "bogus"])
+    assert res.exit_code == 2 and "bogus: unknown agent" in res.output
