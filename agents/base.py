@@ -103,7 +103,7 @@ class Agent(abc.ABC):
         """Everything needed to resume: weights, optimiser states, counters (tensors/primitives)."""
         return {}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
         """Inverse of `state_dict`."""
 
 

@@ -87,7 +87,8 @@ def space_from_dict(d: Mapping[str, Any]) -> gym.Space:
         low, high = d["low"].numpy().astype(dtype), d["high"].numpy().astype(dtype)
         return gym.spaces.Box(low, high, tuple(d["shape"]), dtype)
     if d["type"] == "Dict":
-        return gym.spaces.Dict({k: space_from_dict(s) for k, s in d["spaces"].items()})
+        # A list of pairs keeps the stored key order (a plain dict would be sorted by gymnasium).
+        return gym.spaces.Dict([(k, space_from_dict(s)) for k, s in d["spaces"].items()])
     raise ValueError(f"unknown space type {d['type']!r}")
 
 

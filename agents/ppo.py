@@ -74,6 +74,9 @@ class PPOConfig:
     """Feature size of each `ObsEncoder`."""
     normalize_obs: bool = True
     """Running mean/std normalisation of vector observations."""
+    share_encoder: bool = False
+    """One `ObsEncoder` for actor and critic (the value loss then also trains the features;
+    helps on images, where it halves the CNN cost too)."""
     init_log_std: float = -0.5
     """Initial log std of the pre-tanh Gaussian."""
 
@@ -85,10 +88,10 @@ class PPOConfig:
 class GaussianActorNet(nn.Module):
     """obs -> (loc, scale) of the pre-tanh Gaussian; scale is a state-independent parameter."""
 
-    def __init__(self, observation_space: gym.Space, action_dim: int, config: PPOConfig):
+    def __init__(self, encoder: ObsEncoder, action_dim: int, config: PPOConfig):
         super().__init__()
-        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
-        self.head = mlp(self.encoder.out_dim, action_dim, config.hidden, nn.Tanh)
+        self.encoder = encoder
+        self.head = mlp(encoder.out_dim, action_dim, config.hidden, nn.Tanh)
         # Small last layer: the initial policy is near-uniform around 0 (cleanrl's std=0.01 init).
         nn.init.orthogonal_(self.head[-1].weight, gain=0.01)
         nn.init.zeros_(self.head[-1].bias)
@@ -103,23 +106,32 @@ class GaussianActorNet(nn.Module):
 class ValueNet(nn.Module):
     """obs -> V(obs) of shape (*B, 1)."""
 
-    def __init__(self, observation_space: gym.Space, config: PPOConfig):
+    def __init__(self, encoder: ObsEncoder, config: PPOConfig):
         super().__init__()
-        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
-        self.head = mlp(self.encoder.out_dim, 1, config.hidden, nn.Tanh)
+        self.encoder = encoder
+        self.head = mlp(encoder.out_dim, 1, config.hidden, nn.Tanh)
 
     def forward(self, obs) -> torch.Tensor:
         return self.head(self.encoder(obs))
 
 
-def make_actor(observation_space: gym.Space, action_dim: int, config: PPOConfig):
-    """torchrl `ProbabilisticActor`: reads ``"observation"``, writes ``"action"`` + log-prob."""
+def make_networks(
+    observation_space: gym.Space, action_dim: int, config: PPOConfig
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """The actor (a torchrl `ProbabilisticActor`: reads ``"observation"``, writes ``"action"``
+    and its log-prob) and the critic (a `ValueOperator`: writes ``"state_value"``)."""
+
+    def encoder() -> ObsEncoder:
+        return ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
+
+    actor_encoder = encoder()
+    critic_encoder = actor_encoder if config.share_encoder else encoder()
     net = TensorDictModule(
-        GaussianActorNet(observation_space, action_dim, config),
+        GaussianActorNet(actor_encoder, action_dim, config),
         in_keys=["observation"],
         out_keys=["loc", "scale"],
     )
-    return ProbabilisticActor(
+    actor = ProbabilisticActor(
         net,
         in_keys=["loc", "scale"],
         out_keys=["action"],
@@ -127,11 +139,8 @@ def make_actor(observation_space: gym.Space, action_dim: int, config: PPOConfig)
         distribution_kwargs={"low": -1.0, "high": 1.0},
         return_log_prob=True,
     )
-
-
-def make_critic(observation_space: gym.Space, config: PPOConfig) -> ValueOperator:
-    """torchrl `ValueOperator`: reads ``"observation"``, writes ``"state_value"``."""
-    return ValueOperator(ValueNet(observation_space, config), in_keys=["observation"])
+    critic = ValueOperator(ValueNet(critic_encoder, config), in_keys=["observation"])
+    return actor, critic
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,12 +211,13 @@ class PPOAgent(Agent):
         action_dim = int(np.prod(action_space.shape))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.actor = make_actor(observation_space, action_dim, config).to(self.device)
-            self.critic = make_critic(observation_space, config).to(self.device)
+            actor, critic = make_networks(observation_space, action_dim, config)
+        self.actor, self.critic = actor.to(self.device), critic.to(self.device)
         self.loss, self.gae = make_loss(self.actor, self.critic, config)
-        self.optimizer = torch.optim.Adam(
-            [*self.actor.parameters(), *self.critic.parameters()], lr=config.lr, eps=1e-5
-        )
+        # De-duplicated: with a shared encoder its parameters belong to both modules.
+        params = {id(p): p for m in (self.actor, self.critic) for p in m.parameters()}
+        self.params = list(params.values())
+        self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
         self.updates = 0
         self.steps = 0
 
@@ -223,7 +233,12 @@ class PPOAgent(Agent):
     # -- learning -------------------------------------------------------------------------------
 
     def _encoders(self) -> list[ObsEncoder]:
-        return [self.actor.module[0].module.encoder, self.critic.module.encoder]
+        encoders = {id(e): e for e in (self.actor_net.encoder, self.critic.module.encoder)}
+        return list(encoders.values())
+
+    @property
+    def actor_net(self) -> GaussianActorNet:
+        return self.actor.module[0].module
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """GAE on the rollout ``[N_envs, T]``, then `epochs` passes of shuffled minibatches."""
@@ -245,9 +260,7 @@ class PPOAgent(Agent):
                     total = total + terms["loss_entropy"]
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
-                grad_norm = nn.utils.clip_grad_norm_(
-                    [*self.actor.parameters(), *self.critic.parameters()], cfg.max_grad_norm
-                )
+                grad_norm = nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
                 self.optimizer.step()
                 for key, value in (
                     ("loss/actor", terms["loss_objective"]),
@@ -262,7 +275,7 @@ class PPOAgent(Agent):
         for encoder in self._encoders():
             encoder.update_normalizer(batch["observation"])
         metrics = {k: v / count for k, v in sums.items()}
-        metrics["ppo/std"] = float(self.actor.module[0].module.log_std.exp().mean())
+        metrics["ppo/std"] = float(self.actor_net.log_std.detach().exp().mean())
         return metrics
 
     # -- checkpoints ----------------------------------------------------------------------------

@@ -6,7 +6,10 @@
 - **State**: point ``pos`` in ``[-1, 1]^2`` (uniform at reset); ``target`` at the centre of a random
   cell of a 10x10 grid over ``[-1, 1]^2`` (so a 10x10 image shows it exactly).
 - **Action**: ``Box([-1, 1]^2)``, a velocity; ``pos <- clip(pos + SPEED * action, -1, 1)``.
-- **Reward**: ``-|pos - target|`` after the move (per step, so a competent policy gets there fast).
+- **Reward** (``reward=``): ``"distance"`` (default): ``-|pos - target|`` after the move, so a
+  competent policy gets there fast; ``"progress"``: ``|pos - target|`` before minus after the
+  move, whose sign tells each action apart at once (an easier credit assignment, used for the
+  image test, where the CNN has to learn fast).
 - **Termination**: ``terminated=True`` when ``|pos - target| < radius`` (default 0.1);
   **truncation**: ``truncated=True`` after ``horizon`` steps (default 50) otherwise.
 - **Observation** under key ``"observation"``:
@@ -15,15 +18,18 @@
     target (red channel) and the point (green channel); ``proprio`` is the point's position only,
     so the target is seen **only** in the image.
 
-Reference returns (horizon 50, radius 0.1, 4096 episodes each): the uniform random policy gets
-about -52.4 (`random_return`), the best policy that ignores the target (go to the centre) about
--38.4 (`blind_return`), the optimal policy about -5.0 (`oracle_return`). A policy above
-``COMPETENT_RETURN`` (-20) has learned the task.
+Reference returns (horizon 50, radius 0.1, 4096 episodes each), ``reward="distance"``: the uniform
+random policy gets about -52.4 (`random_return`), the best policy that ignores the target (go to
+the centre) about -38.4 (`blind_return`), the optimal policy about -5.0 (`oracle_return`); above
+``COMPETENT_RETURN`` (-20) a policy has learned the task. ``reward="progress"``: random about 0.01,
+blind about 0.30, optimal about 0.97; above ``COMPETENT_PROGRESS`` (0.6) a policy has learned it.
 
 Version history: v0 — first version.
 """
 
 from __future__ import annotations
+
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -42,6 +48,8 @@ RANDOM_RETURN = -52.0
 BLIND_RETURN = -38.0
 #: A policy that beats this has learned the task (random and blind policies are far below).
 COMPETENT_RETURN = -20.0
+#: ``reward="progress"``: random about 0.01, blind about 0.30, optimal about 0.97.
+COMPETENT_PROGRESS = 0.6
 
 
 class ReachEnv(EnvBase):
@@ -54,10 +62,14 @@ class ReachEnv(EnvBase):
         image: bool = False,
         horizon: int = 50,
         radius: float = 0.1,
+        reward: Literal["distance", "progress"] = "distance",
         device: str | torch.device = "cpu",
     ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs, self.image, self.horizon, self.radius = num_envs, image, horizon, radius
+        if reward not in ("distance", "progress"):
+            raise ValueError(f"reward must be 'distance' or 'progress', got {reward!r}")
+        self.reward = reward
         n = num_envs
         if image:
             obs_spec = Composite(
@@ -127,6 +139,7 @@ class ReachEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict["action"].clamp(-1.0, 1.0)  # (N, 2)
+        before = (self.pos - self.target).norm(dim=-1, keepdim=True)  # (N, 1)
         self.pos = (self.pos + SPEED * action).clamp(-1.0, 1.0)
         self.t = self.t + 1
         dist = (self.pos - self.target).norm(dim=-1, keepdim=True)  # (N, 1)
@@ -134,7 +147,7 @@ class ReachEnv(EnvBase):
         truncated = (self.t >= self.horizon).unsqueeze(-1) & ~terminated
         return TensorDict(
             observation=self._observe(),
-            reward=-dist,
+            reward=before - dist if self.reward == "progress" else -dist,
             done=terminated | truncated,
             terminated=terminated,
             truncated=truncated,

@@ -1,0 +1,310 @@
+"""Self-play: the opponent pool, the reward curriculum, and the learner's view of N matches.
+
+`SelfPlayEnv` is a single-agent torchrl env over the batched `SwordfightCore`: in each match the
+learner controls one fighter (alternating colours from episode to episode, so it plays both) and
+an opponent drawn from the `OpponentPool` controls the other, inside the env. Any agent's
+``collector_policy`` can therefore train on it exactly as on a Gymnasium task.
+
+Opponent sampling follows Bansal et al. (2017, "Emergent Complexity via Multi-Agent
+Competition"): with probability ``latest_prob`` the current learner itself, otherwise a snapshot
+drawn uniformly from the most recent ``recent_fraction`` of a window of the last ``window``
+snapshots; or always a fixed opponent (``random``, ``still`` or a checkpoint).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+import agents
+from agents.base import Policy
+from arena.core import NU, TERMS, SwordfightConfig, SwordfightCore
+from arena.rewards import RewardConfig
+from arena.swordfight_v0 import observation_space as swordfight_observation_space
+
+LATEST = "latest"
+STANDING_HEAD_HEIGHT = 1.0  #: metres; a fighter whose head is above this counts as standing
+
+
+# ---------------------------------------------------------------------- opponent pool
+@dataclass(frozen=True)
+class PoolConfig:
+    """How the opponent pool is filled and sampled."""
+
+    snapshot_every: int = 20_000  #: env steps between snapshots of the learner
+    window: int = 10  #: snapshots kept (older ones are deleted)
+    latest_prob: float = 0.5  #: probability that an episode's opponent is the current learner
+    recent_fraction: float = 1.0  #: delta: sample snapshots from the most recent fraction only
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.latest_prob <= 1.0:
+            raise ValueError(f"latest_prob must be in [0, 1], got {self.latest_prob}")
+        if not 0.0 < self.recent_fraction <= 1.0:
+            raise ValueError(f"recent_fraction must be in (0, 1], got {self.recent_fraction}")
+        if self.window < 1 or self.snapshot_every < 1:
+            raise ValueError("window and snapshot_every must be >= 1")
+
+
+class OpponentPool:
+    """Snapshots of the learner on disk (``folder/snap_<steps>.pt``) plus the sampling rule.
+
+    The folder is the pool's whole state, so a resumed run finds the same pool.
+    """
+
+    def __init__(self, folder: str | Path, config: PoolConfig | None = None, fixed: str | None = None):
+        self.folder = Path(folder)
+        self.config = config or PoolConfig()
+        self.fixed = fixed  #: an agent name or checkpoint path that is always the opponent
+        self._cache: dict[str, Policy] = {}
+
+    def snapshots(self) -> list[Path]:
+        """Snapshot files, oldest first."""
+        if not self.folder.is_dir():
+            return []
+        files = [p for p in self.folder.glob("snap_*.pt") if re.fullmatch(r"snap_\d+\.pt", p.name)]
+        return sorted(files, key=lambda p: int(p.stem.split("_")[1]))
+
+    def add(self, agent: agents.Agent) -> Path:
+        """Save a snapshot of `agent` and drop the ones that fell out of the window."""
+        from agents.checkpoint import save
+
+        path = save(agent, self.folder / f"snap_{agent.steps:010d}.pt", role="snapshot")
+        for old in self.snapshots()[: -self.config.window]:
+            old.unlink(missing_ok=True)
+            self._cache.pop(str(old), None)
+        return path
+
+    def candidates(self) -> list[Path]:
+        """The snapshots a non-latest draw picks from (the most recent fraction of the window)."""
+        snaps = self.snapshots()[-self.config.window :]
+        keep = max(1, math.ceil(self.config.recent_fraction * len(snaps))) if snaps else 0
+        return snaps[len(snaps) - keep :]
+
+    def sample(self, rng: np.random.Generator) -> str:
+        """An opponent reference for one episode: `LATEST`, a snapshot path, or the fixed one."""
+        if self.fixed is not None:
+            return self.fixed
+        candidates = self.candidates()
+        if not candidates or rng.random() < self.config.latest_prob:
+            return LATEST
+        return str(candidates[int(rng.integers(len(candidates)))])
+
+    def policy(self, ref: str, latest: Policy, obs_space: gym.Space, act_space: gym.Space) -> Policy:
+        """The policy a reference names (loaded once, then cached)."""
+        if ref == LATEST:
+            return latest
+        if ref not in self._cache:
+            if ref in agents.available():
+                self._cache[ref] = agents.make(ref, obs_space, act_space).policy()
+            else:
+                from agents.checkpoint import load
+
+                agent = load(ref, observation_space=obs_space, action_space=act_space, device="cpu")
+                self._cache[ref] = agent.policy()
+        return self._cache[ref]
+
+
+# ---------------------------------------------------------------------- curriculum
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Reward schedule: an optional standing stage, then shaping annealed from dense to sparse."""
+
+    stand_steps: int = 0  #: first stage, env steps: hits are not rewarded (learn to stand first)
+    shaping_start: float = 1.0  #: shaping scale when the anneal begins
+    shaping_end: float = 0.1  #: shaping scale after the anneal
+    anneal_steps: int = 2_000_000  #: env steps over which shaping goes linearly start -> end
+
+    def rewards(self, step: int, base: RewardConfig) -> RewardConfig:
+        """The reward weights in force at env step `step`."""
+        if step < self.stand_steps:
+            return replace(base, hit=0.0, shaping=self.shaping_start)
+        frac = min(1.0, (step - self.stand_steps) / max(self.anneal_steps, 1))
+        return replace(base, shaping=self.shaping_start + frac * (self.shaping_end - self.shaping_start))
+
+
+# ---------------------------------------------------------------------- the learner's env
+class SelfPlayEnv(EnvBase):
+    """N swordfights seen from the learner's side; the opponents act inside the env.
+
+    Keys: ``"observation"`` ({"vision", "proprio"} of the learner's fighter), ``"action"`` (N, 21),
+    ``"reward"`` (N, 1), ``done``/``terminated``/``truncated``, and ``"reward_terms"`` (N, 4).
+    `pop_stats` returns what happened since its last call (wins, standing fraction, reward terms).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        pool: OpponentPool,
+        latest: Callable[[], Policy],
+        *,
+        seed: int = 0,
+        config: SwordfightConfig | None = None,
+    ):
+        super().__init__(device="cpu", batch_size=torch.Size([num_envs]))
+        self.config = config or SwordfightConfig()
+        self.core = SwordfightCore(self.config, num_matches=num_envs)
+        self.pool, self.latest = pool, latest
+        self.num_envs = n = num_envs
+        self.observation_space = swordfight_observation_space(self.config)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (NU,), np.float32)
+        self.rng = np.random.default_rng(seed)
+        self.side = np.arange(n) % 2  # the learner's fighter in each match (0 red, 1 blue)
+        self.opponents: list[str] = [LATEST] * n
+        self.opp_states: list[Any] = [None] * n
+        self.opp_reward: np.ndarray = np.zeros(n)
+        self.episodes = np.zeros(n, np.int64)
+        self._obs: dict[str, np.ndarray] | None = None
+        self._first = np.ones(n, bool)  # opponent's first step of the episode (no reward yet)
+        self._stats = self._empty_stats()
+
+        h, w = self.config.camera_height, self.config.camera_width
+        f32 = torch.float32
+        self.observation_spec = Composite(
+            observation=Composite(
+                vision=Bounded(0, 255, (n, h, w, 3), dtype=torch.uint8),
+                proprio=Unbounded((n, self.config.proprio_dim), dtype=f32),
+                shape=(n,),
+            ),
+            reward_terms=Unbounded((n, len(TERMS)), dtype=f32),
+            shape=(n,),
+        )
+        self.action_spec = Bounded(-1.0, 1.0, (n, NU), dtype=f32)
+        self.reward_spec = Unbounded((n, 1), dtype=f32)
+        flag = lambda: Categorical(2, (n, 1), dtype=torch.bool)  # noqa: E731
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n,))
+
+    @staticmethod
+    def _empty_stats() -> dict[str, Any]:
+        return {"steps": 0, "standing": 0, "wins": 0, "losses": 0, "draws": 0,
+                "hits": 0, "hits_taken": 0, "terms": np.zeros(len(TERMS))}  # fmt: skip
+
+    def pop_stats(self) -> dict[str, float]:
+        """Learner statistics since the last call: ``selfplay/win_rate`` (over finished
+        episodes, draws half), ``selfplay/standing`` (fraction of steps with the head above
+        `STANDING_HEAD_HEIGHT`), ``selfplay/episodes``, hits, and ``reward/<term>`` per step."""
+        s, self._stats = self._stats, self._empty_stats()
+        games = s["wins"] + s["losses"] + s["draws"]
+        out = {
+            "selfplay/episodes": float(games),
+            "selfplay/win_rate": (s["wins"] + 0.5 * s["draws"]) / games if games else math.nan,
+            "selfplay/standing": s["standing"] / s["steps"] if s["steps"] else math.nan,
+            "selfplay/hits": float(s["hits"]),
+            "selfplay/hits_taken": float(s["hits_taken"]),
+        }
+        for k, term in enumerate(TERMS):
+            out[f"reward/{term}"] = s["terms"][k] / s["steps"] if s["steps"] else math.nan
+        return out
+
+    def set_rewards(self, rewards: RewardConfig) -> None:
+        """Change the reward weights (the curriculum calls this between batches)."""
+        self.core.reward_weights = rewards.weights()
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    # -- helpers
+    def _mine(self, obs: dict[str, np.ndarray], side: np.ndarray) -> dict[str, torch.Tensor]:
+        rows = np.arange(self.num_envs)
+        return {k: torch.from_numpy(v[rows, side]) for k, v in obs.items()}
+
+    def _opponent_actions(self) -> np.ndarray:
+        """(N, 21) actions of every match's opponent, one batched call per opponent policy."""
+        assert self._obs is not None
+        out = np.zeros((self.num_envs, NU), np.float32)
+        opp_side = 1 - self.side
+        latest = self.latest()
+        groups: dict[str, list[int]] = {}
+        for i, ref in enumerate(self.opponents):
+            if not self.core.done[i]:
+                groups.setdefault(ref, []).append(i)
+        for ref, idx in groups.items():
+            policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
+            ix = np.array(idx)
+            obs = {k: v[ix, opp_side[ix]] for k, v in self._obs.items()}
+            if policy.initial_state(1) is None:  # memoryless: one call for the whole group
+                act, _ = policy.act(obs, None, explore=True)
+                out[ix] = act
+                continue
+            for j, i in enumerate(idx):  # per-episode state: one call per match
+                reward = None if self._first[i] else self.opp_reward[i : i + 1]
+                one = {k: v[j : j + 1] for k, v in obs.items()}
+                act, self.opp_states[i] = policy.act(one, self.opp_states[i], reward=reward)
+                out[i] = act[0]
+        # Snapshots are our own nets, but a diverged one must not crash training.
+        return np.clip(np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
+
+    # -- torchrl
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        n = self.num_envs
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(n).numpy()
+        latest = self.latest()
+        for i in np.arange(n) if mask is None else np.flatnonzero(mask):
+            self.core.reset(int(i), int(self.rng.integers(2**31)))
+            self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
+            self.episodes[i] += 1
+            self.opponents[i] = ref = self.pool.sample(self.rng)
+            policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
+            self.opp_states[i] = policy.initial_state(1)
+            self._first[i] = True
+        self._obs = self.core.observe()
+        done = torch.from_numpy(self.core.done.copy()).reshape(n, 1)
+        return TensorDict(
+            {
+                "observation": self._mine(self._obs, self.side),
+                "reward_terms": torch.zeros((n, len(TERMS))),
+                "done": done, "terminated": done.clone(), "truncated": done.clone(),
+            },
+            batch_size=self.batch_size,
+        )  # fmt: skip
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n, rows = self.num_envs, np.arange(self.num_envs)
+        learner = tensordict.get("action").detach().cpu().numpy().reshape(n, NU)
+        actions = np.empty((n, 2, NU))
+        actions[rows, self.side] = learner
+        actions[rows, 1 - self.side] = self._opponent_actions()
+        out = self.core.step(actions)
+        self._obs = out["obs"]
+        self.opp_reward = out["reward"][rows, 1 - self.side]
+        self._first[:] = False
+        self._record(out, rows)
+        reward = out["reward"][rows, self.side].astype(np.float32)
+        terminated = torch.from_numpy(out["terminated"]).reshape(n, 1)
+        truncated = torch.from_numpy(out["truncated"]).reshape(n, 1)
+        return TensorDict(
+            {
+                "observation": self._mine(out["obs"], self.side),
+                "reward": torch.from_numpy(reward).reshape(n, 1),
+                "reward_terms": torch.from_numpy(out["terms"][rows, self.side].astype(np.float32)),
+                "done": terminated | truncated, "terminated": terminated, "truncated": truncated,
+            },
+            batch_size=self.batch_size,
+        )  # fmt: skip
+
+    def _record(self, out: dict[str, Any], rows: np.ndarray) -> None:
+        s, side = self._stats, self.side
+        s["steps"] += self.num_envs
+        s["standing"] += int((self.core.head_heights()[rows, side] > STANDING_HEAD_HEIGHT).sum())
+        s["terms"] += out["terms"][rows, side].sum(axis=0)
+        ended, winner = out["ended"], out["winner"]
+        s["wins"] += int((ended & (winner == side)).sum())
+        s["losses"] += int((ended & (winner == 1 - side)).sum())
+        s["draws"] += int((ended & (winner < 0)).sum())
+        for i, events in enumerate(out["events"]):
+            for e in events:
+                if e["type"] == "hit":
+                    mine = e["attacker"] == ("red", "blue")[side[i]]
+                    s["hits" if mine else "hits_taken"] += 1

@@ -1,0 +1,292 @@
+"""Core agent plumbing: registry and plugins, ObsEncoder, ReachEnv, checkpoints."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+import agents
+from agents import base
+from agents.checkpoint import CheckpointError, load, save, space_from_dict, space_to_dict
+from agents.nets import ObsEncoder, obs_to_torch
+from agents.ppo import PPOConfig
+from agents.toy import (
+    COMPETENT_PROGRESS,
+    COMPETENT_RETURN,
+    ReachEnv,
+    blind_return,
+    oracle_return,
+    random_return,
+)
+
+BOX = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+ACT = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+DICT = gym.spaces.Dict(
+    vision=gym.spaces.Box(0, 255, (10, 10, 3), np.uint8),
+    proprio=gym.spaces.Box(-np.inf, np.inf, (5,), np.float32),
+)
+SMALL_PPO = PPOConfig(hidden=(16,), encoder_dim=16, epochs=1, minibatch_size=64)
+
+
+# -- registry ---------------------------------------------------------------------------------
+
+
+def test_builtin_agents_are_registered():
+    names = agents.available()
+    assert {"random", "still", "ppo"} <= set(names)
+    assert agents.describe()["ppo"]
+    with pytest.raises(KeyError, match="unknown agent"):
+        agents.make("no-such-agent", BOX, ACT)
+
+
+class _FakeEntryPoint:
+    def __init__(self, name, obj=None, error=None):
+        self.name, self.value, self._obj, self._error = name, f"fake:{name}", obj, error
+
+    def load(self):
+        if self._error:
+            raise self._error
+        return self._obj
+
+
+def test_entry_point_plugins_are_discovered(monkeypatch, caplog):
+    class PluginAgent(base.Agent):
+        """A plugin agent from another package."""
+
+        name, kind = "plugin", "none"
+
+        def __init__(self, observation_space, action_space, **_):
+            self.observation_space, self.action_space = observation_space, action_space
+
+        def policy(self):
+            raise NotImplementedError
+
+    def fake_entry_points(group):
+        assert group == base.ENTRY_POINT_GROUP
+        return [
+            _FakeEntryPoint("plugin", PluginAgent),
+            _FakeEntryPoint("broken", error=ImportError("missing dependency")),
+        ]
+
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    monkeypatch.setattr(base, "entry_points", fake_entry_points)
+    names = agents.available()
+    assert "plugin" in names and "ppo" in names and "broken" not in names
+    assert "broken" in caplog.text  # a broken plugin is logged, not fatal
+    assert agents.describe()["plugin"] == "A plugin agent from another package."
+    assert isinstance(agents.make("plugin", BOX, ACT), PluginAgent)
+
+
+# -- ObsEncoder -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("batch", [(), (3,), (2, 5)])
+def test_obs_encoder_box_any_batch_dims(batch):
+    enc = ObsEncoder(BOX, hidden=32)
+    assert enc(torch.randn(*batch, 4)).shape == (*batch, 32)
+    assert enc.out_dim == 32
+
+
+@pytest.mark.parametrize("batch", [(), (3,), (2, 5)])
+def test_obs_encoder_dict_with_image_any_batch_dims(batch):
+    enc = ObsEncoder(DICT, hidden=32)
+    obs = TensorDict(
+        vision=torch.randint(0, 256, (*batch, 10, 10, 3), dtype=torch.uint8),
+        proprio=torch.randn(*batch, 5),
+        batch_size=batch,
+    )
+    assert enc(obs).shape == (*batch, 32)
+    assert "vision" in enc.cnns and "proprio" in enc.norms
+
+
+def test_obs_encoder_cnn_works_on_larger_images():
+    space = gym.spaces.Dict(vision=gym.spaces.Box(0, 255, (32, 24, 3), np.uint8))
+    enc = ObsEncoder(space, hidden=8)
+    obs = TensorDict(vision=torch.zeros(2, 32, 24, 3, dtype=torch.uint8), batch_size=[2])
+    assert enc(obs).shape == (2, 8)
+
+
+def test_normalizer_updates_only_explicitly_and_is_saved():
+    enc = ObsEncoder(BOX, hidden=8)
+    x = torch.randn(1000, 4) * 3 + 5
+    enc.train()
+    enc(x)
+    assert torch.all(enc.norms["observation"].mean == 0)  # forward never updates
+    enc.update_normalizer(x.reshape(10, 100, 4))
+    stats = enc.norms["observation"]
+    torch.testing.assert_close(stats.mean.float(), x.mean(0), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(stats.var.float(), x.var(0, unbiased=False), atol=1e-3, rtol=1e-3)
+    clone = ObsEncoder(BOX, hidden=8)
+    clone.load_state_dict(enc.state_dict())
+    torch.testing.assert_close(clone(x), enc(x))
+
+
+def test_obs_to_torch_batches_numpy():
+    t = obs_to_torch(np.zeros((3, 4), np.float32), "cpu")
+    assert isinstance(t, torch.Tensor) and t.shape == (3, 4)
+    obs = {"vision": np.zeros((3, 10, 10, 3), np.uint8), "proprio": np.zeros((3, 5), np.float32)}
+    td = obs_to_torch(obs, "cpu")
+    assert td.batch_size == (3,) and td["vision"].dtype == torch.uint8
+
+
+# -- ReachEnv ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("image", [False, True])
+def test_reach_env_specs(image):
+    env = ReachEnv(num_envs=4, image=image)
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert env.observation_space.contains(
+        {k: v[0].numpy() for k, v in td["observation"].items()}
+        if image
+        else td["observation"][0].numpy()
+    )
+
+
+def test_reach_env_image_shows_target_only_in_image():
+    env = ReachEnv(num_envs=8, image=True)
+    obs = env.reset()["observation"]
+    assert obs["proprio"].shape == (8, 2)  # position only, no target
+    red = obs["vision"][..., 0]
+    assert torch.all((red == 255).flatten(1).sum(-1) == 1)  # exactly one target pixel per env
+
+
+def test_reach_env_returns_separate_random_blind_and_oracle():
+    random_r, blind_r, oracle_r = (
+        f(episodes=256, num_envs=64) for f in (random_return, blind_return, oracle_return)
+    )
+    assert random_r < blind_r < COMPETENT_RETURN - 10 < oracle_r - 10
+    assert -56 < random_r < -48
+    kw = {"episodes": 256, "num_envs": 64, "reward": "progress"}
+    assert random_return(**kw) < blind_return(**kw) < COMPETENT_PROGRESS - 0.2
+    assert oracle_return(**kw) > COMPETENT_PROGRESS + 0.2
+
+
+def test_reach_env_truncates_and_terminates():
+    env = ReachEnv(num_envs=16, horizon=20, radius=0.0)  # radius 0: it cannot terminate
+    td = env.rollout(20, policy=None, break_when_any_done=False)  # random actions
+    assert td["next", "truncated"][:, -1].all() and not td["next", "truncated"][:, :-1].any()
+    assert not td["next", "terminated"].any()
+    env = ReachEnv(num_envs=16, horizon=20)
+    step = env.rand_step(env.reset())
+    env.pos.copy_(env.target)  # standing on the target: the next step terminates
+    step = env.step(step.set("action", torch.zeros(16, 2)))
+    assert step["next", "terminated"].all() and not step["next", "truncated"].any()
+
+
+# -- checkpoints ------------------------------------------------------------------------------
+
+
+def _obs(space, n=5, seed=0):
+    rng = np.random.default_rng(seed)
+    if isinstance(space, gym.spaces.Dict):
+        return {
+            "vision": rng.integers(0, 256, (n, 10, 10, 3), dtype=np.uint8),
+            "proprio": rng.normal(size=(n, 5)).astype(np.float32),
+        }
+    return rng.uniform(-1, 1, (n, 4)).astype(np.float32)
+
+
+def test_space_round_trip():
+    for space in (BOX, DICT):
+        back = space_from_dict(space_to_dict(space))
+        assert back == space and list(getattr(back, "spaces", {})) == list(
+            getattr(space, "spaces", {})
+        )
+
+
+@pytest.mark.parametrize("space", [BOX, DICT], ids=["box", "dict"])
+def test_checkpoint_round_trip_gives_identical_actions(tmp_path, space):
+    agent = agents.make("ppo", space, ACT, config=SMALL_PPO, device="cpu", seed=3)
+    agent.steps = 1234
+    # Non-trivial normaliser statistics must travel too.
+    obs = _obs(space, n=64)
+    for enc in agent._encoders():
+        enc.update_normalizer(obs_to_torch(obs))
+    path = save(agent, tmp_path / "ppo.pt", trainer="test")
+    assert [p.name for p in tmp_path.iterdir()] == ["ppo.pt"]  # no temp file left behind
+    loaded = agents.load(path, observation_space=space, action_space=ACT, device="cpu")
+    assert type(loaded) is type(agent) and loaded.config == agent.config and loaded.steps == 1234
+    a, _ = agent.policy().act(_obs(space))
+    b, _ = loaded.policy().act(_obs(space))
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["random", "still"])
+def test_baselines_without_config_save_and_load(tmp_path, name):
+    path = save(agents.make(name, BOX, ACT), tmp_path / f"{name}.pt")
+    loaded = load(path)
+    assert loaded.name == name and loaded.config is None
+    a, _ = loaded.policy().act(_obs(BOX))
+    assert a.shape == (5, 2)
+
+
+@pytest.fixture
+def valid_file(tmp_path) -> Path:
+    return save(agents.make("ppo", BOX, ACT, config=SMALL_PPO, device="cpu"), tmp_path / "ok.pt")
+
+
+def test_truncated_file_raises_checkpoint_error(tmp_path, valid_file):
+    bad = tmp_path / "truncated.pt"
+    bad.write_bytes(valid_file.read_bytes()[: valid_file.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="truncated.pt"):
+        load(bad)
+
+
+def test_corrupted_file_raises_checkpoint_error(tmp_path):
+    bad = tmp_path / "garbage.pt"
+    bad.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(CheckpointError, match="garbage.pt"):
+        load(bad)
+
+
+def test_foreign_files_raise_checkpoint_error(tmp_path):
+    other = tmp_path / "other.pt"
+    torch.save({"model": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match="other.pt.*format tag"):
+        load(other)
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    with pytest.raises(CheckpointError, match="notes.txt"):
+        load(text)
+
+
+class _Evil:
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+@pytest.mark.parametrize("container", ["pickle", "torch"])
+def test_malicious_file_does_not_run_code(tmp_path, container):
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "evil.pt"
+    payload = {"format": "arena-checkpoint", "version": 1, "state_dict": _Evil(marker)}
+    if container == "pickle":
+        bad.write_bytes(pickle.dumps(payload, protocol=2))
+    else:
+        torch.save(payload, bad)
+    assert not marker.exists()
+    with pytest.raises(CheckpointError, match="evil.pt"):
+        load(bad)
+    assert not marker.exists()
+
+
+def test_space_mismatch_names_both_spaces(valid_file):
+    other = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
+    with pytest.raises(CheckpointError) as info:
+        load(valid_file, observation_space=other)
+    msg = str(info.value)
+    assert "ok.pt" in msg and "(4,)" in msg and "(7,)" in msg
+    with pytest.raises(CheckpointError, match=r"action space.*\(2,\).*\(3,\)"):
+        load(valid_file, action_space=gym.spaces.Box(-1.0, 1.0, (3,), np.float32))

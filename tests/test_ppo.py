@@ -1,0 +1,192 @@
+"""PPO: GAE semantics, losses, learning the toy reach task (vector and image), round trips."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.objectives.value import GAE
+
+import agents
+from agents.ppo import PPOAgent, PPOConfig
+from agents.toy import COMPETENT_PROGRESS, COMPETENT_RETURN, ReachEnv, blind_return
+from agents.training import evaluate, train
+
+SMALL = PPOConfig(hidden=(16,), encoder_dim=16, epochs=2, minibatch_size=64)
+
+
+def _hand_gae(rewards, values, next_values, terminated, done, gamma, lmbda):
+    """cleanrl's recursion: bootstrap unless terminated; cut the lambda-trace at done."""
+    adv, last = [0.0] * len(rewards), 0.0
+    for t in reversed(range(len(rewards))):
+        delta = rewards[t] + gamma * (1 - terminated[t]) * next_values[t] - values[t]
+        last = delta + gamma * lmbda * (1 - done[t]) * last
+        adv[t] = last
+    return adv
+
+
+def test_gae_matches_hand_computation_with_truncation_and_termination():
+    gamma, lmbda = 0.9, 0.8
+    rewards = [1.0, 2.0, 3.0, 4.0, 5.0]
+    values = [0.5, 1.0, 1.5, 2.0, 2.5]
+    # t=1 truncated: V(s') is the real last observation's value (7.0), not the reset one.
+    # t=3 terminated: V(s') must be ignored (99 would show). t=4: batch end, bootstrap.
+    next_values = [1.0, 7.0, 2.0, 99.0, 3.0]
+    truncated = [0, 1, 0, 0, 0]
+    terminated = [0, 0, 0, 1, 0]
+    done = [a | b for a, b in zip(truncated, terminated, strict=True)]
+
+    def col(x, dtype=torch.float32):
+        return torch.tensor(x, dtype=dtype).reshape(1, 5, 1)
+
+    td = TensorDict(
+        state_value=col(values),
+        next=TensorDict(
+            reward=col(rewards),
+            state_value=col(next_values),
+            done=col(done, torch.bool),
+            terminated=col(terminated, torch.bool),
+            truncated=col(truncated, torch.bool),
+            batch_size=[1, 5],
+        ),
+        batch_size=[1, 5],
+    )
+    GAE(gamma=gamma, lmbda=lmbda, value_network=None)(td)
+    expected = _hand_gae(rewards, values, next_values, terminated, done, gamma, lmbda)
+    torch.testing.assert_close(td["advantage"].flatten(), torch.tensor(expected))
+    # Spot-check by hand: t=3 is terminal, A = r - V; t=1 bootstraps from 7.0 and stops there.
+    assert math.isclose(expected[3], 4.0 - 2.0)
+    assert math.isclose(expected[1], 2.0 + 0.9 * 7.0 - 1.0)
+    torch.testing.assert_close(td["value_target"], td["advantage"] + td["state_value"])
+
+
+def test_agent_gae_bootstraps_from_next_observation_on_truncation_only():
+    env = ReachEnv(num_envs=2, horizon=4)
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    batch = env.rollout(4, break_when_any_done=False)  # step 3 truncated for both envs
+    assert batch["next", "truncated"][:, -1].all()
+
+    def advantage_last(next_obs_last, terminated):
+        b = batch.clone()
+        b["next", "observation"][:, -1] = next_obs_last
+        b["next", "terminated"][:, -1] = terminated
+        b["next", "truncated"][:, -1] = not terminated
+        with torch.no_grad():
+            agent.gae(b)
+        return b["advantage"][:, -1]
+
+    a, b = torch.zeros(2, 4), torch.ones(2, 4) * 0.9
+    assert not torch.allclose(advantage_last(a, False), advantage_last(b, False))
+    torch.testing.assert_close(advantage_last(a, True), advantage_last(b, True))
+
+
+def test_losses_are_finite_and_the_actor_loss_leaves_the_critic_alone():
+    env = ReachEnv(num_envs=4)
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    with torch.no_grad():
+        batch = env.rollout(16, agent.collector_policy(), break_when_any_done=False)
+        agent.gae(batch)
+    terms = agent.loss(batch.reshape(-1))
+    for key in ("loss_objective", "loss_critic"):
+        assert torch.isfinite(terms[key]).all(), key
+    terms["loss_objective"].backward()
+    assert all(p.grad is None or not p.grad.any() for p in agent.critic.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.actor.parameters())
+
+
+def test_collector_policy_and_numpy_policy_share_weights():
+    env = ReachEnv(num_envs=2)
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    ids = {id(p) for p in agent.actor.parameters()}
+    assert {id(p) for p in agent.collector_policy().parameters()} == ids
+    assert {id(p) for p in agent.collector_policy(explore=False).parameters()} == ids
+    assert {id(p) for p in agent.policy().actor.parameters()} == ids
+
+
+def test_train_reports_metrics_and_counts_steps():
+    env = ReachEnv(num_envs=4, horizon=10)
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    metrics = train(agent, env, total_frames=160, frames_per_batch=80)
+    assert len(metrics) == 2 and agent.steps == 160
+    for key in ("train/episode_return", "loss/actor", "loss/critic", "frames"):
+        assert math.isfinite(metrics[-1][key]), key
+    assert metrics[-1]["train/episode_length"] == 10
+
+
+def test_policy_is_deterministic_and_in_bounds_and_explores_on_request():
+    env = ReachEnv(num_envs=2, image=True)
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    obs = {k: v.numpy() for k, v in env.reset()["observation"].items()}
+    policy = agent.policy()
+    a1, _ = policy.act(obs)
+    a2, _ = policy.act(obs)
+    np.testing.assert_array_equal(a1, a2)
+    s, _ = policy.act(obs, explore=True)
+    assert s.shape == (2, 2) and s.dtype == np.float32 and np.abs(s).max() <= 1.0
+    assert not np.allclose(s, a1)
+
+
+def test_same_seed_gives_same_training():
+    def run():
+        env = ReachEnv(num_envs=4, seed=1)
+        agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu", seed=2)
+        train(agent, env, total_frames=128, frames_per_batch=64, seed=5)
+        return agent.policy().act(np.zeros((3, 4), np.float32))[0]
+
+    np.testing.assert_array_equal(run(), run())
+
+
+def test_save_load_after_training_gives_identical_actions_and_counters(tmp_path):
+    env = ReachEnv(num_envs=4, image=True)
+    agent = agents.make("ppo", env.observation_space, env.action_space, config=SMALL, device="cpu")
+    train(agent, env, total_frames=128, frames_per_batch=64)
+    path = agents.save(agent, tmp_path / "ppo.pt")
+    loaded = agents.load(path, observation_space=env.observation_space, device="cpu")
+    assert loaded.steps == agent.steps == 128 and loaded.updates == agent.updates == 2
+    obs = {k: v.numpy() for k, v in env.reset()["observation"].items()}
+    np.testing.assert_array_equal(agent.policy().act(obs)[0], loaded.policy().act(obs)[0])
+    torch.testing.assert_close(
+        loaded.optimizer.state_dict()["state"], agent.optimizer.state_dict()["state"]
+    )
+
+
+# -- learns a toy task ------------------------------------------------------------------------
+
+
+def test_ppo_learns_reach():
+    """Random policy about -52, target-blind about -38, optimal about -5 (see agents.toy)."""
+    env = ReachEnv(num_envs=16, seed=0)
+    agent = PPOAgent(env.observation_space, env.action_space, device="cpu", seed=0)
+    train(agent, env, total_frames=40_960, frames_per_batch=1024, seed=0)
+    score = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
+    assert score > COMPETENT_RETURN, score
+
+
+def test_ppo_learns_reach_from_pixels():
+    """The target is only in the image: beating the best blind policy needs the CNN.
+
+    Progress reward, random about 0.01, blind about 0.30, optimal about 0.97; this config reached
+    0.77-0.81 for seeds 0-2 in about 20 s on one core.
+    """
+    kw = {"image": True, "reward": "progress"}
+    env = ReachEnv(num_envs=16, seed=0, **kw)
+    config = PPOConfig(epochs=4, minibatch_size=512, lr=1e-3)
+    agent = PPOAgent(env.observation_space, env.action_space, config, device="cpu", seed=0)
+    train(agent, env, total_frames=32_768, frames_per_batch=1024, seed=0)
+    score = evaluate(agent, ReachEnv(num_envs=64, seed=1, **kw), episodes=128)
+    blind = blind_return(episodes=128, num_envs=64, seed=1, **kw)  # about 0.30
+    assert blind < COMPETENT_PROGRESS - 0.2
+    assert score > COMPETENT_PROGRESS, (score, blind)
+
+
+def test_ppo_runs_on_a_gymnasium_env():
+    from agents.training import make_gym_env
+
+    env = make_gym_env("Pendulum-v1", num_envs=2, seed=0)
+    assert env.action_space.shape == (1,) and env.action_space.high[0] == 1.0
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    metrics = train(agent, env, total_frames=400, frames_per_batch=200)
+    assert metrics[-1]["train/episode_return"] < 0  # one 200-step episode per env finished
+    assert evaluate(agent, env, episodes=2) < 0

@@ -1,0 +1,238 @@
+"""Self-play training: `arena train` end to end per algorithm, resume, pool, curriculum, faults."""
+
+from __future__ import annotations
+
+import errno
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import agents
+from agents.checkpoint import load
+from arena.cli import app
+from arena.core import SwordfightConfig
+from arena.rewards import RewardConfig
+from arena.selfplay import LATEST, CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv
+from arena.train import Trainer, TrainConfig, TrainError, load_config, parse_overrides
+
+runner = CliRunner()
+
+TINY = [
+    "--num-envs", "2", "--set", "frames_per_batch=64", "--set", "env.max_steps=40",
+    "--set", "eval.every=64", "--set", "eval.max_steps=30", "--set", "eval.games=1",
+    "--set", "pool.snapshot_every=64", "--set", "checkpoint_every=64",
+]  # fmt: skip
+AGENT_TINY = {
+    "ppo": ["--set", "agent.epochs=1", "--set", "agent.minibatch_size=32"],
+    "sac": ["--set", "agent.warmup_steps=32", "--set", "agent.batch_size=16",
+            "--set", "agent.buffer_size=512", "--set", "agent.hidden=[32]", "--set", "agent.encoder_dim=32"],
+    "ddpg": ["--set", "agent.warmup_steps=32", "--set", "agent.batch_size=16",
+             "--set", "agent.buffer_size=512", "--set", "agent.hidden=[32]", "--set", "agent.encoder_dim=32"],
+}  # fmt: skip
+
+
+def _text(result) -> str:
+    """CLI output with rich's line wrapping undone."""
+    return " ".join(result.output.split())
+
+
+def _train(algo: str, out: Path, steps: int = 128, extra: list[str] | None = None):
+    args = ["train", algo, "--steps", str(steps), "--out", str(out), *TINY, *AGENT_TINY.get(algo, [])]
+    return runner.invoke(app, args + (extra or []))
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "ddpg"])
+def test_train_end_to_end_writes_a_checkpoint_tournaments_accept(algo, tmp_path):
+    out = tmp_path / algo
+    result = _train(algo, out)
+    assert result.exit_code == 0, result.output
+    ckpt = out / "checkpoints" / "latest.pt"
+    agent = load(ckpt)
+    assert agent.name == algo and agent.steps == 128
+    assert len(list((out / "pool").glob("snap_*.pt"))) >= 1
+    metrics = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert metrics[-1]["steps"] == 128 and "selfplay/standing" in metrics[-1]
+    elo = json.loads((out / "elo.json").read_text())
+    assert elo["games"], "evaluation games were played and rated"
+    assert list((out / "recordings").glob("*.rrd"))
+    t = runner.invoke(app, ["tournament", "--entrant", str(ckpt), "--entrant", "random", "--games", "1",
+                            "--max-steps", "20", "--workers", "1", "--db", str(tmp_path / "t.db")])  # fmt: skip
+    assert t.exit_code == 0, t.output
+
+
+def test_resume_continues_counters_pool_and_elo(tmp_path):
+    out = tmp_path / "run"
+    assert _train("ppo", out, steps=128).exit_code == 0
+    first = load(out / "checkpoints" / "latest.pt")
+    games_before = len(json.loads((out / "elo.json").read_text())["games"])
+    result = runner.invoke(app, ["train", "--resume", str(out), "--steps", "256"])
+    assert result.exit_code == 0, result.output
+    second = load(out / "checkpoints" / "latest.pt")
+    assert first.steps == 128 and second.steps == 256
+    assert len(json.loads((out / "elo.json").read_text())["games"]) > games_before
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["steps"] for x in lines][-1] == 256
+    # starting over an existing run without --resume is refused
+    again = _train("ppo", out)
+    assert again.exit_code != 0 and "--resume" in _text(again)
+
+
+def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
+    cfg = load_config("ppo", None, ["frames_per_batch=64", "env.max_steps=40", "eval.every=0",
+                                    "agent.epochs=1"], steps=10_000, num_envs=2)  # fmt: skip
+    trainer = Trainer(cfg, tmp_path / "run")
+    calls = []
+
+    def progress(m):
+        calls.append(m)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        trainer.fit(progress)
+    agent = load(tmp_path / "run" / "checkpoints" / "latest.pt")
+    assert agent.steps == 128
+
+
+def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+    cfg = load_config("ppo", None, ["frames_per_batch=64", "env.max_steps=40", "eval.every=0",
+                                    "agent.epochs=1", "checkpoint_every=1000000"], steps=64, num_envs=2)  # fmt: skip
+    trainer = Trainer(cfg, tmp_path / "run")
+    trainer.fit()
+    before = (tmp_path / "run" / "checkpoints" / "latest.pt").read_bytes()
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("arena.train.save", full)
+    with pytest.raises(TrainError, match="previous checkpoint is intact"):
+        trainer.save_checkpoint()
+    assert (tmp_path / "run" / "checkpoints" / "latest.pt").read_bytes() == before
+
+
+def test_unwritable_run_dir_and_bad_config_are_clear_errors(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = _train("ppo", blocker / "run")
+    assert result.exit_code != 0 and "not writable" in _text(result)
+    result = runner.invoke(app, ["train", "ppo", "--out", str(tmp_path / "r"), "--set", "agent.lrr=1"])
+    assert result.exit_code != 0 and "lrr" in _text(result)
+    result = runner.invoke(app, ["train", "nosuchagent", "--out", str(tmp_path / "r2")])
+    assert result.exit_code != 0 and "nosuchagent" in _text(result)
+    result = runner.invoke(app, ["train", "--resume", str(tmp_path / "nothing")])
+    assert result.exit_code != 0 and "nothing to resume" in _text(result)
+
+
+def test_train_on_a_gym_task(tmp_path):
+    result = runner.invoke(app, ["train", "ppo", "--env", "gym:Pendulum-v1", "--steps", "400",
+                                 "--num-envs", "2", "--out", str(tmp_path / "g"),
+                                 "--set", "frames_per_batch=200", "--set", "agent.epochs=1"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    ev = runner.invoke(app, ["eval", str(tmp_path / "g" / "checkpoints" / "latest.pt"),
+                             "--env", "gym:Pendulum-v1", "--episodes", "1", "--json"])  # fmt: skip
+    assert ev.exit_code == 0, ev.output
+    assert json.loads(ev.output.strip().splitlines()[-1])["mean_return"] < 0
+
+
+def test_eval_against_an_opponent(tmp_path):
+    out = tmp_path / "run"
+    assert _train("ppo", out, steps=64).exit_code == 0
+    ev = runner.invoke(app, ["eval", str(out / "checkpoints" / "latest.pt"), "--opponent", "still",
+                             "--episodes", "2", "--max-steps", "20", "--json"])  # fmt: skip
+    assert ev.exit_code == 0, ev.output
+    report = json.loads(ev.output.strip().splitlines()[-1])
+    assert report["games"] == 2 and report["wins"] + report["draws"] + report["losses"] == 2
+
+
+def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
+    archive = tmp_path / "archive"
+    t = runner.invoke(app, ["tournament", "--games", "1", "--max-steps", "30", "--workers", "1",
+                            "--db", str(tmp_path / "t.db"), "--archive", str(archive)])  # fmt: skip
+    assert t.exit_code == 0, t.output
+    result = runner.invoke(app, ["train", "dt", "--dataset", str(archive), "--steps", "20",
+                                 "--out", str(tmp_path / "dt"), "--set", "batch_size=4",
+                                 "--set", "slice_len=5", "--set", "agent.context_len=5"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    agent = load(tmp_path / "dt" / "checkpoints" / "latest.pt")
+    assert agent.name == "dt" and agent.updates == 20
+    result = runner.invoke(app, ["train", "dt", "--steps", "5", "--out", str(tmp_path / "dt2")])
+    assert result.exit_code != 0 and "--dataset" in _text(result)
+
+
+# ---------------------------------------------------------------------- pool and curriculum
+
+
+class _Steps:
+    def __init__(self, steps):
+        self.steps = steps
+
+
+def test_pool_sampling_follows_its_probabilities(tmp_path):
+    pool = OpponentPool(tmp_path, PoolConfig(window=4, latest_prob=0.3, recent_fraction=0.5))
+    assert pool.sample(np.random.default_rng(0)) == LATEST  # empty pool: the latest learner
+    for s in (10, 20, 30, 40, 50, 60):  # six snapshot files; the window keeps the last four
+        (tmp_path / f"snap_{s:010d}.pt").write_bytes(b"")
+    pool_files = pool.snapshots()[-4:]
+    assert [p.name for p in pool.candidates()] == [p.name for p in pool_files[2:]]
+    rng = np.random.default_rng(123)
+    draws = [pool.sample(rng) for _ in range(20_000)]
+    latest = np.mean([d == LATEST for d in draws])
+    assert abs(latest - 0.3) < 0.015  # 5 sigma is 0.016
+    names = [Path(d).name for d in draws if d != LATEST]
+    assert set(names) == {p.name for p in pool_files[2:]}
+    share = np.mean([n == pool_files[2].name for n in names])
+    assert abs(share - 0.5) < 0.02
+    fixed = OpponentPool(tmp_path, fixed="random")
+    assert {fixed.sample(rng) for _ in range(50)} == {"random"}
+
+
+def test_pool_window_deletes_old_snapshots(tmp_path):
+    from agents.baselines import RandomAgent
+
+    pool = OpponentPool(tmp_path, PoolConfig(window=2))
+    env = SelfPlayEnv(2, pool, latest=lambda: None, config=SwordfightConfig(max_steps=5))
+    agent = agents.make("ppo", env.observation_space, env.action_space)
+    for s in (1, 2, 3):
+        agent.steps = s
+        pool.add(agent)
+    assert [p.name for p in pool.snapshots()] == ["snap_0000000002.pt", "snap_0000000003.pt"]
+    assert isinstance(RandomAgent(env.observation_space, env.action_space).policy(), agents.Policy)
+
+
+def test_curriculum_schedule_values():
+    base = RewardConfig()
+    cur = CurriculumConfig(stand_steps=100, shaping_start=1.0, shaping_end=0.2, anneal_steps=1000)
+    assert cur.rewards(0, base).hit == 0.0 and cur.rewards(99, base).shaping == 1.0
+    assert cur.rewards(100, base).hit == base.hit and cur.rewards(100, base).shaping == 1.0
+    assert cur.rewards(600, base).shaping == pytest.approx(0.6)
+    assert cur.rewards(1100, base).shaping == pytest.approx(0.2)
+    assert cur.rewards(10**9, base).shaping == pytest.approx(0.2)
+
+
+def test_learner_plays_both_colours_and_opponent_acts():
+    pool = OpponentPool("/nonexistent-pool", fixed="still")
+    env = SelfPlayEnv(2, pool, latest=lambda: None, config=SwordfightConfig(max_steps=3))
+    sides = []
+    td = env.reset()
+    for _ in range(4):  # two episodes per match
+        sides.append(env.side.copy())
+        td["action"] = env.action_spec.rand()
+        td = env.step_and_maybe_reset(td)[1]
+        for _ in range(2):
+            td["action"] = env.action_spec.rand()
+            td = env.step_and_maybe_reset(td)[1]
+    assert {int(s) for s in np.concatenate(sides)} == {0, 1}
+    assert not all((a == sides[0]).all() for a in sides)
+    stats = env.pop_stats()
+    assert stats["selfplay/episodes"] == 8 and 0.0 <= stats["selfplay/standing"] <= 1.0
+
+
+def test_overrides_parse_as_toml():
+    assert parse_overrides(["pool.window=5", "agent.lr=1e-4", "algo=sac", "opponent=random"]) == {
+        "pool": {"window": 5}, "agent": {"lr": 1e-4}, "algo": "sac", "opponent": "random",
+    }  # fmt: skip
+    with pytest.raises(TrainError, match="pool.windw"):
+        TrainConfig.from_dict({"pool": {"windw": 3}})
