@@ -4,6 +4,7 @@ from agents import (
     baselines,  # noqa: F401
     ddpg,  # noqa: F401
     decision_transformer,  # noqa: F401
+    i2a_ppo,  # noqa: F401
     ppo,  # noqa: F401
     sac,  # noqa: F401
 )
