@@ -61,33 +61,55 @@ def ray_directions(height: int, width: int, fovy_deg: float) -> np.ndarray:
 
 
 class RayCastCamera:
-    """Renders both fighters' head cameras of one `mujoco.MjData` by ray casting."""
+    """Renders the fighters' head cameras by ray casting, shading many images in one pass."""
 
     def __init__(self, model: mujoco.MjModel, layout: Layout, height: int, width: int):
-        self.model, self.layout, self.shape = model, layout, (height, width, 3)
+        self.model, self.layout, self.hw = model, layout, (height, width)
         self.dirs = ray_directions(height, width, float(model.cam_fovy[layout.camera[0]]))
-        self.classes = [geom_classes(layout, v) for v in (0, 1)]
-        # Colour lookup table (class, distance bin) -> RGB, so shading a frame is one gather.
+        self.n = height * width
+        # (2, ngeom + 1) palette class of each geom per viewer; geom id -1 (a miss) is the sky.
+        self.classes = np.stack([geom_classes(layout, v) for v in (0, 1)])
+        self._viewers = np.arange(2)[:, None]
+        # Colour lookup table (class, distance bin) -> RGB, so shading is one gather.
         bins = (np.arange(_BINS) + 0.5) / _BINS  # fraction of the cutoff distance
         lut = PALETTE[:, None, :] * (1.0 - _SHADE * bins)[None, :, None]
         lut[SKY] = PALETTE[SKY]  # the sky is not shaded (misses report distance -1)
         self.lut = np.round(lut * 255).astype(np.uint8)  # (classes, _BINS, 3)
-        self.n = height * width
-        self._geomid = np.empty(self.n, np.int32)
-        self._dist = np.empty(self.n, np.float64)
+        self._vec = np.empty((self.n, 3))
+        self._buffers: tuple[np.ndarray, np.ndarray] | None = None
+
+    def cast(self, data: mujoco.MjData, viewer: int, geomid: np.ndarray, dist: np.ndarray) -> None:
+        """Cast fighter `viewer`'s rays; write hit geom ids and distances ((H*W,) each)."""
+        cam = self.layout.camera[viewer]
+        np.dot(self.dirs, data.cam_xmat[cam].reshape(3, 3).T, out=self._vec)  # world directions
+        mujoco.mj_multiRay(
+            self.model, data, data.cam_xpos[cam], self._vec.reshape(-1), None, True,
+            int(self.layout.head[viewer]), geomid, dist, None, self.n, CUTOFF,
+        )  # fmt: skip
+
+    def shade(self, geomid: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """``(..., 2, H*W)`` hits of both viewers -> ``(..., 2, H, W, 3)`` uint8 images."""
+        cls = self.classes[self._viewers, geomid]
+        dist_bin = np.minimum((dist * (_BINS / CUTOFF)).astype(np.intp), _BINS - 1)
+        return self.lut[cls, dist_bin].reshape(*geomid.shape[:-1], *self.hw, 3)
+
+    def render_all(self, datas: list[mujoco.MjData], out: np.ndarray) -> None:
+        """Both head cameras of every match into `out` ``(N, 2, H, W, 3)``."""
+        n = len(datas)
+        if self._buffers is None or len(self._buffers[0]) != n:
+            self._buffers = (np.empty((n, 2, self.n), np.int32), np.empty((n, 2, self.n)))
+        geomid, dist = self._buffers
+        for i, d in enumerate(datas):
+            self.cast(d, 0, geomid[i, 0], dist[i, 0])
+            self.cast(d, 1, geomid[i, 1], dist[i, 1])
+        out[...] = self.shade(geomid, dist)
 
     def render(self, data: mujoco.MjData, viewer: int, out: np.ndarray) -> None:
-        """Write fighter `viewer`'s image into `out` ((H, W, 3) uint8)."""
-        cam = self.layout.camera[viewer]
-        rot = data.cam_xmat[cam].reshape(3, 3)
-        vec = self.dirs @ rot.T  # (H*W, 3) world directions
-        mujoco.mj_multiRay(
-            self.model, data, data.cam_xpos[cam], vec.reshape(-1), None, True,
-            int(self.layout.head[viewer]), self._geomid, self._dist, None, self.n, CUTOFF,
-        )  # fmt: skip
-        cls = self.classes[viewer][self._geomid]  # -1 (miss) indexes sky
-        dist_bin = np.minimum((self._dist * (_BINS / CUTOFF)).astype(np.intp), _BINS - 1)
-        out[...] = self.lut[cls, dist_bin].reshape(self.shape)
+        """Fighter `viewer`'s image into `out` ((H, W, 3) uint8)."""
+        geomid, dist = np.empty((2, self.n), np.int32), np.full((2, self.n), -1.0)
+        geomid[1 - viewer] = -1
+        self.cast(data, viewer, geomid[viewer], dist[viewer])
+        out[...] = self.shade(geomid, dist)[viewer]
 
 
 class OpenGLCamera:
@@ -125,6 +147,12 @@ class OpenGLCamera:
             out[...] = self.renderer.render()
         finally:
             self.model.geom_rgba[:] = original
+
+    def render_all(self, datas: list[mujoco.MjData], out: np.ndarray) -> None:
+        """Both head cameras of every match into `out` ``(N, 2, H, W, 3)``."""
+        for i, d in enumerate(datas):
+            self.render(d, 0, out[i, 0])
+            self.render(d, 1, out[i, 1])
 
     def close(self) -> None:
         self.renderer.close()

@@ -27,11 +27,17 @@ NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
 _DIVERGED_SPEED = 1e3  #: a dof velocity above this (m/s or rad/s) counts as a blow-up
 
-# MuJoCo resets the data (and warns) when the state blows up.
-_UNSTABLE_WARNINGS = np.array(
-    [int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQPOS),
-     int(mujoco.mjtWarning.mjWARN_BADQVEL)]
+_BADQACC, _BADQPOS, _BADQVEL = (
+    int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                     mujoco.mjtWarning.mjWARN_BADQVEL)
 )  # fmt: skip
+
+
+def _unstable_warnings(d: mujoco.MjData) -> int:
+    """How often MuJoCo has found this data unstable (it warns, then resets the data)."""
+    n = d.warning.number
+    return int(n[_BADQACC] + n[_BADQPOS] + n[_BADQVEL])
+
 
 # Event codes of a contact pair, see `_event_table`.
 _NO_EVENT, _HIT, _BLOCK = 0, 1, 2
@@ -147,6 +153,7 @@ class SwordfightCore:
         self._linvel = L.root_dof[:, None] + np.arange(3)  # (2, 3) qvel indices
         self._angvel = self._linvel + 3
         self._is_sword = L.geom_kind == KIND_SWORD
+        self._proprio_dim = self.config.proprio_dim
 
     # ------------------------------------------------------------------ reset
     def reset(self, index: int, seed: int | None = None) -> None:
@@ -200,11 +207,10 @@ class SwordfightCore:
         expected = (self.num_matches, 2, NU)
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
-        bad = ~np.isfinite(actions).all(axis=2)  # (N, 2)
-        if bad.any():
-            m, f = np.argwhere(bad)[0]
+        if not np.isfinite(actions).all():
+            m, f = np.argwhere(~np.isfinite(actions).all(axis=2))[0]
             raise ValueError(f"action for fighter {FIGHTERS[f]!r} (match {m}) holds NaN or inf")
-        return np.clip(actions, -1.0, 1.0)
+        return np.minimum(np.maximum(actions, -1.0), 1.0)
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> dict[str, Any]:
@@ -221,32 +227,29 @@ class SwordfightCore:
         ctrl = self.action_to_ctrl(actions)
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, str]]] = [[] for _ in range(n)]
-        unstable = _UNSTABLE_WARNINGS
-        for i in np.flatnonzero(running):
+        for i in range(n) if running.all() else np.flatnonzero(running):
             d = self.datas[i]
             d.ctrl[L.actuator] = ctrl[i]
-            warnings_before = d.warning.number[unstable].sum()
+            warnings_before = _unstable_warnings(d)
             mujoco.mj_step(m, d, nstep=self.config.frame_skip)
             # mj_step leaves positions (xpos, cam_xpos, ...) one substep behind qpos; bring them
             # level so observations and cameras describe the state that was reached.
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
-            # MuJoCo warns (and resets the data) on NaN or huge values; also catch a blow-up that
-            # has not reached its limit yet (NaN compares false, so it fails the test too).
-            if d.warning.number[unstable].sum() != warnings_before or not (
-                np.abs(d.qvel).max() < _DIVERGED_SPEED
-            ):
+            # On NaN or huge values MuJoCo warns and resets the data; also catch a blow-up short
+            # of its limits (NaN compares false, so it fails this test too).
+            if _unstable_warnings(d) != warnings_before or not np.abs(d.qvel).max() < _DIVERGED_SPEED:
                 self.diverged[i] = True
                 continue
             if d.ncon:
                 self._contacts(i, d, new_hits, events[i])
-        self.steps[running] += 1
+        self.steps += running
         obs = self.observe()
         feats = self._features
         dist_prev, self.dist = self.dist, np.where(running, feats["dist"], self.dist)
         terms = reward_terms(
             self.reward_weights, new_hits, feats["head_above_pelvis"], dist_prev,
-            self.dist, np.mean(actions**2, axis=2),
+            self.dist, (actions * actions).sum(axis=2) / NU,
         )  # fmt: skip
         frozen = ~running | self.diverged
         if frozen.any():
@@ -258,8 +261,10 @@ class SwordfightCore:
         )  # fmt: skip
         ended = terminated | truncated
         self.done |= ended
-        lead = self.score[:, 0] - self.score[:, 1]
-        winner = np.where(lead > 0, 0, np.where(lead < 0, 1, -1))
+        winner = np.full(n, -1)  # only meaningful where a match ended
+        if ended.any():
+            lead = self.score[:, 0] - self.score[:, 1]
+            winner[lead > 0], winner[lead < 0] = 0, 1
         return {
             "obs": obs,
             "reward": reward,
@@ -322,31 +327,40 @@ class SwordfightCore:
             qpos[i], qvel[i], xmat[i] = d.qpos, d.qvel, d.xmat[L.torso]
             points[i, :3] = d.xpos[self._bodies]
             points[i, 3] = d.site_xpos[L.sword_tip]
-            self.camera.render(d, 0, vision[i, 0])
-            self.camera.render(d, 1, vision[i, 1])
+        self.camera.render_all(self.datas, vision)
         torso, head, pelvis, tip = points[:, 0], points[:, 1], points[:, 2], points[:, 3]
-        linvel = qvel[:, self._linvel]  # (N, 2, 3) world frame
-        # World vectors to express in each fighter's heading frame (yaw only, so z stays up).
-        vecs = [xmat[..., 2::3], linvel, tip - torso]  # up vector (torso z axis), velocity, own tip
+        # World vectors to express in each fighter's heading frame (yaw only, so z stays up):
+        # up vector (the torso's z axis), velocity, own sword tip; then the opponent's.
+        k = 6 if cfg.opponent_state else 3
+        v = np.empty((n, 2, k, 3))
+        v[:, :, 0] = xmat[..., 2::3]
+        v[:, :, 1] = qvel[:, self._linvel]  # world frame
+        np.subtract(tip, torso, out=v[:, :, 2])
         if cfg.opponent_state:
-            vecs += [torso[:, ::-1] - torso, linvel[:, ::-1] - linvel, tip[:, ::-1] - torso]
-        v = np.stack(vecs, axis=2)  # (N, 2, K, 3)
-        yaw = np.arctan2(xmat[..., 3], xmat[..., 0])  # heading of the torso's x axis
-        c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-        local = np.stack([c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0], v[..., 2]], -1)
-        out = np.empty((n, 2, cfg.proprio_dim), np.float32)  # layout: proprio_names()
+            np.subtract(torso[:, ::-1], torso, out=v[:, :, 3])
+            np.subtract(v[:, ::-1, 1], v[:, :, 1], out=v[:, :, 4])
+            np.subtract(tip[:, ::-1], torso, out=v[:, :, 5])
+        # Heading: the torso's x axis projected on the floor, as (cos, sin) of the yaw.
+        heading = xmat[..., [0, 3]]  # (N, 2, 2)
+        heading /= np.maximum(np.hypot(heading[..., 0], heading[..., 1]), 1e-9)[..., None]
+        c, s = heading[..., 0:1], heading[..., 1:2]  # (N, 2, 1)
+        vx, vy = v[..., 0], v[..., 1]
+        local = np.empty_like(v)
+        local[..., 0] = c * vx + s * vy
+        local[..., 1] = c * vy - s * vx
+        local[..., 2] = v[..., 2]
+        out = np.empty((n, 2, self._proprio_dim), np.float32)  # layout: proprio_names()
         out[..., 0:NU] = qpos[:, L.joint_qpos]
         out[..., NU : 2 * NU] = qvel[:, L.joint_dof]
         out[..., 42] = torso[..., 2]
-        out[..., 43:46] = local[:, :, 0]
-        out[..., 46:49] = local[:, :, 1]
+        out[..., 43:49] = local[:, :, :2].reshape(n, 2, 6)  # up vector, velocity
         out[..., 49:52] = qvel[:, self._angvel]  # body frame already
         out[..., 52:55] = local[:, :, 2]
         if cfg.opponent_state:
-            d_yaw = yaw[:, ::-1] - yaw
-            out[..., 55:58] = local[:, :, 3]
-            out[..., 58:61] = local[:, :, 4]
-            out[..., 61], out[..., 62] = np.cos(d_yaw), np.sin(d_yaw)
+            c_o, s_o = c[:, ::-1, 0], s[:, ::-1, 0]
+            out[..., 55:61] = local[:, :, 3:5].reshape(n, 2, 6)
+            out[..., 61] = c_o * c[..., 0] + s_o * s[..., 0]  # cos(yaw_opponent - yaw)
+            out[..., 62] = s_o * c[..., 0] - c_o * s[..., 0]  # sin(yaw_opponent - yaw)
             out[..., 63:66] = local[:, :, 5]
         if not np.isfinite(out).all():  # no NaN ever reaches an observation
             np.nan_to_num(out, copy=False, nan=0.0, posinf=1e6, neginf=-1e6)

@@ -49,13 +49,10 @@ def reward_terms(
 ) -> np.ndarray:
     """``(..., 2, 4)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
     ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step."""
-    raw = np.stack(
-        [
-            new_hits - new_hits[..., ::-1],
-            head_above_pelvis,
-            np.broadcast_to((dist_prev - dist_now)[..., None], head_above_pelvis.shape),
-            action_sq,
-        ],
-        axis=-1,
-    )
-    return raw * weights
+    raw = np.empty((*head_above_pelvis.shape, len(TERMS)))
+    raw[..., 0] = new_hits - new_hits[..., ::-1]
+    raw[..., 1] = head_above_pelvis
+    raw[..., 2] = (dist_prev - dist_now)[..., None]
+    raw[..., 3] = action_sq
+    raw *= weights
+    return raw

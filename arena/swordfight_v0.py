@@ -141,37 +141,44 @@ class SwordfightParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._last = self.core.observe()
         obs = self._split(self._last)
-        infos = {a: self._info(a, {}, None) for a in self.agents}
+        infos = self._infos(None)
         return obs, infos
 
     def _split(self, obs: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-        return {a: {k: v[0, f] for k, v in obs.items()} for f, a in enumerate(FIGHTERS)}
+        vision, proprio = obs["vision"][0], obs["proprio"][0]
+        return {a: {"vision": vision[f], "proprio": proprio[f]} for f, a in enumerate(FIGHTERS)}
 
-    def _info(self, agent: str, out: dict, ended: bool | None) -> dict[str, Any]:
-        f = FIGHTERS.index(agent)
+    def _infos(self, out: dict | None) -> dict[str, dict[str, Any]]:
         core = self.core
-        info: dict[str, Any] = {
-            "score": {c: int(core.score[0, i]) for i, c in enumerate(FIGHTERS)},
-            "hits": int(core.score[0, f]),
-            "blocks": int(core.blocks[0, f]),
-            "events": list(out.get("events", [[]])[0]),
+        score = core.score[0].tolist()
+        blocks = core.blocks[0].tolist()
+        shared = {
+            "score": dict(zip(FIGHTERS, score, strict=True)),
+            "events": list(out["events"][0]) if out else [],
             "diverged": bool(core.diverged[0]),
             "step": int(core.steps[0]),
         }
-        if "terms" in out:
-            info["reward_terms"] = {t: float(out["terms"][0, f, k]) for k, t in enumerate(TERMS)}
-        else:
-            info["reward_terms"] = dict.fromkeys(TERMS, 0.0)
-        if ended:
+        if out is not None and out["ended"][0]:
             w = int(out["winner"][0])
-            info["winner"] = None if w < 0 else FIGHTERS[w]
+            shared["winner"] = None if w < 0 else FIGHTERS[w]
             if core.diverged[0]:
-                info["end_reason"] = "diverged"
+                shared["end_reason"] = "diverged"
             elif out["terminated"][0]:
-                info["end_reason"] = "hits_to_win"
+                shared["end_reason"] = "hits_to_win"
             else:
-                info["end_reason"] = "time_limit"
-        return info
+                shared["end_reason"] = "time_limit"
+        terms = out["terms"][0].tolist() if out else [[0.0] * len(TERMS)] * 2
+        return {
+            a: {
+                **shared,
+                "score": dict(shared["score"]),
+                "events": list(shared["events"]),
+                "hits": score[f],
+                "blocks": blocks[f],
+                "reward_terms": dict(zip(TERMS, terms[f], strict=True)),
+            }
+            for f, a in enumerate(FIGHTERS)
+        }
 
     def step(self, actions: dict[str, np.ndarray]):
         if not self.agents:
@@ -189,10 +196,10 @@ class SwordfightParallelEnv(ParallelEnv):
         self._last = out["obs"]
         ended = bool(out["ended"][0])
         obs = self._split(out["obs"])
-        rewards = {a: float(out["reward"][0, f]) for f, a in enumerate(FIGHTERS)}
+        rewards = dict(zip(FIGHTERS, out["reward"][0].tolist(), strict=True))
         terminated = dict.fromkeys(FIGHTERS, bool(out["terminated"][0]))
         truncated = dict.fromkeys(FIGHTERS, bool(out["truncated"][0]))
-        infos = {a: self._info(a, out, ended) for a in FIGHTERS}
+        infos = self._infos(out)
         if ended:
             self.agents = []
         return obs, rewards, terminated, truncated, infos
