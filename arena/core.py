@@ -230,15 +230,14 @@ class SwordfightCore:
         for i in range(n) if running.all() else np.flatnonzero(running):
             d = self.datas[i]
             d.ctrl[L.actuator] = ctrl[i]
-            warnings_before = _unstable_warnings(d)
             mujoco.mj_step(m, d, nstep=self.config.frame_skip)
             # mj_step leaves positions (xpos, cam_xpos, ...) one substep behind qpos; bring them
             # level so observations and cameras describe the state that was reached.
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
-            # On NaN or huge values MuJoCo warns and resets the data; also catch a blow-up short
-            # of its limits (NaN compares false, so it fails this test too).
-            if _unstable_warnings(d) != warnings_before or not np.abs(d.qvel).max() < _DIVERGED_SPEED:
+            # On NaN or huge values MuJoCo warns and resets the data (the counts restart at
+            # reset); also catch a blow-up short of its limits (NaN compares false and fails).
+            if _unstable_warnings(d) or not np.abs(d.qvel).max() < _DIVERGED_SPEED:
                 self.diverged[i] = True
                 continue
             if d.ncon:
