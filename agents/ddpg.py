@@ -31,12 +31,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from agents.base import Agent, Observation, Policy, register
-from agents.nets import ObsEncoder, mlp, obs_to_torch, resolve_device
+from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch, resolve_device
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -123,8 +122,9 @@ REPLAY_KEYS = (
     ("next", "reward"),
     ("next", "done"),
     ("next", "terminated"),
-    ("next", "truncated"),
 )
+#: Kept when present (diagnostics; the losses do not read it).
+OPTIONAL_REPLAY_KEYS = (("next", "truncated"),)
 
 
 def action_dim_of(action_space: gym.Space) -> int:
@@ -148,9 +148,12 @@ def make_replay_buffer(
 
 def to_replay(batch: TensorDictBase, device: torch.device) -> TensorDictBase:
     """A collected batch (any batch shape) -> flat transitions with `REPLAY_KEYS` only."""
-    flat = batch.reshape(-1).select(*REPLAY_KEYS)
-    if ("next", "terminated") not in flat.keys(True):
-        raise KeyError('batch lacks ("next", "terminated"): it is needed to bootstrap truncations')
+    flat = batch.reshape(-1).select(*REPLAY_KEYS, *OPTIONAL_REPLAY_KEYS, strict=False)
+    missing = [key for key in REPLAY_KEYS if key not in flat.keys(True)]
+    if missing:
+        # Without "terminated", torchrl would fall back to "done" and stop bootstrapping at
+        # truncations too; without ("next", "observation") there is no s'.
+        raise KeyError(f"collected batch lacks {missing}")
     return flat.to(device)
 
 
@@ -161,13 +164,14 @@ def sync_obs_stats(source: ObsEncoder, *params: TensorDictBase) -> None:
     The losses keep functional copies of the networks (stacked twin critics, target networks),
     so updating one encoder module is not enough. Entries are matched by their key suffix
     ``("norms", <obs key>, "mean"|"var"|"count")``; stacked copies get the stats broadcast.
+    (`ObsEncoder.norms` is a ModuleDict keyed by observation entry, so keys have no dots.)
     """
     stats = {tuple(k.split(".")): v for k, v in source.norms.state_dict().items()}
     for td in params:
         for key, value in td.items(include_nested=True, leaves_only=True):
             key = (key,) if isinstance(key, str) else key
-            if len(key) >= 4 and key[-4] == "norms" and key[-3:] in stats:
-                value.copy_(stats[key[-3:]].expand_as(value))
+            if len(key) >= 3 and key[-3] == "norms" and key[-2:] in stats:
+                value.copy_(stats[key[-2:]].expand_as(value))
 
 
 class Warmup(TensorDictModuleBase):
@@ -189,23 +193,10 @@ class Warmup(TensorDictModuleBase):
         return td
 
 
-class Behaviour(TensorDictModuleBase):
-    """Runs `modules` in order under a fixed exploration mode (sample/noise vs greedy).
-
-    Fixing it here makes ``collector_policy(explore=...)`` mean the same thing whatever
-    exploration context the caller (a collector, an evaluator) sets.
-    """
-
-    def __init__(self, *modules: TensorDictModuleBase, explore: bool):
-        super().__init__()
-        self.module = TensorDictSequential(*modules)
-        self.in_keys, self.out_keys = self.module.in_keys, self.module.out_keys
-        self.explore = explore
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        mode = ExplorationType.RANDOM if self.explore else ExplorationType.DETERMINISTIC
-        with set_exploration_type(mode):
-            return self.module(td)
+def behaviour(*modules: TensorDictModuleBase, explore: bool) -> TensorDictModuleBase:
+    """`modules` in sequence under a fixed exploration type (sample/noise vs greedy), so
+    ``collector_policy(explore=...)`` means the same whatever context a collector sets."""
+    return FixedExploration(TensorDictSequential(*modules), explore=explore)
 
 
 class ModulePolicy(Policy):
@@ -215,13 +206,14 @@ class ModulePolicy(Policy):
         self.agent = agent
         self.observation_space = agent.observation_space
         self.action_space = agent.action_space
+        self.modules = {explore: agent.behaviour(explore) for explore in (False, True)}
 
     @torch.no_grad()
     def act(self, obs: Observation, state=None, *, reward=None, explore=False):
         obs_t = obs_to_torch(obs, self.agent.device)
         batch = obs_t.batch_size if isinstance(obs_t, TensorDictBase) else obs_t.shape[:1]
         td = TensorDict({"observation": obs_t}, batch_size=batch, device=self.agent.device)
-        td = self.agent.behaviour(explore)(td)
+        td = self.modules[bool(explore)](td)
         action = td.get("action").reshape(len(td), *self.action_space.shape)
         return action.cpu().numpy().astype(np.float32), state
 
@@ -251,6 +243,7 @@ class DDPGAgent(Agent):
     name = "ddpg"
     description = "DDPG: deterministic actor-critic with target networks and replay (off-policy)."
     kind = "off-policy"
+    config_class = DDPGConfig
 
     def __init__(
         self,
@@ -273,11 +266,11 @@ class DDPGAgent(Agent):
             critic_net = QNetwork(observation_space, act_dim, cfg).to(self.device)
         self.actor_encoder = actor_net.encoder  # owns the normaliser statistics
         self.actor = TensorDictModule(actor_net, in_keys=["observation"], out_keys=["action"])
-        critic = TensorDictModule(
+        self.critic = TensorDictModule(
             critic_net, in_keys=["observation", "action"], out_keys=["state_action_value"]
         )
         # delay_actor: the paper's target actor mu' (torchrl defaults to none).
-        self.loss_module = DDPGLoss(self.actor, critic, delay_actor=True, delay_value=True)
+        self.loss_module = DDPGLoss(self.actor, self.critic, delay_actor=True, delay_value=True)
         self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.loss_module, tau=cfg.tau)
         self.actor_optim = torch.optim.Adam(
@@ -305,14 +298,14 @@ class DDPGAgent(Agent):
     def behaviour(self, explore: bool) -> TensorDictModuleBase:
         """Actor (+ Gaussian noise when exploring), reading "observation", writing "action"."""
         modules = (self.actor, self.noise) if explore else (self.actor,)
-        return Behaviour(*modules, explore=explore)
+        return behaviour(*modules, explore=explore)
 
     def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
-        """`behaviour`, preceded by uniform random actions until `warmup_steps` is reached."""
+        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
         if not explore:
             return self.behaviour(False)
         warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
-        return Behaviour(self.actor, self.noise, warmup, explore=True)
+        return behaviour(self.actor, self.noise, warmup, explore=True)
 
     def policy(self) -> Policy:
         return ModulePolicy(self)

@@ -34,11 +34,11 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from agents.base import Agent, Policy, register
 from agents.ddpg import (
-    Behaviour,
     ModulePolicy,
     QNetwork,
     Warmup,
     action_dim_of,
+    behaviour,
     clip_and_step,
     make_replay_buffer,
     sync_obs_stats,
@@ -135,6 +135,7 @@ class SACAgent(Agent):
     name = "sac"
     description = "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy)."
     kind = "off-policy"
+    config_class = SACConfig
 
     def __init__(
         self,
@@ -193,14 +194,14 @@ class SACAgent(Agent):
 
     def behaviour(self, explore: bool) -> TensorDictModuleBase:
         """The actor: samples ``tanh(u)`` when exploring, returns ``tanh(loc)`` otherwise."""
-        return Behaviour(self.actor, explore=explore)
+        return behaviour(self.actor, explore=explore)
 
     def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
-        """`behaviour`, preceded by uniform random actions until `warmup_steps` is reached."""
+        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
         if not explore:
             return self.behaviour(False)
         warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
-        return Behaviour(self.actor, warmup, explore=True)
+        return behaviour(self.actor, warmup, explore=True)
 
     def policy(self) -> Policy:
         return ModulePolicy(self)

@@ -1,0 +1,272 @@
+"""DDPG and SAC: losses, gradient isolation, bootstrapping, replay, learning, round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+import agents
+from agents.ddpg import DDPGAgent, DDPGConfig, to_replay
+from agents.sac import SACAgent, SACConfig
+from agents.toy import COMPETENT_RETURN, RANDOM_RETURN, SPEED, ReachEnv
+from agents.training import evaluate, train
+
+SMALL = dict(hidden=(32, 32), encoder_dim=32, batch_size=32, buffer_size=4096, warmup_steps=0)
+ALGOS = {"ddpg": (DDPGAgent, DDPGConfig), "sac": (SACAgent, SACConfig)}
+
+
+def make_agent(algo: str, env: ReachEnv, seed: int = 0, **overrides):
+    cls, config_cls = ALGOS[algo]
+    return cls(
+        env.observation_space,
+        env.action_space,
+        config_cls(**{**SMALL, **overrides}),
+        device="cpu",
+        seed=seed,
+    )
+
+
+def collect(agent, env: ReachEnv, steps: int = 8):
+    """A ``[num_envs, steps]`` batch in the collector's layout, acting with the explore policy."""
+    with torch.no_grad():
+        return env.rollout(steps, agent.collector_policy(explore=True), break_when_any_done=False)
+
+
+def critic_params(agent) -> list[torch.Tensor]:
+    lm = agent.loss_module
+    params = lm.value_network_params if isinstance(agent, DDPGAgent) else lm.qvalue_network_params
+    return [p for p in params.values(True, True) if p.requires_grad]
+
+
+def actor_params(agent) -> list[torch.Tensor]:
+    return [p for p in agent.loss_module.actor_network_params.values(True, True) if p.requires_grad]
+
+
+def no_grad_on(params: list[torch.Tensor]) -> bool:
+    return all(p.grad is None or not p.grad.any() for p in params)
+
+
+# -- API -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_registered_and_off_policy(algo):
+    env = ReachEnv(num_envs=4)
+    agent = agents.make(algo, env.observation_space, env.action_space, device="cpu")
+    assert agent.kind == "off-policy" and agent.name == algo
+    assert isinstance(agent.config, ALGOS[algo][1])
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_same_seed_same_actions_and_explore_differs(algo):
+    env = ReachEnv(num_envs=8)
+    obs = env.reset()["observation"].numpy()
+    a = make_agent(algo, env, seed=3).policy()
+    b = make_agent(algo, env, seed=3).policy()
+    c = make_agent(algo, env, seed=4).policy()
+    greedy_a, _ = a.act(obs)
+    assert greedy_a.shape == (8, 2) and greedy_a.dtype == np.float32
+    assert np.abs(greedy_a).max() <= 1.0
+    np.testing.assert_array_equal(greedy_a, b.act(obs)[0])
+    np.testing.assert_array_equal(greedy_a, a.act(obs)[0])  # greedy is deterministic
+    assert not np.array_equal(greedy_a, c.act(obs)[0])
+    assert not np.array_equal(greedy_a, a.act(obs, explore=True)[0])
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_warmup_acts_uniformly_then_hands_over(algo):
+    env = ReachEnv(num_envs=4)
+    agent = make_agent(algo, env, warmup_steps=8)
+    td = env.reset()
+    behaviour = agent.collector_policy(explore=True)
+    warmup = behaviour.module.module[-1]
+    warm = [behaviour(td.clone())["action"] for _ in range(2)]  # 2 calls x 4 envs = 8 frames
+    assert warmup.frames_left <= 0
+    greedy = agent.collector_policy(explore=False)(td.clone())["action"]
+    assert all((a - greedy).abs().mean() > 0.25 for a in warm)  # uniform, not the actor
+    assert agent.update(collect(agent, env, steps=2)) != {}  # 8 frames stored: learning starts
+    assert agent.collector_policy(explore=True).module.module[-1].frames_left == 0
+    if algo == "ddpg":  # after warm-up: actor + N(0, 0.1^2) noise
+        greedy = agent.collector_policy(explore=False)(td.clone())["action"]
+        assert (behaviour(td.clone())["action"] - greedy).abs().mean() < 0.25
+
+
+# -- losses ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_update_finite_and_actor_loss_leaves_critic_alone(algo, image):
+    env = ReachEnv(num_envs=4, image=image)
+    agent = make_agent(algo, env)
+    metrics = agent.update(collect(agent, env))
+    assert agent.updates == 32 and {"loss/critic", "loss/actor"} <= set(metrics)
+    assert all(np.isfinite(v) for v in metrics.values()), metrics
+
+    sample = agent.replay.sample()
+    lm = agent.loss_module
+    for p in actor_params(agent) + critic_params(agent):
+        p.grad = None  # update() left its last gradients there
+    # Actor loss -> actor grads only (torchrl detaches the critic parameters in it).
+    loss_actor = lm.loss_actor(sample)[0] if algo == "ddpg" else lm.actor_loss(sample)[0]
+    loss_actor.backward()
+    assert torch.isfinite(loss_actor)
+    assert no_grad_on(critic_params(agent))
+    assert not no_grad_on(actor_params(agent))
+    # Critic loss -> critic grads only (the target is computed without grad).
+    for p in actor_params(agent) + critic_params(agent):
+        p.grad = None
+    loss_critic = lm.loss_value(sample)[0] if algo == "ddpg" else lm.qvalue_v2_loss(sample)[0]
+    loss_critic.backward()
+    assert no_grad_on(actor_params(agent))
+    assert not no_grad_on(critic_params(agent))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_normaliser_stats_reach_every_encoder_copy(algo):
+    env = ReachEnv(num_envs=4)
+    agent = make_agent(algo, env, warmup_steps=10**6)  # no gradient steps: stats only
+    agent.update(collect(agent, env))
+    mean = agent.actor_encoder.norms["observation"].mean
+    assert mean.abs().sum() > 0
+    copies = [
+        v for k, v in agent.loss_module.state_dict().items() if k.endswith("norms.observation.mean")
+    ]
+    assert len(copies) == (4 if algo == "ddpg" else 3)  # online/target actor+critic; actor+2 stacks
+    for copy in copies:
+        torch.testing.assert_close(copy, mean.expand_as(copy))
+
+
+# -- bootstrapping ---------------------------------------------------------------------------
+
+
+def one_transition(terminated: bool, truncated: bool) -> TensorDict:
+    gen = torch.Generator().manual_seed(0)  # the same s, a, r, s' for every variant
+    flag = lambda v: torch.full((3, 1), v)  # noqa: E731
+    return TensorDict(
+        {
+            "observation": torch.rand(3, 4, generator=gen) * 2 - 1,
+            "action": torch.rand(3, 2, generator=gen) * 2 - 1,
+            ("next", "observation"): torch.rand(3, 4, generator=gen) * 2 - 1,
+            ("next", "reward"): -torch.rand(3, 1, generator=gen),
+            ("next", "terminated"): flag(terminated),
+            ("next", "truncated"): flag(truncated),
+            ("next", "done"): flag(terminated or truncated),
+        },
+        batch_size=[3],
+    )
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_truncation_bootstraps_termination_does_not(algo):
+    env = ReachEnv(num_envs=4)
+    agent = make_agent(algo, env, gamma=0.9)
+    gamma = agent.config.gamma
+    reward = one_transition(False, False)["next", "reward"].squeeze(-1)
+
+    def target(terminated, truncated):
+        torch.manual_seed(0)  # SAC samples a' ~ pi(s'): the same draw for every variant
+        return agent.critic_target(one_transition(terminated, truncated))
+
+    terminal, truncated, ongoing = target(True, False), target(False, True), target(False, False)
+    torch.testing.assert_close(terminal, reward)  # y = r
+    torch.testing.assert_close(truncated, ongoing)  # y = r + gamma * V(s'), done or not
+    assert (truncated - reward).abs().min() > 1e-4
+    if algo == "ddpg":  # V(s') = Q'(s', mu'(s')); targets equal the online nets at init
+        td = one_transition(False, True)["next"].clone()
+        with torch.no_grad():
+            q_next = agent.critic(agent.actor(td))["state_action_value"].squeeze(-1)
+        torch.testing.assert_close(truncated, reward + gamma * q_next)
+
+
+def test_replay_needs_terminated():
+    batch = one_transition(False, True)
+    del batch["next", "terminated"]
+    with pytest.raises(KeyError, match="terminated"):  # it would fall back to "done"
+        to_replay(batch, torch.device("cpu"))
+
+
+# -- replay contents -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_replay_next_obs_is_the_env_transition(algo, image):
+    # Horizon 5 so that the batch crosses many episode ends (the next-state bug lives there).
+    env = ReachEnv(num_envs=4, image=image, horizon=5)
+    agent = make_agent(algo, env, warmup_steps=10**6, buffer_size=1024)
+    train(agent, env, total_frames=400, frames_per_batch=40, seed=0)
+    assert len(agent.replay) == 400
+    data = agent.replay[:]
+    if image:
+        pos, next_pos = data["observation", "proprio"], data["next", "observation", "proprio"]
+        assert not torch.equal(data["observation", "vision"], data["next", "observation", "vision"])
+    else:
+        pos, next_pos = data["observation"][:, :2], data["next", "observation"][:, :2]
+        # The target is part of the state and stays put within an episode, resets included.
+        torch.testing.assert_close(data["observation"][:, 2:], data["next", "observation"][:, 2:])
+    assert (next_pos != pos).any(-1).float().mean() > 0.95
+    expected = (pos + SPEED * data["action"].clamp(-1, 1)).clamp(-1, 1)
+    torch.testing.assert_close(next_pos, expected)  # s' = f(s, a), also on done rows
+    assert data["next", "done"].any() and data["next", "truncated"].any()
+
+
+# -- learning --------------------------------------------------------------------------------
+
+
+def learn(agent, frames: int) -> float:
+    train(agent, ReachEnv(num_envs=16, seed=0), total_frames=frames, frames_per_batch=160, seed=0)
+    return evaluate(agent, ReachEnv(num_envs=16, seed=1), episodes=64)
+
+
+def test_ddpg_learns_reach():
+    env = ReachEnv(num_envs=16)
+    agent = make_agent(
+        "ddpg", env, hidden=(64, 64), encoder_dim=64, batch_size=128, buffer_size=20_000,
+        warmup_steps=1000, actor_lr=1e-3, critic_lr=1e-3, utd_ratio=0.25,
+    )  # fmt: skip
+    ret = learn(agent, 4000)
+    # Random about -52, target-blind about -38, optimal about -5.
+    assert ret > COMPETENT_RETURN, f"DDPG return {ret:.1f} (random {RANDOM_RETURN})"
+
+
+def test_sac_learns_reach():
+    env = ReachEnv(num_envs=16)
+    agent = make_agent(
+        "sac", env, hidden=(64, 64), encoder_dim=64, batch_size=128, buffer_size=20_000,
+        warmup_steps=1000, actor_lr=1e-3, critic_lr=1e-3, utd_ratio=0.25, alpha_init=0.1,
+    )  # fmt: skip
+    ret = learn(agent, 4000)
+    assert ret > COMPETENT_RETURN, f"SAC return {ret:.1f} (random {RANDOM_RETURN})"
+
+
+# -- checkpoints -----------------------------------------------------------------------------
+
+
+# image=True also guards the Dict key order: a checkpoint rebuilds the space from a plain dict,
+# which gymnasium sorts ("proprio", "vision") where ReachEnv has ("vision", "proprio").
+@pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_save_load_same_actions_and_counters(algo, image, tmp_path):
+    checkpoint = pytest.importorskip("agents.checkpoint")
+    env = ReachEnv(num_envs=4, image=image)
+    agent = make_agent(algo, env)
+    agent.update(collect(agent, env))
+    agent.steps = 32
+    path = checkpoint.save(agent, tmp_path / f"{algo}.pt")
+    loaded = checkpoint.load(path, device="cpu")
+    assert type(loaded) is type(agent) and loaded.config == agent.config
+    assert (loaded.steps, loaded.updates, loaded.frames_stored) == (32, 32, 32)
+    obs = env.reset()["observation"]
+    obs = {k: v.numpy() for k, v in obs.items()} if image else obs.numpy()
+    np.testing.assert_array_equal(agent.policy().act(obs)[0], loaded.policy().act(obs)[0])
+    # Optimiser moments and target networks came back too: the next step matches.
+    sample = agent.replay.sample()
+    torch.manual_seed(0)
+    m1 = agent._gradient_step(sample.clone())
+    torch.manual_seed(0)
+    m2 = loaded._gradient_step(sample.clone())
+    assert m1 == pytest.approx(m2)
+    np.testing.assert_array_equal(agent.policy().act(obs)[0], loaded.policy().act(obs)[0])
