@@ -408,8 +408,11 @@ class Trainer:
         return out
 
     # -- the loop
-    def fit(self, progress: Callable[[dict[str, float]], None] | None = None) -> dict[str, Any]:
-        """Train until `config.steps`; return a summary. Ctrl-C saves a checkpoint first."""
+    def fit(self, progress: Callable[[dict[str, float]], bool | None] | None = None) -> dict[str, Any]:
+        """Train until `config.steps`; return a summary. Ctrl-C saves a checkpoint first.
+
+        ``progress(metrics)`` is called after every batch; returning True stops training early
+        (a checkpoint is still written)."""
         cfg = self.config
         try:
             if self.agent.kind == "offline":
@@ -439,8 +442,8 @@ class Trainer:
             if st["updates"] % 50 == 0 or st["updates"] == cfg.steps:
                 m = {"steps": float(st["updates"]), **{k: float(v) for k, v in metrics.items()}}
                 self._log(m)
-                if progress:
-                    progress(m)
+                if progress and progress(m):
+                    break
             if st["updates"] - st["last_checkpoint"] >= cfg.checkpoint_every:
                 self.save_checkpoint()
                 st["last_checkpoint"] = st["updates"]
@@ -473,9 +476,7 @@ class Trainer:
             if steps - st["last_checkpoint"] >= cfg.checkpoint_every:
                 self.save_checkpoint()
             self._log(m)
-            if progress:
-                progress(m)
-            return False
+            return bool(progress(m)) if progress else False
 
         if selfplay:
             self.env.set_rewards(cfg.curriculum.rewards(self.agent.steps, base_rewards))
