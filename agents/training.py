@@ -73,6 +73,7 @@ def train(
     seed: int = 0,
     init_random_frames: int = 0,
     callback: Callable[[dict[str, float]], Any] | None = None,
+    batch_metrics: Callable[[TensorDictBase], dict[str, float]] | None = None,
 ) -> list[dict[str, float]]:
     """Train `agent` on `env` for `total_frames` env steps; return one metrics dict per batch.
 
@@ -80,6 +81,7 @@ def train(
     ``train/episode_return`` and ``train/episode_length`` (means over episodes finished in the
     batch, NaN if none finished) and whatever ``agent.update`` returned. ``callback(metrics)`` is
     called after every batch; a callback returning ``True`` stops training early.
+    ``batch_metrics(batch)`` adds metrics computed from each collected batch (env statistics).
     ``init_random_frames`` uniform random frames come first (off-policy warm-up).
     """
     metrics: list[dict[str, float]] = []
@@ -116,6 +118,8 @@ def train(
                     **{k: float(v) for k, v in info.items()},
                 }
                 tic = toc
+                if batch_metrics is not None:
+                    m.update(batch_metrics(batch))
                 metrics.append(m)
                 log.debug("frames=%d %s", frames, m)
                 if callback is not None and callback(m) is True:

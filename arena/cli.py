@@ -53,6 +53,9 @@ def train_cmd(
     algo: Annotated[str | None, typer.Argument(help="Agent to train (see `arena agents`).")] = None,
     steps: Annotated[int | None, typer.Option(help="Total env steps to train for.")] = None,
     num_envs: Annotated[int | None, typer.Option(help="Matches stepped together.")] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Env worker processes sharing the matches (0: in-process).")
+    ] = None,
     out: Annotated[str | None, typer.Option(help="Run directory (default runs/ALGO).")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed.")] = None,
     config: Annotated[str | None, typer.Option(help="TOML config file.")] = None,
@@ -91,7 +94,7 @@ def train_cmd(
                     raise TrainError(f"--env expects gym:ENV_ID, got {env!r}")
                 gym_env = env[4:]
             cfg = load_config(
-                algo, config, overrides, steps=steps, num_envs=num_envs, seed=seed,
+                algo, config, overrides, steps=steps, num_envs=num_envs, workers=workers, seed=seed,
                 device=device, opponent=opponent, gym_env=gym_env, dataset=dataset,
             )  # fmt: skip
             run_dir = out or f"runs/{cfg.algo}"

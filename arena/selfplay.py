@@ -138,9 +138,12 @@ class SelfPlayEnv(EnvBase):
     """N swordfights seen from the learner's side; the opponents act inside the env.
 
     Keys: ``"observation"`` ({"vision", "proprio"} of the learner's fighter), ``"action"`` (N, 21),
-    ``"reward"`` (N, 1), ``done``/``terminated``/``truncated``, and ``"reward_terms"`` (N, 4).
-    `pop_stats` returns what happened since its last call (wins, standing fraction, reward terms).
+    ``"reward"`` (N, 1), ``done``/``terminated``/``truncated``, and for statistics
+    (`batch_stats`) ``"reward_terms"`` (N, 4), ``"outcome"`` (N, 1: +1 won, -1 lost, 0 a draw
+    or not over) and ``"standing"`` (N, 1: the learner's head above `STANDING_HEAD_HEIGHT`).
     """
+
+    ACTION_SPACE = gym.spaces.Box(-1.0, 1.0, (NU,), np.float32)
 
     def __init__(
         self,
@@ -150,14 +153,20 @@ class SelfPlayEnv(EnvBase):
         *,
         seed: int = 0,
         config: SwordfightConfig | None = None,
+        curriculum: CurriculumConfig | None = None,
+        learner_steps: Callable[[], int] | None = None,
     ):
         super().__init__(device="cpu", batch_size=torch.Size([num_envs]))
         self.config = config or SwordfightConfig()
         self.core = SwordfightCore(self.config, num_matches=num_envs)
         self.pool, self.latest = pool, latest
+        # The curriculum follows the learner's step count (the trainer's, or the one in the
+        # checkpoint a worker follows), so every worker process uses the same reward weights.
+        self.curriculum, self.learner_steps = curriculum, learner_steps
+        self._curriculum_at: int | None = None
         self.num_envs = n = num_envs
         self.observation_space = swordfight_observation_space(self.config)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (NU,), np.float32)
+        self.action_space = self.ACTION_SPACE
         self.rng = np.random.default_rng(seed)
         self.side = np.arange(n) % 2  # the learner's fighter in each match (0 red, 1 blue)
         self.opponents: list[str] = [LATEST] * n
@@ -166,7 +175,6 @@ class SelfPlayEnv(EnvBase):
         self.episodes = np.zeros(n, np.int64)
         self._obs: dict[str, np.ndarray] | None = None
         self._first = np.ones(n, bool)  # opponent's first step of the episode (no reward yet)
-        self._stats = self._empty_stats()
 
         h, w = self.config.camera_height, self.config.camera_width
         f32 = torch.float32
@@ -177,6 +185,8 @@ class SelfPlayEnv(EnvBase):
                 shape=(n,),
             ),
             reward_terms=Unbounded((n, len(TERMS)), dtype=f32),
+            outcome=Unbounded((n, 1), dtype=f32),
+            standing=Categorical(2, (n, 1), dtype=torch.bool),
             shape=(n,),
         )
         self.action_spec = Bounded(-1.0, 1.0, (n, NU), dtype=f32)
@@ -184,31 +194,14 @@ class SelfPlayEnv(EnvBase):
         flag = lambda: Categorical(2, (n, 1), dtype=torch.bool)  # noqa: E731
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n,))
 
-    @staticmethod
-    def _empty_stats() -> dict[str, Any]:
-        return {"steps": 0, "standing": 0, "wins": 0, "losses": 0, "draws": 0,
-                "hits": 0, "hits_taken": 0, "terms": np.zeros(len(TERMS))}  # fmt: skip
-
-    def pop_stats(self) -> dict[str, float]:
-        """Learner statistics since the last call: ``selfplay/win_rate`` (over finished
-        episodes, draws half), ``selfplay/standing`` (fraction of steps with the head above
-        `STANDING_HEAD_HEIGHT`), ``selfplay/episodes``, hits, and ``reward/<term>`` per step."""
-        s, self._stats = self._stats, self._empty_stats()
-        games = s["wins"] + s["losses"] + s["draws"]
-        out = {
-            "selfplay/episodes": float(games),
-            "selfplay/win_rate": (s["wins"] + 0.5 * s["draws"]) / games if games else math.nan,
-            "selfplay/standing": s["standing"] / s["steps"] if s["steps"] else math.nan,
-            "selfplay/hits": float(s["hits"]),
-            "selfplay/hits_taken": float(s["hits_taken"]),
-        }
-        for k, term in enumerate(TERMS):
-            out[f"reward/{term}"] = s["terms"][k] / s["steps"] if s["steps"] else math.nan
-        return out
-
-    def set_rewards(self, rewards: RewardConfig) -> None:
-        """Change the reward weights (the curriculum calls this between batches)."""
-        self.core.reward_weights = rewards.weights()
+    def _apply_curriculum(self) -> None:
+        if self.curriculum is None or self.learner_steps is None:
+            return
+        steps = self.learner_steps()
+        if steps != self._curriculum_at:
+            self._curriculum_at = steps
+            rewards = self.curriculum.rewards(steps, self.config.rewards)
+            self.core.reward_weights = rewards.weights()
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng = np.random.default_rng(seed)
@@ -244,6 +237,10 @@ class SelfPlayEnv(EnvBase):
         # Snapshots are our own nets, but a diverged one must not crash training.
         return np.clip(np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
 
+    def _standing(self) -> torch.Tensor:
+        heads = self.core.head_heights()[np.arange(self.num_envs), self.side]
+        return torch.from_numpy(heads > STANDING_HEAD_HEIGHT).reshape(self.num_envs, 1)
+
     # -- torchrl
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         n = self.num_envs
@@ -265,6 +262,8 @@ class SelfPlayEnv(EnvBase):
             {
                 "observation": self._mine(self._obs, self.side),
                 "reward_terms": torch.zeros((n, len(TERMS))),
+                "outcome": torch.zeros((n, 1)),
+                "standing": self._standing(),
                 "done": done, "terminated": done.clone(), "truncated": done.clone(),
             },
             batch_size=self.batch_size,
@@ -272,6 +271,7 @@ class SelfPlayEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n, rows = self.num_envs, np.arange(self.num_envs)
+        self._apply_curriculum()
         learner = tensordict.get("action").detach().cpu().numpy().reshape(n, NU)
         actions = np.empty((n, 2, NU))
         actions[rows, self.side] = learner
@@ -280,7 +280,8 @@ class SelfPlayEnv(EnvBase):
         self._obs = out["obs"]
         self.opp_reward = out["reward"][rows, 1 - self.side]
         self._first[:] = False
-        self._record(out, rows)
+        won, lost = out["winner"] == self.side, out["winner"] == 1 - self.side
+        outcome = np.where(out["ended"] & won, 1.0, np.where(out["ended"] & lost, -1.0, 0.0))
         reward = out["reward"][rows, self.side].astype(np.float32)
         terminated = torch.from_numpy(out["terminated"]).reshape(n, 1)
         truncated = torch.from_numpy(out["truncated"]).reshape(n, 1)
@@ -289,22 +290,70 @@ class SelfPlayEnv(EnvBase):
                 "observation": self._mine(out["obs"], self.side),
                 "reward": torch.from_numpy(reward).reshape(n, 1),
                 "reward_terms": torch.from_numpy(out["terms"][rows, self.side].astype(np.float32)),
+                "outcome": torch.from_numpy(outcome.astype(np.float32)).reshape(n, 1),
+                "standing": self._standing(),
                 "done": terminated | truncated, "terminated": terminated, "truncated": truncated,
             },
             batch_size=self.batch_size,
         )  # fmt: skip
 
-    def _record(self, out: dict[str, Any], rows: np.ndarray) -> None:
-        s, side = self._stats, self.side
-        s["steps"] += self.num_envs
-        s["standing"] += int((self.core.head_heights()[rows, side] > STANDING_HEAD_HEIGHT).sum())
-        s["terms"] += out["terms"][rows, side].sum(axis=0)
-        ended, winner = out["ended"], out["winner"]
-        s["wins"] += int((ended & (winner == side)).sum())
-        s["losses"] += int((ended & (winner == 1 - side)).sum())
-        s["draws"] += int((ended & (winner < 0)).sum())
-        for i, events in enumerate(out["events"]):
-            for e in events:
-                if e["type"] == "hit":
-                    mine = e["attacker"] == ("red", "blue")[side[i]]
-                    s["hits" if mine else "hits_taken"] += 1
+
+
+def batch_stats(batch: TensorDictBase) -> dict[str, float]:
+    """Learner statistics of a collected `SelfPlayEnv` batch: ``selfplay/win_rate`` (finished
+    episodes, draws half), ``selfplay/episodes``, ``selfplay/standing`` (fraction of steps with
+    the head above `STANDING_HEAD_HEIGHT`), and the mean ``reward/<term>`` per step."""
+    nxt = batch["next"]
+    done = nxt["done"].reshape(-1)
+    outcome = nxt["outcome"].reshape(-1)[done]
+    games = int(done.sum())
+    out = {
+        "selfplay/episodes": float(games),
+        "selfplay/win_rate": float((outcome + 1).mean() / 2) if games else math.nan,
+        "selfplay/standing": float(nxt["standing"].float().mean()),
+    }
+    terms = nxt["reward_terms"].reshape(-1, len(TERMS)).mean(0)
+    out.update({f"reward/{t}": float(v) for t, v in zip(TERMS, terms, strict=True)})
+    return out
+
+
+class CheckpointFollower:
+    """The learner's latest policy and step count, read from a checkpoint file that the trainer
+    rewrites (atomically) after every update; used by env worker processes. Reloads when the file
+    changes."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._key: tuple[int, int] | None = None
+        self._policy: Policy | None = None
+        self._steps = 0
+
+    def _refresh(self) -> None:
+        st = self.path.stat()
+        key = (st.st_mtime_ns, st.st_size)
+        if key != self._key:
+            from agents.checkpoint import load
+
+            agent = load(self.path, device="cpu")
+            self._policy, self._steps, self._key = agent.policy(), agent.steps, key
+
+    def __call__(self) -> Policy:
+        self._refresh()
+        assert self._policy is not None
+        return self._policy
+
+    def steps(self) -> int:
+        self._refresh()
+        return self._steps
+
+
+def make_worker_env(
+    num_envs: int, pool_dir: str, pool_config: PoolConfig, fixed: str | None, latest: str,
+    seed: int, config: SwordfightConfig, curriculum: CurriculumConfig,
+) -> SelfPlayEnv:  # fmt: skip
+    """A `SelfPlayEnv` shard for an env worker process (all arguments picklable)."""
+    torch.set_num_threads(1)
+    pool = OpponentPool(pool_dir, pool_config, fixed=fixed)
+    follower = CheckpointFollower(latest)
+    return SelfPlayEnv(num_envs, pool, follower, seed=seed, config=config, curriculum=curriculum,
+                       learner_steps=follower.steps)  # fmt: skip

@@ -34,7 +34,7 @@ import torch
 import agents
 from agents.checkpoint import CheckpointError, load, save
 from arena.core import SwordfightConfig
-from arena.selfplay import CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv
+from arena.selfplay import CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv, batch_stats
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,7 @@ class TrainConfig:
     algo: str = "ppo"
     steps: int = 100_000  #: total env steps to train for (offline agents: gradient updates)
     num_envs: int = 8  #: matches stepped together
+    workers: int = 0  #: env worker processes sharing the matches (0: step them in this process)
     frames_per_batch: int = 1024  #: env steps collected between updates
     seed: int = 0
     device: str = "auto"
@@ -253,32 +254,66 @@ class Trainer:
         self.run.config.write_text(to_toml(config.to_dict()))
         self.env_config = SwordfightConfig.from_kwargs(**config.env)
         self.pool = OpponentPool(self.run.pool, config.pool, fixed=config.opponent)
-        self.env = self._make_env()
+        self.selfplay = not (config.gym_env or config.dataset)
+        self._rng_state_to_restore: Mapping[str, Any] | None = None
+        self.env: Any = None
+        if config.gym_env:
+            from agents.training import make_gym_env
+
+            self.env = make_gym_env(config.gym_env, num_envs=config.num_envs, seed=config.seed)
         self.agent = self._make_agent(resume)
+        if self.selfplay:
+            self.env = self._make_selfplay_env()
+        self._restore_rng(self._rng_state_to_restore)
         self.elo = TrainingElo(self.run.elo, config.eval.k)
         self._rerun = None
 
     # -- construction
-    def _make_env(self):
-        cfg = self.config
-        if cfg.gym_env:
-            from agents.training import make_gym_env
+    @property
+    def latest_path(self) -> Path:
+        """The learner's weights for env worker processes, rewritten after every update."""
+        return self.run.pool / "latest.pt"
 
-            return make_gym_env(cfg.gym_env, num_envs=cfg.num_envs, seed=cfg.seed)
-        if cfg.dataset:
-            return None
-        return SelfPlayEnv(
-            cfg.num_envs, self.pool, latest=lambda: self._latest_policy, seed=cfg.seed,
-            config=self.env_config,
-        )  # fmt: skip
+    def _make_selfplay_env(self):
+        cfg = self.config
+        if cfg.workers <= 0:  # in this process: the opponent "latest" shares the agent's weights
+            return SelfPlayEnv(
+                cfg.num_envs, self.pool, latest=lambda: self._latest_policy, seed=cfg.seed,
+                config=self.env_config, curriculum=cfg.curriculum,
+                learner_steps=lambda: self.agent.steps,
+            )  # fmt: skip
+        from functools import partial
+
+        from torchrl.envs import ParallelEnv
+
+        from arena.selfplay import make_worker_env
+
+        if cfg.num_envs % cfg.workers:
+            raise TrainError(f"num_envs ({cfg.num_envs}) must be a multiple of workers ({cfg.workers})")
+        save(self.agent, self.latest_path, role="latest")
+        seed = cfg.seed + 7919 * self.trainer_state["resumes"]
+        shards = [
+            partial(make_worker_env, cfg.num_envs // cfg.workers, str(self.run.pool), cfg.pool,
+                    cfg.opponent, str(self.latest_path), seed + 104729 * w, self.env_config,
+                    cfg.curriculum)  # fmt: skip
+            for w in range(cfg.workers)
+        ]
+        env = ParallelEnv(cfg.workers, shards, mp_start_method="spawn")
+        obs_space, act_space = self._spaces()
+        env.observation_space, env.action_space = obs_space, act_space
+        return env
 
     def _spaces(self):
-        if self.env is not None:
+        if self.config.gym_env:
             return self.env.observation_space, self.env.action_space
-        from agents.datasets import TrajectoryDataset
+        if self.config.dataset:
+            from agents.datasets import TrajectoryDataset
 
-        ds = TrajectoryDataset(self.config.dataset)
-        return ds.observation_space, ds.action_space
+            ds = TrajectoryDataset(self.config.dataset)
+            return ds.observation_space, ds.action_space
+        from arena.swordfight_v0 import observation_space
+
+        return observation_space(self.env_config), SelfPlayEnv.ACTION_SPACE
 
     def _make_agent(self, resume: bool) -> agents.Agent:
         obs_space, act_space = self._spaces()
@@ -293,7 +328,7 @@ class Trainer:
             extra = read(self.run.latest).get("extra", {})
             self.trainer_state.update(extra.get("trainer", {}))
             self.trainer_state["resumes"] += 1
-            self._restore_rng(extra.get("rng"))
+            self._rng_state_to_restore = extra.get("rng")
         else:
             torch.manual_seed(self.config.seed)
             cls = agents.base.factory(self.config.algo)
@@ -310,14 +345,14 @@ class Trainer:
             agent = agents.make(self.config.algo, obs_space, act_space, **kwargs)
         if agent.kind == "none":
             raise TrainError(f"agent {self.config.algo!r} does not learn")
-        if isinstance(self.env, SelfPlayEnv):  # the pool's "latest" opponent shares the weights
+        if self.selfplay:  # the pool's "latest" opponent shares the weights (in this process)
             self._latest_policy = agent.policy()
         return agent
 
     # -- state
     def _rng_state(self) -> dict[str, Any]:
         state = {"torch": torch.get_rng_state()}
-        if isinstance(self.env, SelfPlayEnv):
+        if isinstance(self.env, SelfPlayEnv):  # (worker processes reseed on resume instead)
             state["env"] = json.dumps(self.env.rng.bit_generator.state)
         return state
 
@@ -455,16 +490,16 @@ class Trainer:
         remaining = cfg.steps - self.agent.steps
         if remaining <= 0:
             return
-        selfplay = isinstance(self.env, SelfPlayEnv)
+        selfplay = self.selfplay
         base_rewards = self.env_config.rewards
 
         def callback(m: dict[str, float]) -> bool:
             steps = self.agent.steps
             st["batches"] += 1
             if selfplay:
-                m.update(self.env.pop_stats())
+                if cfg.workers > 0:  # the workers follow this file (policy and step count)
+                    save(self.agent, self.latest_path, role="latest")
                 rewards = cfg.curriculum.rewards(steps, base_rewards)
-                self.env.set_rewards(rewards)
                 m["curriculum/shaping"] = rewards.shaping
                 m["curriculum/hit"] = rewards.hit
                 if cfg.opponent is None and steps - st["last_snapshot"] >= cfg.pool.snapshot_every:
@@ -478,12 +513,15 @@ class Trainer:
             self._log(m)
             return bool(progress(m)) if progress else False
 
-        if selfplay:
-            self.env.set_rewards(cfg.curriculum.rewards(self.agent.steps, base_rewards))
         frames = max(cfg.frames_per_batch // cfg.num_envs, 1) * cfg.num_envs
         total = math.ceil(remaining / frames) * frames
-        train(self.agent, self.env, total_frames=total, frames_per_batch=frames,
-              seed=cfg.seed + 1000 * st["resumes"], callback=callback)  # fmt: skip
+        try:
+            train(self.agent, self.env, total_frames=total, frames_per_batch=frames,
+                  seed=cfg.seed + 1000 * st["resumes"], callback=callback,
+                  batch_metrics=batch_stats if selfplay else None)  # fmt: skip
+        finally:
+            if cfg.workers > 0 and selfplay and not self.env.is_closed:
+                self.env.close()
 
 
 def load_config(

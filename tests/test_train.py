@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 import agents
@@ -15,7 +16,9 @@ from agents.checkpoint import load
 from arena.cli import app
 from arena.core import SwordfightConfig
 from arena.rewards import RewardConfig
-from arena.selfplay import LATEST, CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv
+from arena.selfplay import (
+    LATEST, CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv, batch_stats,
+)  # fmt: skip
 from arena.train import Trainer, TrainConfig, TrainError, load_config, parse_overrides
 
 runner = CliRunner()
@@ -212,22 +215,49 @@ def test_curriculum_schedule_values():
     assert cur.rewards(10**9, base).shaping == pytest.approx(0.2)
 
 
-def test_learner_plays_both_colours_and_opponent_acts():
+def test_learner_plays_both_colours_and_stats_come_from_the_batch():
     pool = OpponentPool("/nonexistent-pool", fixed="still")
     env = SelfPlayEnv(2, pool, latest=lambda: None, config=SwordfightConfig(max_steps=3))
     sides = []
     td = env.reset()
-    for _ in range(4):  # two episodes per match
+    steps = []
+    for _ in range(12):  # four episodes per match
         sides.append(env.side.copy())
         td["action"] = env.action_spec.rand()
-        td = env.step_and_maybe_reset(td)[1]
-        for _ in range(2):
-            td["action"] = env.action_spec.rand()
-            td = env.step_and_maybe_reset(td)[1]
+        td, nxt = env.step_and_maybe_reset(td)
+        steps.append(td)
+        td = nxt
     assert {int(s) for s in np.concatenate(sides)} == {0, 1}
     assert not all((a == sides[0]).all() for a in sides)
-    stats = env.pop_stats()
+    batch = torch.stack(steps, dim=1)  # (N, T) like a collector's batch
+    stats = batch_stats(batch)
     assert stats["selfplay/episodes"] == 8 and 0.0 <= stats["selfplay/standing"] <= 1.0
+    assert 0.0 <= stats["selfplay/win_rate"] <= 1.0
+    assert set(stats) >= {"reward/hit", "reward/upright", "reward/approach", "reward/control"}
+
+
+def test_curriculum_reaches_the_env_through_the_learner_step_count():
+    pool = OpponentPool("/nonexistent-pool", fixed="still")
+    steps = {"n": 0}
+    cur = CurriculumConfig(stand_steps=10, shaping_start=1.0, shaping_end=0.0, anneal_steps=10)
+    env = SelfPlayEnv(1, pool, latest=lambda: None, curriculum=cur, learner_steps=lambda: steps["n"])
+    td = env.reset()
+    td["action"] = env.action_spec.zero()
+    env.step(td)
+    assert env.core.reward_weights[0] == 0.0  # standing stage: hits do not count yet
+    steps["n"] = 20
+    env.step(td)
+    assert env.core.reward_weights[0] == 1.0 and (env.core.reward_weights[1:] == 0).all()
+
+
+def test_env_worker_processes_train_end_to_end(tmp_path):
+    out = tmp_path / "w"
+    result = _train("ppo", out, steps=128, extra=["--workers", "2"])
+    assert result.exit_code == 0, result.output
+    assert load(out / "checkpoints" / "latest.pt").steps == 128
+    assert load(out / "pool" / "latest.pt").steps == 128  # what the workers followed
+    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["selfplay/episodes"] > 0
 
 
 def test_overrides_parse_as_toml():
