@@ -11,9 +11,9 @@ identical on every machine.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
-import mujoco
 from arena.physics import KIND_BODY, KIND_SHIELD, KIND_SWORD, Layout
 
 # Egocentric palette (RGB, 0-1). Classes: 0 floor, 1 wall, 2 self body, 3 self sword, 4 self shield,
@@ -83,9 +83,19 @@ class RayCastCamera:
         cam = self.layout.camera[viewer]
         np.dot(self.dirs, data.cam_xmat[cam].reshape(3, 3).T, out=self._vec)  # world directions
         mujoco.mj_multiRay(
-            self.model, data, data.cam_xpos[cam], self._vec.reshape(-1), None, True,
-            int(self.layout.head[viewer]), geomid, dist, None, self.n, CUTOFF,
-        )  # fmt: skip
+            self.model,
+            data,
+            data.cam_xpos[cam],
+            self._vec.reshape(-1),
+            None,
+            True,
+            int(self.layout.head[viewer]),
+            geomid,
+            dist,
+            None,
+            self.n,
+            CUTOFF,
+        )
 
     def shade(self, geomid: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """``(..., 2, H*W)`` hits of both viewers -> ``(..., 2, H, W, 3)`` uint8 images."""
@@ -130,8 +140,12 @@ class OpenGLCamera:
                 "(or MUJOCO_GL=osmesa) before importing mujoco, or use camera='raycast'."
             ) from exc
         flags = self.renderer.scene.flags
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                     mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG):  # fmt: skip
+        for flag in (
+            mujoco.mjtRndFlag.mjRND_SHADOW,
+            mujoco.mjtRndFlag.mjRND_REFLECTION,
+            mujoco.mjtRndFlag.mjRND_SKYBOX,
+            mujoco.mjtRndFlag.mjRND_FOG,
+        ):
             flags[flag] = 0
         self.rgba = []
         for viewer in (0, 1):

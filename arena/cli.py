@@ -46,8 +46,6 @@ def agents_cmd() -> None:
     console.print(table)
 
 
-
-
 @app.command("train")
 def train_cmd(
     algo: Annotated[str | None, typer.Argument(help="Agent to train (see `arena agents`).")] = None,
@@ -60,17 +58,21 @@ def train_cmd(
     seed: Annotated[int | None, typer.Option(help="Random seed.")] = None,
     config: Annotated[str | None, typer.Option(help="TOML config file.")] = None,
     set_: Annotated[
-        list[str] | None, typer.Option("--set", help="Override a config key: key=value (repeatable).")
+        list[str] | None,
+        typer.Option("--set", help="Override a config key: key=value (repeatable)."),
     ] = None,
     opponent: Annotated[
-        str | None, typer.Option(help="Fixed opponent (agent name or checkpoint) instead of the pool.")
+        str | None,
+        typer.Option(help="Fixed opponent (agent name or checkpoint) instead of the pool."),
     ] = None,
     device: Annotated[str | None, typer.Option(help="auto, cpu or cuda.")] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the run in this directory.")] = None,
     env: Annotated[
         str | None, typer.Option(help="gym:ENV_ID trains on a single-agent Gymnasium task instead.")
     ] = None,
-    dataset: Annotated[str | None, typer.Option(help="Trajectory dataset (offline agents: dt).")] = None,
+    dataset: Annotated[
+        str | None, typer.Option(help="Trajectory dataset (offline agents: dt).")
+    ] = None,
 ) -> None:
     """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -82,21 +84,34 @@ def train_cmd(
         if resume:
             for key, value in (("steps", steps), ("device", device)):
                 if value is not None:
-                    overrides.append(f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}")
+                    overrides.append(
+                        f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}"
+                    )
             cfg = resume_config(resume, overrides)
             run_dir = resume
         else:
             if algo is None and config is None:
-                raise TrainError("name an agent to train, e.g. `arena train ppo` (see `arena agents`)")
+                raise TrainError(
+                    "name an agent to train, e.g. `arena train ppo` (see `arena agents`)"
+                )
             gym_env = None
             if env is not None:
                 if not env.startswith("gym:"):
                     raise TrainError(f"--env expects gym:ENV_ID, got {env!r}")
                 gym_env = env[4:]
             cfg = load_config(
-                algo, config, overrides, steps=steps, num_envs=num_envs, workers=workers, seed=seed,
-                device=device, opponent=opponent, gym_env=gym_env, dataset=dataset,
-            )  # fmt: skip
+                algo,
+                config,
+                overrides,
+                steps=steps,
+                num_envs=num_envs,
+                workers=workers,
+                seed=seed,
+                device=device,
+                opponent=opponent,
+                gym_env=gym_env,
+                dataset=dataset,
+            )
             run_dir = out or f"runs/{cfg.algo}"
         trainer = Trainer(cfg, run_dir, resume=bool(resume))
     except (TrainError, ValueError, TypeError) as exc:
@@ -104,17 +119,25 @@ def train_cmd(
         raise typer.Exit(2) from None
 
     columns = [
-        TextColumn("[bold]{task.description}"), BarColumn(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
         TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
-        TextColumn("{task.fields[stats]}"), TimeRemainingColumn(),
-    ]  # fmt: skip
+        TextColumn("{task.fields[stats]}"),
+        TimeRemainingColumn(),
+    ]
     with Progress(*columns, console=console, transient=False) as bar:
-        task = bar.add_task(f"train {cfg.algo}", total=cfg.steps, completed=trainer.agent.steps, stats="")
+        task = bar.add_task(
+            f"train {cfg.algo}", total=cfg.steps, completed=trainer.agent.steps, stats=""
+        )
 
         def progress(m: dict[str, float]) -> None:
             parts = [f"{m.get('time/fps', float('nan')):.0f} steps/s"]
-            for key, label in (("train/episode_return", "return"), ("selfplay/win_rate", "win"),
-                               ("elo/learner", "elo"), ("loss/dt", "loss")):  # fmt: skip
+            for key, label in (
+                ("train/episode_return", "return"),
+                ("selfplay/win_rate", "win"),
+                ("elo/learner", "elo"),
+                ("loss/dt", "loss"),
+            ):
                 v = m.get(key)
                 if v is not None and v == v:
                     parts.append(f"{label} {v:.2f}" if label != "elo" else f"elo {v:.0f}")
@@ -129,15 +152,20 @@ def train_cmd(
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(1) from None
     console.print(
-        f"trained {summary['algo']} for {summary['steps']:,} steps; checkpoint {summary['checkpoint']}"
+        f"trained {summary['algo']} for {summary['steps']:,} steps; "
+        f"checkpoint {summary['checkpoint']}"
     )
 
 
 @app.command("eval")
 def eval_cmd(
     checkpoint: Annotated[str, typer.Argument(help="Checkpoint to evaluate.")],
-    env: Annotated[str | None, typer.Option(help="gym:ENV_ID: mean return on a Gymnasium task.")] = None,
-    opponent: Annotated[str, typer.Option(help="Swordfight opponent: agent name or checkpoint.")] = "random",
+    env: Annotated[
+        str | None, typer.Option(help="gym:ENV_ID: mean return on a Gymnasium task.")
+    ] = None,
+    opponent: Annotated[
+        str, typer.Option(help="Swordfight opponent: agent name or checkpoint.")
+    ] = "random",
     episodes: Annotated[int, typer.Option(help="Episodes (games) to play.")] = 10,
     max_steps: Annotated[int, typer.Option(help="Swordfight: env steps per game.")] = 1000,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
@@ -150,7 +178,12 @@ def eval_cmd(
 
     try:
         report = evaluate_checkpoint(
-            checkpoint, env=env, opponent=opponent, episodes=episodes, max_steps=max_steps, seed=seed
+            checkpoint,
+            env=env,
+            opponent=opponent,
+            episodes=episodes,
+            max_steps=max_steps,
+            seed=seed,
         )
     except EvalError as exc:
         console.print(f"[red]error:[/red] {exc}")

@@ -19,8 +19,16 @@ import numpy as np
 
 from arena.cameras import OpenGLCamera, RayCastCamera
 from arena.physics import (
-    FIGHTERS, FRAME_SKIP, JOINTS, KIND_BODY, KIND_SHIELD, KIND_SWORD, TIMESTEP, Layout, build_spec,
-)  # fmt: skip
+    FIGHTERS,
+    FRAME_SKIP,
+    JOINTS,
+    KIND_BODY,
+    KIND_SHIELD,
+    KIND_SWORD,
+    TIMESTEP,
+    Layout,
+    build_spec,
+)
 from arena.rewards import TERMS, RewardConfig, reward_terms
 
 NU = len(JOINTS)  #: actuators per fighter
@@ -28,9 +36,13 @@ START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor
 _DIVERGED_SPEED = 1e3  #: a dof velocity above this (m/s or rad/s) counts as a blow-up
 
 _BADQACC, _BADQPOS, _BADQVEL = (
-    int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                     mujoco.mjtWarning.mjWARN_BADQVEL)
-)  # fmt: skip
+    int(w)
+    for w in (
+        mujoco.mjtWarning.mjWARN_BADQACC,
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+    )
+)
 
 
 def _unstable_warnings(d: mujoco.MjData) -> int:
@@ -81,7 +93,9 @@ class SwordfightConfig:
         config = cls(**kwargs)
         if shaping is not None:
             r = config.rewards
-            config = cls(**{**kwargs, "rewards": RewardConfig(**{**r.__dict__, "shaping": shaping})})
+            config = cls(
+                **{**kwargs, "rewards": RewardConfig(**{**r.__dict__, "shaping": shaping})}
+            )
         return config
 
     @property
@@ -247,17 +261,19 @@ class SwordfightCore:
         feats = self._features
         dist_prev, self.dist = self.dist, np.where(running, feats["dist"], self.dist)
         terms = reward_terms(
-            self.reward_weights, new_hits, feats["head_above_pelvis"], dist_prev,
-            self.dist, (actions * actions).sum(axis=2) / NU,
-        )  # fmt: skip
+            self.reward_weights,
+            new_hits,
+            feats["head_above_pelvis"],
+            dist_prev,
+            self.dist,
+            (actions * actions).sum(axis=2) / NU,
+        )
         frozen = ~running | self.diverged
         if frozen.any():
             terms[frozen] = 0.0
         reward = terms.sum(axis=2)
         terminated = running & (self.score.max(axis=1) >= self.config.hits_to_win)
-        truncated = running & ~terminated & (
-            (self.steps >= self.config.max_steps) | self.diverged
-        )  # fmt: skip
+        truncated = running & ~terminated & ((self.steps >= self.config.max_steps) | self.diverged)
         ended = terminated | truncated
         self.done |= ended
         winner = np.full(n, -1)  # only meaningful where a match ended

@@ -1,4 +1,5 @@
-"""`arena eval`: a checkpoint's mean return on a Gymnasium task, or its record against an opponent."""
+"""`arena eval`: a checkpoint's mean return on a Gymnasium task, or its record against an
+opponent."""
 
 from __future__ import annotations
 
@@ -39,8 +40,11 @@ def evaluate_checkpoint(
 
         gym_env = make_gym_env(env[4:], num_envs=1, seed=seed)
         try:
-            agent = load(checkpoint, observation_space=gym_env.observation_space,
-                         action_space=gym_env.action_space)  # fmt: skip
+            agent = load(
+                checkpoint,
+                observation_space=gym_env.observation_space,
+                action_space=gym_env.action_space,
+            )
         except (CheckpointError, FileNotFoundError) as exc:
             raise EvalError(str(exc)) from None
         return {"mean_return": evaluate(agent, gym_env, episodes, seed=seed), "episodes": episodes}
@@ -61,7 +65,9 @@ def evaluate_checkpoint(
     for g in range(episodes):
         colour = ("red", "blue")[g % 2]
         other = ("blue", "red")[g % 2]
-        r = play_match(spec, learner, opp, seed=seed + g, a_colour=colour, names=("learner", "opponent"))
+        r = play_match(
+            spec, learner, opp, seed=seed + g, a_colour=colour, names=("learner", "opponent")
+        )
         wins += r.winner == "learner"
         losses += r.winner == "opponent"
         draws += r.winner is None

@@ -20,12 +20,28 @@ ASSET = Path(__file__).parent / "assets" / "fighter.xml"
 
 #: The 21 actuated joints, in the DeepMind humanoid's order.
 JOINTS = (
-    "abdomen_z", "abdomen_y", "abdomen_x",
-    "right_hip_x", "right_hip_z", "right_hip_y", "right_knee", "right_ankle_y", "right_ankle_x",
-    "left_hip_x", "left_hip_z", "left_hip_y", "left_knee", "left_ankle_y", "left_ankle_x",
-    "right_shoulder1", "right_shoulder2", "right_elbow",
-    "left_shoulder1", "left_shoulder2", "left_elbow",
-)  # fmt: skip
+    "abdomen_z",
+    "abdomen_y",
+    "abdomen_x",
+    "right_hip_x",
+    "right_hip_z",
+    "right_hip_y",
+    "right_knee",
+    "right_ankle_y",
+    "right_ankle_x",
+    "left_hip_x",
+    "left_hip_z",
+    "left_hip_y",
+    "left_knee",
+    "left_ankle_y",
+    "left_ankle_x",
+    "right_shoulder1",
+    "right_shoulder2",
+    "right_elbow",
+    "left_shoulder1",
+    "left_shoulder2",
+    "left_elbow",
+)
 
 TIMESTEP = 0.005  #: physics step, seconds (200 Hz)
 FRAME_SKIP = 5  #: physics steps per env step: the agents act at 40 Hz (0.025 s per env step)
@@ -69,17 +85,29 @@ def build_spec(arena_size: float = 3.0, wall_height: float = 0.5) -> mujoco.MjSp
         g.contype, g.conaffinity = _WORLD_BIT, _FIGHTER_BITS[0] | _FIGHTER_BITS[1]
 
     world_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[arena_size, arena_size, 0.1],
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[arena_size, arena_size, 0.1],
         rgba=[0.42, 0.45, 0.40, 1],
-    )  # fmt: skip
+    )
     wall_t = 0.05
     for name, pos, size in (
-        ("wall_px", [arena_size + wall_t, 0, wall_height], [wall_t, arena_size + 2 * wall_t, wall_height]),
-        ("wall_nx", [-arena_size - wall_t, 0, wall_height], [wall_t, arena_size + 2 * wall_t, wall_height]),
+        (
+            "wall_px",
+            [arena_size + wall_t, 0, wall_height],
+            [wall_t, arena_size + 2 * wall_t, wall_height],
+        ),
+        (
+            "wall_nx",
+            [-arena_size - wall_t, 0, wall_height],
+            [wall_t, arena_size + 2 * wall_t, wall_height],
+        ),
         ("wall_py", [0, arena_size + wall_t, wall_height], [arena_size, wall_t, wall_height]),
         ("wall_ny", [0, -arena_size - wall_t, wall_height], [arena_size, wall_t, wall_height]),
-    ):  # fmt: skip
-        world_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size, rgba=[0.55, 0.5, 0.45, 1])
+    ):
+        world_geom(
+            name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size, rgba=[0.55, 0.5, 0.45, 1]
+        )
 
     for i, colour in enumerate(FIGHTERS):
         frame = world.add_frame()
@@ -150,7 +178,11 @@ class Layout:
             else:
                 parts.append(name)
         bodies = [
-            [b for b in range(model.nbody) if (mujoco.mj_id2name(model, B, b) or "").startswith(f"{c}/")]
+            [
+                b
+                for b in range(model.nbody)
+                if (mujoco.mj_id2name(model, B, b) or "").startswith(f"{c}/")
+            ]
             for c in FIGHTERS
         ]
         return cls(
@@ -164,8 +196,12 @@ class Layout:
             torso=body("torso"),
             head=body("head"),
             pelvis=body("pelvis"),
-            camera=np.array([_id(model, mujoco.mjtObj.mjOBJ_CAMERA, f"{c}/head_cam") for c in FIGHTERS]),
-            sword_tip=np.array([_id(model, mujoco.mjtObj.mjOBJ_SITE, f"{c}/sword_tip") for c in FIGHTERS]),
+            camera=np.array(
+                [_id(model, mujoco.mjtObj.mjOBJ_CAMERA, f"{c}/head_cam") for c in FIGHTERS]
+            ),
+            sword_tip=np.array(
+                [_id(model, mujoco.mjtObj.mjOBJ_SITE, f"{c}/sword_tip") for c in FIGHTERS]
+            ),
             geom_owner=owner,
             geom_kind=kind,
             fighter_bodies=np.array(bodies),

@@ -62,7 +62,9 @@ class OpponentPool:
     The folder is the pool's whole state, so a resumed run finds the same pool.
     """
 
-    def __init__(self, folder: str | Path, config: PoolConfig | None = None, fixed: str | None = None):
+    def __init__(
+        self, folder: str | Path, config: PoolConfig | None = None, fixed: str | None = None
+    ):
         self.folder = Path(folder)
         self.config = config or PoolConfig()
         self.fixed = fixed  #: an agent name or checkpoint path that is always the opponent
@@ -100,7 +102,9 @@ class OpponentPool:
             return LATEST
         return str(candidates[int(rng.integers(len(candidates)))])
 
-    def policy(self, ref: str, latest: Policy, obs_space: gym.Space, act_space: gym.Space) -> Policy:
+    def policy(
+        self, ref: str, latest: Policy, obs_space: gym.Space, act_space: gym.Space
+    ) -> Policy:
         """The policy a reference names (loaded once, then cached)."""
         if ref == LATEST:
             return latest
@@ -130,7 +134,9 @@ class CurriculumConfig:
         if step < self.stand_steps:
             return replace(base, hit=0.0, shaping=self.shaping_start)
         frac = min(1.0, (step - self.stand_steps) / max(self.anneal_steps, 1))
-        return replace(base, shaping=self.shaping_start + frac * (self.shaping_end - self.shaping_start))
+        return replace(
+            base, shaping=self.shaping_start + frac * (self.shaping_end - self.shaping_start)
+        )
 
 
 # ---------------------------------------------------------------------- the learner's env
@@ -264,10 +270,12 @@ class SelfPlayEnv(EnvBase):
                 "reward_terms": torch.zeros((n, len(TERMS))),
                 "outcome": torch.zeros((n, 1)),
                 "standing": self._standing(),
-                "done": done, "terminated": done.clone(), "truncated": done.clone(),
+                "done": done,
+                "terminated": done.clone(),
+                "truncated": done.clone(),
             },
             batch_size=self.batch_size,
-        )  # fmt: skip
+        )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n, rows = self.num_envs, np.arange(self.num_envs)
@@ -292,11 +300,12 @@ class SelfPlayEnv(EnvBase):
                 "reward_terms": torch.from_numpy(out["terms"][rows, self.side].astype(np.float32)),
                 "outcome": torch.from_numpy(outcome.astype(np.float32)).reshape(n, 1),
                 "standing": self._standing(),
-                "done": terminated | truncated, "terminated": terminated, "truncated": truncated,
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
             },
             batch_size=self.batch_size,
-        )  # fmt: skip
-
+        )
 
 
 def batch_stats(batch: TensorDictBase) -> dict[str, float]:
@@ -348,12 +357,25 @@ class CheckpointFollower:
 
 
 def make_worker_env(
-    num_envs: int, pool_dir: str, pool_config: PoolConfig, fixed: str | None, latest: str,
-    seed: int, config: SwordfightConfig, curriculum: CurriculumConfig,
-) -> SelfPlayEnv:  # fmt: skip
+    num_envs: int,
+    pool_dir: str,
+    pool_config: PoolConfig,
+    fixed: str | None,
+    latest: str,
+    seed: int,
+    config: SwordfightConfig,
+    curriculum: CurriculumConfig,
+) -> SelfPlayEnv:
     """A `SelfPlayEnv` shard for an env worker process (all arguments picklable)."""
     torch.set_num_threads(1)
     pool = OpponentPool(pool_dir, pool_config, fixed=fixed)
     follower = CheckpointFollower(latest)
-    return SelfPlayEnv(num_envs, pool, follower, seed=seed, config=config, curriculum=curriculum,
-                       learner_steps=follower.steps)  # fmt: skip
+    return SelfPlayEnv(
+        num_envs,
+        pool,
+        follower,
+        seed=seed,
+        config=config,
+        curriculum=curriculum,
+        learner_steps=follower.steps,
+    )

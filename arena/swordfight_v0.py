@@ -38,7 +38,8 @@ holding NaN/inf raises ``ValueError`` naming the fighter.
 **Rewards** (each term in ``info[agent]["reward_terms"]``; the reward is exactly their sum):
 ``hit`` (+w to the attacker, -w to the one hit: zero-sum; a contact counts once), ``upright``
 (head above pelvis), ``approach`` (distance closed this step), ``control`` (action cost). The
-last three are scaled by ``shaping`` in [0, 1]. A blade on the shield is a block: in info, no reward.
+last three are scaled by ``shaping`` in [0, 1]. A blade on the shield is a block: reported in info,
+no reward.
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
 ``blocks``, ``events`` (this step's hits and blocks: type, attacker, target, body part),
@@ -190,7 +191,9 @@ class SwordfightParallelEnv(ParallelEnv):
         for f, a in enumerate(FIGHTERS):
             act = np.asarray(actions[a], dtype=np.float64)
             if act.shape != (NU,):
-                raise ValueError(f"action for fighter {a!r} must have shape ({NU},), got {act.shape}")
+                raise ValueError(
+                    f"action for fighter {a!r} must have shape ({NU},), got {act.shape}"
+                )
             batch[0, f] = act
         out = self.core.step(batch)
         self._last = out["obs"]
@@ -231,13 +234,15 @@ class SwordfightParallelEnv(ParallelEnv):
             colour = m.geom_rgba[g, :3]
             shapes.append(
                 Shape(
-                    body=index[body], kind=kind, size=tuple(float(x) for x in dims),
+                    body=index[body],
+                    kind=kind,
+                    size=tuple(float(x) for x in dims),
                     pos=tuple(float(x) for x in m.geom_pos[g]),
                     quat=tuple(float(x) for x in m.geom_quat[g]),
                     color=tuple(int(c) for c in np.clip(colour * 255, 0, 255)),
                     name=L.geom_part[g],
                 )
-            )  # fmt: skip
+            )
         return shapes
 
     def draw_poses(self) -> tuple[np.ndarray, np.ndarray]:

@@ -30,8 +30,9 @@ from arena.physics import FIGHTERS
 class SwordfightTorchEnv(EnvBase):
     """N swordfights in one process, for training. Keyword arguments: `SwordfightConfig` fields."""
 
-    def __init__(self, num_envs: int = 8, *, device: str | torch.device = "cpu", seed: int = 0,
-                 **config: Any):  # fmt: skip
+    def __init__(
+        self, num_envs: int = 8, *, device: str | torch.device = "cpu", seed: int = 0, **config: Any
+    ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.config = SwordfightConfig.from_kwargs(**config)
         self.core = SwordfightCore(self.config, num_matches=num_envs)
@@ -43,7 +44,9 @@ class SwordfightTorchEnv(EnvBase):
             return Composite(
                 observation=Composite(
                     vision=Bounded(0, 255, (n, h, w, 3), dtype=torch.uint8, device=self.device),
-                    proprio=Unbounded((n, cfg.proprio_dim), dtype=torch.float32, device=self.device),
+                    proprio=Unbounded(
+                        (n, cfg.proprio_dim), dtype=torch.float32, device=self.device
+                    ),
                     shape=(n,),
                 ),
                 reward_terms=Unbounded((n, len(TERMS)), dtype=torch.float32, device=self.device),
@@ -105,11 +108,15 @@ class SwordfightTorchEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.num_envs
-        actions = torch.stack([tensordict.get((f, "action")) for f in FIGHTERS], dim=1)  # (N, 2, 21)
+        actions = torch.stack(
+            [tensordict.get((f, "action")) for f in FIGHTERS], dim=1
+        )  # (N, 2, 21)
         out = self.core.step(actions.detach().cpu().numpy())
         data = self._obs_td(out["obs"], out["terms"])
         for f, colour in enumerate(FIGHTERS):
-            data[colour]["reward"] = torch.from_numpy(out["reward"][:, f : f + 1].astype(np.float32))
+            data[colour]["reward"] = torch.from_numpy(
+                out["reward"][:, f : f + 1].astype(np.float32)
+            )
         terminated = torch.from_numpy(out["terminated"]).reshape(n, 1)
         truncated = torch.from_numpy(out["truncated"]).reshape(n, 1)
         data.update(done=terminated | truncated, terminated=terminated, truncated=truncated)

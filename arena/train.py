@@ -105,7 +105,9 @@ def _reject_unknown(cls: type, d: Mapping[str, Any], prefix: str) -> None:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - names)
     if unknown:
-        raise TrainError(f"unknown config key(s) {[prefix + k for k in unknown]}; valid: {sorted(names)}")
+        raise TrainError(
+            f"unknown config key(s) {[prefix + k for k in unknown]}; valid: {sorted(names)}"
+        )
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
@@ -182,7 +184,7 @@ class RunDir:
         self.recordings = self.root / "recordings"
 
     def prepare(self) -> None:
-        """Create the folders; a clear `TrainError` if they cannot be written or the disk is full."""
+        """Create the folders; a clear `TrainError` if they can't be written or the disk is full."""
         try:
             for folder in (self.root, self.checkpoints, self.pool, self.recordings):
                 folder.mkdir(parents=True, exist_ok=True)
@@ -194,7 +196,8 @@ class RunDir:
         free = shutil.disk_usage(self.root).free
         if free < MIN_FREE_BYTES:
             raise TrainError(
-                f"only {free / 2**20:.0f} MiB free under {self.root}; need {MIN_FREE_BYTES // 2**20} MiB"
+                f"only {free / 2**20:.0f} MiB free under {self.root}; "
+                f"need {MIN_FREE_BYTES // 2**20} MiB"
             )
 
     def write_json(self, path: Path, data: Any) -> None:
@@ -240,12 +243,19 @@ class Trainer:
     def __init__(self, config: TrainConfig, run_dir: str | Path, *, resume: bool = False):
         self.config, self.run = config, RunDir(run_dir)
         if config.algo not in agents.available():
-            raise TrainError(f"unknown agent {config.algo!r}; available: {', '.join(agents.available())}")
+            raise TrainError(
+                f"unknown agent {config.algo!r}; available: {', '.join(agents.available())}"
+            )
         if agents.base.factory(config.algo).kind == "offline" and not config.dataset:
             raise TrainError(f"agent {config.algo!r} learns offline: pass --dataset PATH")
         self.run.prepare()
-        self.trainer_state: dict[str, Any] = {"resumes": 0, "last_snapshot": 0, "last_eval": 0,
-                                              "last_checkpoint": 0, "batches": 0}  # fmt: skip
+        self.trainer_state: dict[str, Any] = {
+            "resumes": 0,
+            "last_snapshot": 0,
+            "last_eval": 0,
+            "last_checkpoint": 0,
+            "batches": 0,
+        }
         if resume:
             if not self.run.latest.exists():
                 raise TrainError(f"nothing to resume: {self.run.latest} does not exist")
@@ -278,10 +288,14 @@ class Trainer:
         cfg = self.config
         if cfg.workers <= 0:  # in this process: the opponent "latest" shares the agent's weights
             return SelfPlayEnv(
-                cfg.num_envs, self.pool, latest=lambda: self._latest_policy, seed=cfg.seed,
-                config=self.env_config, curriculum=cfg.curriculum,
+                cfg.num_envs,
+                self.pool,
+                latest=lambda: self._latest_policy,
+                seed=cfg.seed,
+                config=self.env_config,
+                curriculum=cfg.curriculum,
                 learner_steps=lambda: self.agent.steps,
-            )  # fmt: skip
+            )
         from functools import partial
 
         from torchrl.envs import ParallelEnv
@@ -289,13 +303,23 @@ class Trainer:
         from arena.selfplay import make_worker_env
 
         if cfg.num_envs % cfg.workers:
-            raise TrainError(f"num_envs ({cfg.num_envs}) must be a multiple of workers ({cfg.workers})")
+            raise TrainError(
+                f"num_envs ({cfg.num_envs}) must be a multiple of workers ({cfg.workers})"
+            )
         save(self.agent, self.latest_path, role="latest")
         seed = cfg.seed + 7919 * self.trainer_state["resumes"]
         shards = [
-            partial(make_worker_env, cfg.num_envs // cfg.workers, str(self.run.pool), cfg.pool,
-                    cfg.opponent, str(self.latest_path), seed + 104729 * w, self.env_config,
-                    cfg.curriculum)  # fmt: skip
+            partial(
+                make_worker_env,
+                cfg.num_envs // cfg.workers,
+                str(self.run.pool),
+                cfg.pool,
+                cfg.opponent,
+                str(self.latest_path),
+                seed + 104729 * w,
+                self.env_config,
+                cfg.curriculum,
+            )
             for w in range(cfg.workers)
         ]
         env = ParallelEnv(cfg.workers, shards, mp_start_method="spawn")
@@ -319,8 +343,12 @@ class Trainer:
         obs_space, act_space = self._spaces()
         if resume:
             try:
-                agent = load(self.run.latest, observation_space=obs_space, action_space=act_space,
-                             device=self.config.device)  # fmt: skip
+                agent = load(
+                    self.run.latest,
+                    observation_space=obs_space,
+                    action_space=act_space,
+                    device=self.config.device,
+                )
             except CheckpointError as exc:
                 raise TrainError(f"cannot resume: {exc}") from None
             from agents.checkpoint import read
@@ -338,7 +366,9 @@ class Trainer:
                 names = {f.name for f in dataclasses.fields(config_class)}
                 unknown = sorted(set(self.config.agent) - names)
                 if unknown:
-                    raise TrainError(f"unknown {self.config.algo} option(s) {unknown}; valid: {sorted(names)}")
+                    raise TrainError(
+                        f"unknown {self.config.algo} option(s) {unknown}; valid: {sorted(names)}"
+                    )
                 kwargs["config"] = config_class(**self.config.agent)
             elif self.config.agent:
                 raise TrainError(f"agent {self.config.algo!r} takes no options")
@@ -367,8 +397,13 @@ class Trainer:
         """Write RUN_DIR/checkpoints/latest.pt atomically; a full disk raises `TrainError` and
         leaves the previous checkpoint intact."""
         try:
-            path = save(self.agent, self.run.latest, trainer=dict(self.trainer_state),
-                        rng=self._rng_state(), config=to_toml(self.config.to_dict()))  # fmt: skip
+            path = save(
+                self.agent,
+                self.run.latest,
+                trainer=dict(self.trainer_state),
+                rng=self._rng_state(),
+                config=to_toml(self.config.to_dict()),
+            )
             self.run.write_json(self.run.elo, self.elo.state())
         except OSError as exc:
             raise TrainError(
@@ -380,7 +415,9 @@ class Trainer:
 
     # -- metrics
     def _log(self, metrics: dict[str, float]) -> None:
-        line = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()}
+        line = {
+            k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()
+        }
         with self.run.metrics.open("a") as f:
             f.write(json.dumps(line) + "\n")
         stream = self._rerun_stream()
@@ -429,9 +466,14 @@ class Trainer:
                     record = str(self.run.recordings / f"eval_{step:010d}.rrd")
                     recorded = True
                 result = play_match(
-                    spec, learner, opp, seed=self.config.seed * 7919 + step + 31 * o_i + g,
-                    a_colour=("red", "blue")[g % 2], recorder=record, names=("learner", name),
-                )  # fmt: skip
+                    spec,
+                    learner,
+                    opp,
+                    seed=self.config.seed * 7919 + step + 31 * o_i + g,
+                    a_colour=("red", "blue")[g % 2],
+                    recorder=record,
+                    names=("learner", name),
+                )
                 self.elo.record(name, result.score_a, step)
                 scores.setdefault(name, []).append(result.score_a)
         self.trainer_state["last_eval"] = step
@@ -443,7 +485,9 @@ class Trainer:
         return out
 
     # -- the loop
-    def fit(self, progress: Callable[[dict[str, float]], bool | None] | None = None) -> dict[str, Any]:
+    def fit(
+        self, progress: Callable[[dict[str, float]], bool | None] | None = None
+    ) -> dict[str, Any]:
         """Train until `config.steps`; return a summary. Ctrl-C saves a checkpoint first.
 
         ``progress(metrics)`` is called after every batch; returning True stops training early
@@ -458,8 +502,13 @@ class Trainer:
             self.save_checkpoint()
             raise
         self.save_checkpoint()
-        return {"steps": self.agent.steps, "checkpoint": str(self.run.latest),
-                "elo": self.elo.rating, "run_dir": str(self.run.root), "algo": cfg.algo}  # fmt: skip
+        return {
+            "steps": self.agent.steps,
+            "checkpoint": str(self.run.latest),
+            "elo": self.elo.rating,
+            "run_dir": str(self.run.root),
+            "algo": cfg.algo,
+        }
 
     def _fit_offline(self, progress) -> None:
         from agents.datasets import TrajectoryDataset
@@ -516,9 +565,15 @@ class Trainer:
         frames = max(cfg.frames_per_batch // cfg.num_envs, 1) * cfg.num_envs
         total = math.ceil(remaining / frames) * frames
         try:
-            train(self.agent, self.env, total_frames=total, frames_per_batch=frames,
-                  seed=cfg.seed + 1000 * st["resumes"], callback=callback,
-                  batch_metrics=batch_stats if selfplay else None)  # fmt: skip
+            train(
+                self.agent,
+                self.env,
+                total_frames=total,
+                frames_per_batch=frames,
+                seed=cfg.seed + 1000 * st["resumes"],
+                callback=callback,
+                batch_metrics=batch_stats if selfplay else None,
+            )
         finally:
             if cfg.workers > 0 and selfplay and not self.env.is_closed:
                 self.env.close()

@@ -39,17 +39,22 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], help="config override key=value")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.algo, None, args.set, steps=10**9, num_envs=args.num_envs, seed=args.seed)
+    cfg = load_config(
+        args.algo, None, args.set, steps=10**9, num_envs=args.num_envs, seed=args.seed
+    )
     trainer = Trainer(cfg, args.out)
     budget = args.cpu_minutes * 60
     start_cpu, start_wall = time.process_time(), time.perf_counter()
 
     def progress(m: dict[str, float]) -> bool:
         used = time.process_time() - start_cpu
-        print(f"steps {m['steps']:>9.0f}  cpu {used / 60:5.1f} min  "
-              f"standing {m.get('selfplay/standing', float('nan')):.2f}  "
-              f"win {m.get('selfplay/win_rate', float('nan')):.2f}  elo {m.get('elo/learner', 0):.0f}",
-              flush=True)  # fmt: skip
+        print(
+            f"steps {m['steps']:>9.0f}  cpu {used / 60:5.1f} min  "
+            f"standing {m.get('selfplay/standing', float('nan')):.2f}  "
+            f"win {m.get('selfplay/win_rate', float('nan')):.2f}  "
+            f"elo {m.get('elo/learner', 0):.0f}",
+            flush=True,
+        )
         return used >= budget
 
     summary = trainer.fit(progress)
@@ -65,8 +70,9 @@ def main() -> None:
         "standing_first_10pct": float(np.mean(stand[:k])),
         "standing_last_10pct": float(np.mean(stand[-k:])),
         "elo": summary["elo"],
-        "vs_random": evaluate_checkpoint(summary["checkpoint"], opponent="random",
-                                         episodes=args.games, seed=args.seed + 1),  # fmt: skip
+        "vs_random": evaluate_checkpoint(
+            summary["checkpoint"], opponent="random", episodes=args.games, seed=args.seed + 1
+        ),
     }
     (trainer.run.root / "learning.json").write_text(json.dumps(report, indent=1))
     print(json.dumps(report, indent=1))

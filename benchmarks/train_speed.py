@@ -47,10 +47,15 @@ def env_alone(algo: str, num_envs: int, frames: int) -> float:
 
 
 def training(algo: str, num_envs: int, frames: int, workers: int) -> float:
-    overrides = [*AGENT_SETTINGS.get(algo, []), "eval.every=0", "pool.snapshot_every=100000000",
-                 "checkpoint_every=100000000"]  # fmt: skip
-    cfg = load_config(algo, None, overrides, steps=frames, num_envs=num_envs, workers=workers,
-                      device="cpu")  # fmt: skip
+    overrides = [
+        *AGENT_SETTINGS.get(algo, []),
+        "eval.every=0",
+        "pool.snapshot_every=100000000",
+        "checkpoint_every=100000000",
+    ]
+    cfg = load_config(
+        algo, None, overrides, steps=frames, num_envs=num_envs, workers=workers, device="cpu"
+    )
     trainer = Trainer(cfg, tempfile.mkdtemp())
     marks: list[tuple[float, float]] = []  # (time, steps) after each batch
 
@@ -72,14 +77,19 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    print(f"{'algo':6s} {'env alone':>10s} {'train 1 core':>13s} {'ratio':>6s} "
-          f"{'train 2 cores':>14s} {'ratio':>6s}")  # fmt: skip
+    print(
+        f"{'algo':6s} {'env alone':>10s} {'train 1 core':>13s} {'ratio':>6s} "
+        f"{'train 2 cores':>14s} {'ratio':>6s}"
+    )
     for algo in args.algos.split(","):
         env_rate = env_alone(algo, args.num_envs, args.frames // 2)
         one = training(algo, args.num_envs, args.frames, workers=0)
         two = training(algo, args.num_envs, args.frames, workers=2)
-        print(f"{algo:6s} {env_rate:10.0f} {one:13.0f} {one / env_rate:6.2f} "
-              f"{two:14.0f} {two / env_rate:6.2f}", flush=True)  # fmt: skip
+        print(
+            f"{algo:6s} {env_rate:10.0f} {one:13.0f} {one / env_rate:6.2f} "
+            f"{two:14.0f} {two / env_rate:6.2f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

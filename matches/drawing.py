@@ -19,7 +19,8 @@ class Shape:
 
     body: int  #: index into `Drawable.draw_bodies()`
     kind: Literal["capsule", "box", "sphere"]
-    #: capsule: (radius, half_length) along the local z axis; box: half sizes (x, y, z); sphere: (radius,)
+    #: capsule: (radius, half_length) along the local z axis; box: half sizes (x, y, z);
+    #: sphere: (radius,)
     size: tuple[float, ...]
     pos: tuple[float, float, float]  #: offset from the body frame, metres
     quat: tuple[float, float, float, float]  #: rotation from the body frame, (w, x, y, z)

@@ -42,7 +42,7 @@ def test_aec_env_runs():
     env = swordfight_v0.env(max_steps=20)
     env.reset(seed=0)
     steps = 0
-    for agent in env.agent_iter():
+    for _agent in env.agent_iter():
         _, _, term, trunc, _ = env.last()
         env.step(None if term or trunc else np.zeros(NU, np.float32))
         steps += 1
@@ -236,7 +236,7 @@ def test_reaching_hits_to_win_terminates_with_winner():
 def test_truncation_after_max_steps_is_a_draw():
     env = swordfight_v0.parallel_env(max_steps=25)
     env.reset(seed=0)
-    for t in range(25):
+    for _ in range(25):
         _, _, term, trunc, infos = env.step(zero_actions())
     assert trunc["red"] and not term["red"]
     assert infos["red"]["winner"] is None and infos["red"]["end_reason"] == "time_limit"

@@ -1,7 +1,7 @@
 """The package layering of DESIGN.md, held with `ast`:
 
-    arena -> agents, matches, leaderboard;  matches -> agents, leaderboard;  agents -> (none of ours);
-    leaderboard -> (none of ours, and no torch or mujoco).
+arena -> agents, matches, leaderboard;  matches -> agents, leaderboard;  agents -> (none of ours);
+leaderboard -> (none of ours, and no torch or mujoco).
 """
 
 from __future__ import annotations

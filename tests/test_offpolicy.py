@@ -224,9 +224,17 @@ def learn(agent, frames: int) -> float:
 def test_ddpg_learns_reach():
     env = ReachEnv(num_envs=16)
     agent = make_agent(
-        "ddpg", env, hidden=(64, 64), encoder_dim=64, batch_size=128, buffer_size=20_000,
-        warmup_steps=1000, actor_lr=1e-3, critic_lr=1e-3, utd_ratio=0.25,
-    )  # fmt: skip
+        "ddpg",
+        env,
+        hidden=(64, 64),
+        encoder_dim=64,
+        batch_size=128,
+        buffer_size=20_000,
+        warmup_steps=1000,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        utd_ratio=0.25,
+    )
     ret = learn(agent, 4000)
     # Random about -52, target-blind about -38, optimal about -5.
     assert ret > COMPETENT_RETURN, f"DDPG return {ret:.1f} (random {RANDOM_RETURN})"
@@ -235,9 +243,18 @@ def test_ddpg_learns_reach():
 def test_sac_learns_reach():
     env = ReachEnv(num_envs=16)
     agent = make_agent(
-        "sac", env, hidden=(64, 64), encoder_dim=64, batch_size=128, buffer_size=20_000,
-        warmup_steps=1000, actor_lr=1e-3, critic_lr=1e-3, utd_ratio=0.25, alpha_init=0.1,
-    )  # fmt: skip
+        "sac",
+        env,
+        hidden=(64, 64),
+        encoder_dim=64,
+        batch_size=128,
+        buffer_size=20_000,
+        warmup_steps=1000,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        utd_ratio=0.25,
+        alpha_init=0.1,
+    )
     ret = learn(agent, 4000)
     assert ret > COMPETENT_RETURN, f"SAC return {ret:.1f} (random {RANDOM_RETURN})"
 

@@ -17,24 +17,62 @@ from arena.cli import app
 from arena.core import SwordfightConfig
 from arena.rewards import RewardConfig
 from arena.selfplay import (
-    LATEST, CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv, batch_stats,
-)  # fmt: skip
-from arena.train import Trainer, TrainConfig, TrainError, load_config, parse_overrides
+    LATEST,
+    CurriculumConfig,
+    OpponentPool,
+    PoolConfig,
+    SelfPlayEnv,
+    batch_stats,
+)
+from arena.train import TrainConfig, Trainer, TrainError, load_config, parse_overrides
 
 runner = CliRunner()
 
 TINY = [
-    "--num-envs", "2", "--set", "frames_per_batch=64", "--set", "env.max_steps=40",
-    "--set", "eval.every=64", "--set", "eval.max_steps=30", "--set", "eval.games=1",
-    "--set", "pool.snapshot_every=64", "--set", "checkpoint_every=64",
-]  # fmt: skip
+    "--num-envs",
+    "2",
+    "--set",
+    "frames_per_batch=64",
+    "--set",
+    "env.max_steps=40",
+    "--set",
+    "eval.every=64",
+    "--set",
+    "eval.max_steps=30",
+    "--set",
+    "eval.games=1",
+    "--set",
+    "pool.snapshot_every=64",
+    "--set",
+    "checkpoint_every=64",
+]
 AGENT_TINY = {
     "ppo": ["--set", "agent.epochs=1", "--set", "agent.minibatch_size=32"],
-    "sac": ["--set", "agent.warmup_steps=32", "--set", "agent.batch_size=16",
-            "--set", "agent.buffer_size=512", "--set", "agent.hidden=[32]", "--set", "agent.encoder_dim=32"],
-    "ddpg": ["--set", "agent.warmup_steps=32", "--set", "agent.batch_size=16",
-             "--set", "agent.buffer_size=512", "--set", "agent.hidden=[32]", "--set", "agent.encoder_dim=32"],
-}  # fmt: skip
+    "sac": [
+        "--set",
+        "agent.warmup_steps=32",
+        "--set",
+        "agent.batch_size=16",
+        "--set",
+        "agent.buffer_size=512",
+        "--set",
+        "agent.hidden=[32]",
+        "--set",
+        "agent.encoder_dim=32",
+    ],
+    "ddpg": [
+        "--set",
+        "agent.warmup_steps=32",
+        "--set",
+        "agent.batch_size=16",
+        "--set",
+        "agent.buffer_size=512",
+        "--set",
+        "agent.hidden=[32]",
+        "--set",
+        "agent.encoder_dim=32",
+    ],
+}
 
 
 def _text(result) -> str:
@@ -43,7 +81,16 @@ def _text(result) -> str:
 
 
 def _train(algo: str, out: Path, steps: int = 128, extra: list[str] | None = None):
-    args = ["train", algo, "--steps", str(steps), "--out", str(out), *TINY, *AGENT_TINY.get(algo, [])]
+    args = [
+        "train",
+        algo,
+        "--steps",
+        str(steps),
+        "--out",
+        str(out),
+        *TINY,
+        *AGENT_TINY.get(algo, []),
+    ]
     return runner.invoke(app, args + (extra or []))
 
 
@@ -61,8 +108,24 @@ def test_train_end_to_end_writes_a_checkpoint_tournaments_accept(algo, tmp_path)
     elo = json.loads((out / "elo.json").read_text())
     assert elo["games"], "evaluation games were played and rated"
     assert list((out / "recordings").glob("*.rrd"))
-    t = runner.invoke(app, ["tournament", "--entrant", str(ckpt), "--entrant", "random", "--games", "1",
-                            "--max-steps", "20", "--workers", "1", "--db", str(tmp_path / "t.db")])  # fmt: skip
+    t = runner.invoke(
+        app,
+        [
+            "tournament",
+            "--entrant",
+            str(ckpt),
+            "--entrant",
+            "random",
+            "--games",
+            "1",
+            "--max-steps",
+            "20",
+            "--workers",
+            "1",
+            "--db",
+            str(tmp_path / "t.db"),
+        ],
+    )
     assert t.exit_code == 0, t.output
 
 
@@ -84,8 +147,13 @@ def test_resume_continues_counters_pool_and_elo(tmp_path):
 
 
 def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
-    cfg = load_config("ppo", None, ["frames_per_batch=64", "env.max_steps=40", "eval.every=0",
-                                    "agent.epochs=1"], steps=10_000, num_envs=2)  # fmt: skip
+    cfg = load_config(
+        "ppo",
+        None,
+        ["frames_per_batch=64", "env.max_steps=40", "eval.every=0", "agent.epochs=1"],
+        steps=10_000,
+        num_envs=2,
+    )
     trainer = Trainer(cfg, tmp_path / "run")
     calls = []
 
@@ -101,8 +169,19 @@ def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
 
 
 def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
-    cfg = load_config("ppo", None, ["frames_per_batch=64", "env.max_steps=40", "eval.every=0",
-                                    "agent.epochs=1", "checkpoint_every=1000000"], steps=64, num_envs=2)  # fmt: skip
+    cfg = load_config(
+        "ppo",
+        None,
+        [
+            "frames_per_batch=64",
+            "env.max_steps=40",
+            "eval.every=0",
+            "agent.epochs=1",
+            "checkpoint_every=1000000",
+        ],
+        steps=64,
+        num_envs=2,
+    )
     trainer = Trainer(cfg, tmp_path / "run")
     trainer.fit()
     before = (tmp_path / "run" / "checkpoints" / "latest.pt").read_bytes()
@@ -121,7 +200,9 @@ def test_unwritable_run_dir_and_bad_config_are_clear_errors(tmp_path):
     blocker.write_text("not a folder")
     result = _train("ppo", blocker / "run")
     assert result.exit_code != 0 and "not writable" in _text(result)
-    result = runner.invoke(app, ["train", "ppo", "--out", str(tmp_path / "r"), "--set", "agent.lrr=1"])
+    result = runner.invoke(
+        app, ["train", "ppo", "--out", str(tmp_path / "r"), "--set", "agent.lrr=1"]
+    )
     assert result.exit_code != 0 and "lrr" in _text(result)
     result = runner.invoke(app, ["train", "nosuchagent", "--out", str(tmp_path / "r2")])
     assert result.exit_code != 0 and "nosuchagent" in _text(result)
@@ -130,12 +211,38 @@ def test_unwritable_run_dir_and_bad_config_are_clear_errors(tmp_path):
 
 
 def test_train_on_a_gym_task(tmp_path):
-    result = runner.invoke(app, ["train", "ppo", "--env", "gym:Pendulum-v1", "--steps", "400",
-                                 "--num-envs", "2", "--out", str(tmp_path / "g"),
-                                 "--set", "frames_per_batch=200", "--set", "agent.epochs=1"])  # fmt: skip
+    result = runner.invoke(
+        app,
+        [
+            "train",
+            "ppo",
+            "--env",
+            "gym:Pendulum-v1",
+            "--steps",
+            "400",
+            "--num-envs",
+            "2",
+            "--out",
+            str(tmp_path / "g"),
+            "--set",
+            "frames_per_batch=200",
+            "--set",
+            "agent.epochs=1",
+        ],
+    )
     assert result.exit_code == 0, result.output
-    ev = runner.invoke(app, ["eval", str(tmp_path / "g" / "checkpoints" / "latest.pt"),
-                             "--env", "gym:Pendulum-v1", "--episodes", "1", "--json"])  # fmt: skip
+    ev = runner.invoke(
+        app,
+        [
+            "eval",
+            str(tmp_path / "g" / "checkpoints" / "latest.pt"),
+            "--env",
+            "gym:Pendulum-v1",
+            "--episodes",
+            "1",
+            "--json",
+        ],
+    )
     assert ev.exit_code == 0, ev.output
     assert json.loads(ev.output.strip().splitlines()[-1])["mean_return"] < 0
 
@@ -143,8 +250,20 @@ def test_train_on_a_gym_task(tmp_path):
 def test_eval_against_an_opponent(tmp_path):
     out = tmp_path / "run"
     assert _train("ppo", out, steps=64).exit_code == 0
-    ev = runner.invoke(app, ["eval", str(out / "checkpoints" / "latest.pt"), "--opponent", "still",
-                             "--episodes", "2", "--max-steps", "20", "--json"])  # fmt: skip
+    ev = runner.invoke(
+        app,
+        [
+            "eval",
+            str(out / "checkpoints" / "latest.pt"),
+            "--opponent",
+            "still",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "20",
+            "--json",
+        ],
+    )
     assert ev.exit_code == 0, ev.output
     report = json.loads(ev.output.strip().splitlines()[-1])
     assert report["games"] == 2 and report["wins"] + report["draws"] + report["losses"] == 2
@@ -152,12 +271,42 @@ def test_eval_against_an_opponent(tmp_path):
 
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
     archive = tmp_path / "archive"
-    t = runner.invoke(app, ["tournament", "--games", "1", "--max-steps", "30", "--workers", "1",
-                            "--db", str(tmp_path / "t.db"), "--archive", str(archive)])  # fmt: skip
+    t = runner.invoke(
+        app,
+        [
+            "tournament",
+            "--games",
+            "1",
+            "--max-steps",
+            "30",
+            "--workers",
+            "1",
+            "--db",
+            str(tmp_path / "t.db"),
+            "--archive",
+            str(archive),
+        ],
+    )
     assert t.exit_code == 0, t.output
-    result = runner.invoke(app, ["train", "dt", "--dataset", str(archive), "--steps", "20",
-                                 "--out", str(tmp_path / "dt"), "--set", "batch_size=4",
-                                 "--set", "slice_len=5", "--set", "agent.context_len=5"])  # fmt: skip
+    result = runner.invoke(
+        app,
+        [
+            "train",
+            "dt",
+            "--dataset",
+            str(archive),
+            "--steps",
+            "20",
+            "--out",
+            str(tmp_path / "dt"),
+            "--set",
+            "batch_size=4",
+            "--set",
+            "slice_len=5",
+            "--set",
+            "agent.context_len=5",
+        ],
+    )
     assert result.exit_code == 0, result.output
     agent = load(tmp_path / "dt" / "checkpoints" / "latest.pt")
     assert agent.name == "dt" and agent.updates == 20
@@ -240,7 +389,9 @@ def test_curriculum_reaches_the_env_through_the_learner_step_count():
     pool = OpponentPool("/nonexistent-pool", fixed="still")
     steps = {"n": 0}
     cur = CurriculumConfig(stand_steps=10, shaping_start=1.0, shaping_end=0.0, anneal_steps=10)
-    env = SelfPlayEnv(1, pool, latest=lambda: None, curriculum=cur, learner_steps=lambda: steps["n"])
+    env = SelfPlayEnv(
+        1, pool, latest=lambda: None, curriculum=cur, learner_steps=lambda: steps["n"]
+    )
     td = env.reset()
     td["action"] = env.action_spec.zero()
     env.step(td)
@@ -262,7 +413,10 @@ def test_env_worker_processes_train_end_to_end(tmp_path):
 
 def test_overrides_parse_as_toml():
     assert parse_overrides(["pool.window=5", "agent.lr=1e-4", "algo=sac", "opponent=random"]) == {
-        "pool": {"window": 5}, "agent": {"lr": 1e-4}, "algo": "sac", "opponent": "random",
-    }  # fmt: skip
+        "pool": {"window": 5},
+        "agent": {"lr": 1e-4},
+        "algo": "sac",
+        "opponent": "random",
+    }
     with pytest.raises(TrainError, match="pool.windw"):
         TrainConfig.from_dict({"pool": {"windw": 3}})
