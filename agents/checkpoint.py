@@ -34,10 +34,10 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 
 from agents.base import Agent, factory, make
+from agents.spaces import space_from_dict, space_to_dict
 
 log = logging.getLogger(__name__)
 
@@ -63,33 +63,6 @@ def _versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[key] = "unknown"
     return out
-
-
-def space_to_dict(space: gym.Space) -> dict[str, Any]:
-    """A `Box` or `Dict` of `Box` as a plain dict (shape, dtype, low/high as tensors)."""
-    if isinstance(space, gym.spaces.Box):
-        return {
-            "type": "Box",
-            "shape": list(space.shape),
-            "dtype": np.dtype(space.dtype).name,
-            "low": torch.from_numpy(np.array(space.low)),
-            "high": torch.from_numpy(np.array(space.high)),
-        }
-    if isinstance(space, gym.spaces.Dict):
-        return {"type": "Dict", "spaces": {k: space_to_dict(s) for k, s in space.spaces.items()}}
-    raise TypeError(f"checkpoints support Box and Dict spaces, got {space}")
-
-
-def space_from_dict(d: Mapping[str, Any]) -> gym.Space:
-    """Inverse of `space_to_dict`."""
-    if d["type"] == "Box":
-        dtype = np.dtype(d["dtype"])
-        low, high = d["low"].numpy().astype(dtype), d["high"].numpy().astype(dtype)
-        return gym.spaces.Box(low, high, tuple(d["shape"]), dtype)
-    if d["type"] == "Dict":
-        # A list of pairs keeps the stored key order (a plain dict would be sorted by gymnasium).
-        return gym.spaces.Dict([(k, space_from_dict(s)) for k, s in d["spaces"].items()])
-    raise ValueError(f"unknown space type {d['type']!r}")
 
 
 def _check_plain(obj: Any, where: str) -> None:

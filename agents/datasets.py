@@ -53,6 +53,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, SliceSampler, TensorDictReplayBuffer
 
+from agents.spaces import space_from_dict, space_to_dict
+
 log = logging.getLogger(__name__)
 
 FORMAT = "arena-trajectories"
@@ -61,42 +63,6 @@ _META, _INDEX, _STORAGE, _LOCK = "dataset.json", "episodes.jsonl", "storage", ".
 
 
 # --------------------------------------------------------------------------- spaces <-> JSON
-
-
-def _bound_to_json(x: np.ndarray) -> Any:
-    # A uniform bound is stored as one number (an image Box would otherwise store H*W*C of them).
-    flat = x.reshape(-1)
-    if flat.size and np.all(flat == flat[0]):
-        return flat[0].item()
-    return x.tolist()
-
-
-def space_to_json(space: gym.Space) -> dict[str, Any]:
-    """A JSON-able description of a `Box` or a `Dict` of them (order of keys kept)."""
-    if isinstance(space, gym.spaces.Box):
-        return {
-            "type": "Box",
-            "shape": list(space.shape),
-            "dtype": np.dtype(space.dtype).name,
-            "low": _bound_to_json(space.low),
-            "high": _bound_to_json(space.high),
-        }
-    if isinstance(space, gym.spaces.Dict):
-        return {"type": "Dict", "spaces": {k: space_to_json(s) for k, s in space.spaces.items()}}
-    raise TypeError(f"datasets store Box and Dict-of-Box spaces, got {space}")
-
-
-def space_from_json(d: Mapping[str, Any]) -> gym.Space:
-    """Inverse of `space_to_json`."""
-    if d["type"] == "Box":
-        dtype = np.dtype(d["dtype"])
-        shape = tuple(d["shape"])
-        low = np.broadcast_to(np.asarray(d["low"], dtype=dtype), shape)
-        high = np.broadcast_to(np.asarray(d["high"], dtype=dtype), shape)
-        return gym.spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
-    if d["type"] == "Dict":
-        return gym.spaces.Dict({k: space_from_json(s) for k, s in d["spaces"].items()})
-    raise ValueError(f"unknown space type {d['type']!r}")
 
 
 # --------------------------------------------------------------------------- on-disk helpers
@@ -191,8 +157,8 @@ class TrajectoryWriter:
         if not isinstance(action_space, gym.spaces.Box):
             raise TypeError(f"actions must be a Box space, got {action_space}")
         spec = {
-            "observation_space": space_to_json(observation_space),
-            "action_space": space_to_json(action_space),
+            "observation_space": space_to_dict(observation_space),
+            "action_space": space_to_dict(action_space),
         }
         meta = _read_meta(self.path)
         if meta is None:
@@ -347,8 +313,8 @@ class TrajectoryDataset:
         meta = _read_meta(self.path)
         if meta is None:
             raise FileNotFoundError(f"no trajectory dataset at {self.path} (missing {_META})")
-        self.observation_space = space_from_json(meta["observation_space"])
-        self.action_space: gym.spaces.Box = space_from_json(meta["action_space"])
+        self.observation_space = space_from_dict(meta["observation_space"])
+        self.action_space: gym.spaces.Box = space_from_dict(meta["action_space"])
         self.capacity = int(meta["capacity"])
         self._storage = _open_storage(self.path, self.capacity)
         self._episodes, _ = _read_index(self.path, len(self._storage))

@@ -14,9 +14,10 @@ from torchrl.envs.utils import check_env_specs
 
 import agents
 from agents import base
-from agents.checkpoint import CheckpointError, load, save, space_from_dict, space_to_dict
+from agents.checkpoint import CheckpointError, load, save
 from agents.nets import ObsEncoder, obs_to_torch
 from agents.ppo import PPOConfig
+from agents.spaces import space_from_dict, space_to_dict
 from agents.toy import (
     COMPETENT_PROGRESS,
     COMPETENT_RETURN,

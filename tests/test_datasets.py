@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents.datasets import TrajectoryDataset, TrajectoryWriter, space_from_json, space_to_json
+from agents.datasets import TrajectoryDataset, TrajectoryWriter
+from agents.spaces import space_from_dict, space_to_dict
 
 DICT_OBS = gym.spaces.Dict(
     vision=gym.spaces.Box(0, 255, (4, 4, 3), np.uint8),
@@ -29,7 +30,7 @@ def _dict_episode(rng: np.random.Generator, T: int):
 
 def test_space_json_round_trip():
     for space in (DICT_OBS, VEC_OBS, ACT, gym.spaces.Box(np.array([0, -1]), np.array([1, 2]))):
-        assert space_from_json(json.loads(json.dumps(space_to_json(space)))) == space
+        assert space_from_dict(json.loads(json.dumps(space_to_dict(space)))) == space
 
 
 def test_round_trip_append_and_rtg(tmp_path):
