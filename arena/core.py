@@ -25,6 +25,7 @@ from arena.physics import (
     KIND_BODY,
     KIND_SHIELD,
     KIND_SWORD,
+    OBS_SENSORS,
     TIMESTEP,
     Layout,
     build_spec,
@@ -109,16 +110,13 @@ class SwordfightConfig:
 
 
 def proprio_names(opponent_state: bool = True) -> list[str]:
-    """Name of every entry of the "proprio" vector, in order (all in the fighter's heading frame:
-    origin at its torso, x forward, z up)."""
-    names = [f"qpos/{j}" for j in JOINTS] + [f"qvel/{j}" for j in JOINTS]
-    names += ["torso_height", "up/x", "up/y", "up/z", "vel/x", "vel/y", "vel/z"]
-    names += ["angvel/x", "angvel/y", "angvel/z", "sword_tip/x", "sword_tip/y", "sword_tip/z"]
-    if opponent_state:
-        names += ["opp_pos/x", "opp_pos/y", "opp_pos/z", "opp_vel/x", "opp_vel/y", "opp_vel/z"]
-        names += ["opp_heading/cos", "opp_heading/sin"]
-        names += ["opp_sword_tip/x", "opp_sword_tip/y", "opp_sword_tip/z"]
-    return names
+    """Name of every entry of the "proprio" vector, in order. Vectors are in the fighter's torso
+    frame (x forward, z up when standing; MuJoCo sensors): egocentric, so side-agnostic."""
+    names = [f"qpos/{j}" for j in JOINTS] + [f"qvel/{j}" for j in JOINTS] + ["torso_height"]
+    keys = [key for key, *_ in OBS_SENSORS]
+    if not opponent_state:
+        keys = [k for k in keys if not k.startswith("opp_")]
+    return names + [f"{k}/{axis}" for k in keys for axis in "xyz"]
 
 
 def _event_table(layout: Layout) -> np.ndarray:
@@ -163,9 +161,22 @@ class SwordfightCore:
         self.dist = np.zeros(n)
         self.done = np.ones(n, bool)
         self.diverged = np.zeros(n, bool)
-        self._bodies = np.stack([L.torso, L.head, L.pelvis])  # (3, 2)
-        self._linvel = L.root_dof[:, None] + np.arange(3)  # (2, 3) qvel indices
-        self._angvel = self._linvel + 3
+        # Each match's state is read as one raw row [qpos | qvel | sensordata]; these index it.
+        nq, nv = self.model.nq, self.model.nv
+        self._raw_width = nq + nv + self.model.nsensordata
+        n_obs = 3 * sum(1 for k, *_ in OBS_SENSORS if self.config.opponent_state or "opp" not in k)
+        self._proprio_index = np.concatenate(
+            [
+                L.joint_qpos,
+                nq + L.joint_dof,
+                nq + nv + L.world_sensor[:, 0, 2:3],
+                nq + nv + L.obs_sensor[:, :n_obs],
+            ],
+            axis=1,
+        )  # (2, D)
+        self._torso_xy = nq + nv + L.world_sensor[:, 0, :2]  # (2, 2)
+        self._head_z = nq + nv + L.world_sensor[:, 1, 2]  # (2,)
+        self._pelvis_z = nq + nv + L.world_sensor[:, 2, 2]  # (2,)
         self._is_sword = L.geom_kind == KIND_SWORD
         self._proprio_dim = self.config.proprio_dim
 
@@ -241,14 +252,17 @@ class SwordfightCore:
         ctrl = self.action_to_ctrl(actions)
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, str]]] = [[] for _ in range(n)]
+        skip = self.config.frame_skip
         for i in range(n) if running.all() else np.flatnonzero(running):
             d = self.datas[i]
             d.ctrl[L.actuator] = ctrl[i]
-            mujoco.mj_step(m, d, nstep=self.config.frame_skip)
-            # mj_step leaves positions (xpos, cam_xpos, ...) one substep behind qpos; bring them
-            # level so observations and cameras describe the state that was reached.
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_camlight(m, d)
+            # (mj_step2, mj_step1) x frame_skip, as dm_control steps: the same work as mj_step,
+            # but it ends with positions, sensors, cameras and contacts computed for the state
+            # reached, not one physics step behind it. The middle pairs are whole mj_steps.
+            mujoco.mj_step2(m, d)
+            if skip > 1:
+                mujoco.mj_step(m, d, nstep=skip - 1)
+            mujoco.mj_step1(m, d)
             # On NaN or huge values MuJoCo warns and resets the data (the counts restart at
             # reset); also catch a blow-up short of its limits (NaN compares false and fails).
             if _unstable_warnings(d) or not np.abs(d.qvel).max() < _DIVERGED_SPEED:
@@ -332,59 +346,23 @@ class SwordfightCore:
     # ------------------------------------------------------------------ observations
     def observe(self) -> dict[str, np.ndarray]:
         """Fresh observations of every match: {"vision": (N,2,H,W,3) uint8, "proprio": (N,2,D)}."""
-        n, L, cfg = self.num_matches, self.layout, self.config
-        qpos = np.empty((n, self.model.nq))
-        qvel = np.empty((n, self.model.nv))
-        points = np.empty((n, 4, 2, 3))  # torso, head, pelvis, sword tip; world frame
-        xmat = np.empty((n, 2, 9))  # torso orientations
+        n, cfg, nq, nv = self.num_matches, self.config, self.model.nq, self.model.nv
+        raw = np.empty((n, self._raw_width))
         vision = np.empty((n, 2, cfg.camera_height, cfg.camera_width, 3), np.uint8)
         for i, d in enumerate(self.datas):
-            qpos[i], qvel[i], xmat[i] = d.qpos, d.qvel, d.xmat[L.torso]
-            points[i, :3] = d.xpos[self._bodies]
-            points[i, 3] = d.site_xpos[L.sword_tip]
+            raw[i, :nq], raw[i, nq : nq + nv], raw[i, nq + nv :] = d.qpos, d.qvel, d.sensordata
         self.camera.render_all(self.datas, vision)
-        torso, head, pelvis, tip = points[:, 0], points[:, 1], points[:, 2], points[:, 3]
-        # World vectors to express in each fighter's heading frame (yaw only, so z stays up):
-        # up vector (the torso's z axis), velocity, own sword tip; then the opponent's.
-        k = 6 if cfg.opponent_state else 3
-        v = np.empty((n, 2, k, 3))
-        v[:, :, 0] = xmat[..., 2::3]
-        v[:, :, 1] = qvel[:, self._linvel]  # world frame
-        np.subtract(tip, torso, out=v[:, :, 2])
-        if cfg.opponent_state:
-            np.subtract(torso[:, ::-1], torso, out=v[:, :, 3])
-            np.subtract(v[:, ::-1, 1], v[:, :, 1], out=v[:, :, 4])
-            np.subtract(tip[:, ::-1], torso, out=v[:, :, 5])
-        # Heading: the torso's x axis projected on the floor, as (cos, sin) of the yaw.
-        heading = xmat[..., [0, 3]]  # (N, 2, 2)
-        heading /= np.maximum(np.hypot(heading[..., 0], heading[..., 1]), 1e-9)[..., None]
-        c, s = heading[..., 0:1], heading[..., 1:2]  # (N, 2, 1)
-        vx, vy = v[..., 0], v[..., 1]
-        local = np.empty_like(v)
-        local[..., 0] = c * vx + s * vy
-        local[..., 1] = c * vy - s * vx
-        local[..., 2] = v[..., 2]
-        out = np.empty((n, 2, self._proprio_dim), np.float32)  # layout: proprio_names()
-        out[..., 0:NU] = qpos[:, L.joint_qpos]
-        out[..., NU : 2 * NU] = qvel[:, L.joint_dof]
-        out[..., 42] = torso[..., 2]
-        out[..., 43:49] = local[:, :, :2].reshape(n, 2, 6)  # up vector, velocity
-        out[..., 49:52] = qvel[:, self._angvel]  # body frame already
-        out[..., 52:55] = local[:, :, 2]
-        if cfg.opponent_state:
-            c_o, s_o = c[:, ::-1, 0], s[:, ::-1, 0]
-            out[..., 55:61] = local[:, :, 3:5].reshape(n, 2, 6)
-            out[..., 61] = c_o * c[..., 0] + s_o * s[..., 0]  # cos(yaw_opponent - yaw)
-            out[..., 62] = s_o * c[..., 0] - c_o * s[..., 0]  # sin(yaw_opponent - yaw)
-            out[..., 63:66] = local[:, :, 5]
-        if not np.isfinite(out).all():  # no NaN ever reaches an observation
-            np.nan_to_num(out, copy=False, nan=0.0, posinf=1e6, neginf=-1e6)
+        proprio = raw[:, self._proprio_index].astype(np.float32)  # layout: proprio_names()
+        if not np.isfinite(proprio).all():  # no NaN ever reaches an observation
+            np.nan_to_num(proprio, copy=False, nan=0.0, posinf=1e6, neginf=-1e6)
+        torso_xy = raw[:, self._torso_xy]  # (N, 2, 2)
+        head = raw[:, self._head_z]
         self._features = {
-            "dist": np.hypot(*(torso[:, 0, :2] - torso[:, 1, :2]).T),
-            "head_above_pelvis": head[..., 2] - pelvis[..., 2],
-            "head_height": head[..., 2],
+            "dist": np.hypot(*(torso_xy[:, 0] - torso_xy[:, 1]).T),
+            "head_above_pelvis": head - raw[:, self._pelvis_z],
+            "head_height": head,
         }
-        return {"vision": vision, "proprio": out}
+        return {"vision": vision, "proprio": proprio}
 
     # ------------------------------------------------------------------ drawing
     def head_heights(self) -> np.ndarray:

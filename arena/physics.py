@@ -119,7 +119,50 @@ def build_spec(arena_size: float = 3.0, wall_height: float = 0.5) -> mujoco.MjSp
                     g.rgba = np.append(np.clip(np.asarray(g.rgba[:3]) * tint, 0, 1), 1.0)
                 g.contype = _FIGHTER_BITS[i]
                 g.conaffinity = _WORLD_BIT | _FIGHTER_BITS[1 - i]
+    _add_sensors(spec)
     return spec
+
+
+#: Observation sensors of each fighter, in "proprio" order after the joint angles and velocities
+#: (computed by MuJoCo in C, egocentric: in the fighter's torso frame). (name, type, object,
+#: reference) with "self"/"opp" standing for the fighter and its opponent. XBODY is a body's own
+#: frame (BODY would be its inertial frame).
+_S, _O = mujoco.mjtSensor, mujoco.mjtObj
+_SELF, _OPP = (_O.mjOBJ_XBODY, "self/torso"), (_O.mjOBJ_XBODY, "opp/torso")
+OBS_SENSORS = (
+    ("up", _S.mjSENS_FRAMEZAXIS, (_O.mjOBJ_XBODY, "world"), _SELF),
+    ("vel", _S.mjSENS_VELOCIMETER, (_O.mjOBJ_SITE, "self/torso_site"), None),
+    ("angvel", _S.mjSENS_GYRO, (_O.mjOBJ_SITE, "self/torso_site"), None),
+    ("sword_tip", _S.mjSENS_FRAMEPOS, (_O.mjOBJ_SITE, "self/sword_tip"), _SELF),
+    ("opp_pos", _S.mjSENS_FRAMEPOS, _OPP, _SELF),
+    ("opp_vel", _S.mjSENS_FRAMELINVEL, _OPP, _SELF),
+    ("opp_heading", _S.mjSENS_FRAMEXAXIS, _OPP, _SELF),
+    ("opp_sword_tip", _S.mjSENS_FRAMEPOS, (_O.mjOBJ_SITE, "opp/sword_tip"), _SELF),
+)
+#: World positions for rewards and bookkeeping (not observed).
+WORLD_SENSORS = ("torso", "head", "pelvis")
+
+
+def _add_sensors(spec: mujoco.MjSpec) -> None:
+    for i, colour in enumerate(FIGHTERS):
+        other = FIGHTERS[1 - i]
+
+        def name(ref: str, colour: str = colour, other: str = other) -> str:
+            return ref.replace("self/", f"{colour}/").replace("opp/", f"{other}/")
+
+        for key, kind, (objtype, obj), ref in OBS_SENSORS:
+            sensor = spec.add_sensor(
+                name=f"{colour}/obs_{key}", type=kind, objtype=objtype, objname=name(obj)
+            )
+            if ref is not None:
+                sensor.reftype, sensor.refname = ref[0], name(ref[1])
+        for body in WORLD_SENSORS:
+            spec.add_sensor(
+                name=f"{colour}/world_{body}",
+                type=_S.mjSENS_FRAMEPOS,
+                objtype=_O.mjOBJ_XBODY,
+                objname=f"{colour}/{body}",
+            )
 
 
 @lru_cache(maxsize=8)
@@ -155,6 +198,8 @@ class Layout:
     geom_kind: np.ndarray  # (ngeom,) KIND_*
     fighter_bodies: np.ndarray  # (2, nbody_per_fighter) body ids
     geom_part: tuple[str, ...]  # (ngeom,) readable part name ("torso", "sword", "floor")
+    obs_sensor: np.ndarray  # (2, 3 * len(OBS_SENSORS)) sensordata indices, OBS_SENSORS order
+    world_sensor: np.ndarray  # (2, len(WORLD_SENSORS), 3) sensordata indices of world positions
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> Layout:
@@ -185,7 +230,23 @@ class Layout:
             ]
             for c in FIGHTERS
         ]
+
+        def sensor(name: str) -> np.ndarray:
+            i = _id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+            return model.sensor_adr[i] + np.arange(model.sensor_dim[i])
+
+        obs_sensor = np.array(
+            [
+                np.concatenate([sensor(f"{c}/obs_{key}") for key, *_ in OBS_SENSORS])
+                for c in FIGHTERS
+            ]
+        )
+        world_sensor = np.array(
+            [[sensor(f"{c}/world_{b}") for b in WORLD_SENSORS] for c in FIGHTERS]
+        )
         return cls(
+            obs_sensor=obs_sensor,
+            world_sensor=world_sensor,
             root_qpos=model.jnt_qposadr[root],
             root_dof=model.jnt_dofadr[root],
             joint_qpos=model.jnt_qposadr[joints],

@@ -6,7 +6,7 @@ Parallel API       ``env = swordfight_v0.parallel_env(**config)``; AEC: ``swordf
 Agents             ``["red", "blue"]`` (identical bodies and physics)
 Action space       ``Box(-1, 1, (21,), float32)`` per fighter; position-servo targets, see below
 Observation space  ``Dict({"vision": Box(0, 255, (H, W, 3), uint8), "proprio": Box(-inf, inf, (D,),
-                   float32)})`` with H = W = 10 and D = 66 by default (55 with
+                   float32)})`` with H = W = 10 and D = 67 by default (55 with
                    ``opponent_state=False``)
 Timing             physics dt 0.005 s, ``frame_skip`` 5: one env step is 0.025 s (40 Hz)
 Episode            terminated when a fighter reaches ``hits_to_win`` (3) hits; truncated after
@@ -30,10 +30,10 @@ holding NaN/inf raises ``ValueError`` naming the fighter.
   (``mujoco.mj_multiRay``), coloured by what it hits with distance shading; no OpenGL needed.
   ``camera="opengl"`` renders with ``mujoco.Renderer``. Both paint the viewer's own geoms and the
   opponent's in fixed "self" and "opponent" colours, never by team.
-- ``"proprio"``: own joint angles (21) and velocities (21), torso height, up vector, root velocity
-  and angular velocity, own sword tip; then the opponent's position, velocity, heading (cos, sin)
-  and sword tip; all in the fighter's heading frame (origin at its torso, x forward, z up). See
-  `arena.core.proprio_names`.
+- ``"proprio"``: own joint angles (21) and velocities (21), torso height, the up vector, torso
+  velocity and angular velocity, own sword tip; then the opponent's relative position, relative
+  velocity, heading (its forward axis) and sword tip; every vector in the fighter's own torso
+  frame (MuJoCo frame sensors, computed in C). See `arena.core.proprio_names`.
 
 **Rewards** (each term in ``info[agent]["reward_terms"]``; the reward is exactly their sum):
 ``hit`` (+w to the attacker, -w to the one hit: zero-sum; a contact counts once), ``upright``

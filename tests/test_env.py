@@ -73,9 +73,9 @@ def test_pinned_model_counts():
             assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{colour}/{j}") >= 0
     assert env.frame_skip == 5 and math.isclose(env.dt, 0.025)
     obs_space = env.observation_space("red")
-    assert obs_space["vision"].shape == (10, 10, 3) and obs_space["proprio"].shape == (66,)
+    assert obs_space["vision"].shape == (10, 10, 3) and obs_space["proprio"].shape == (67,)
     assert env.observation_space("red") is env.observation_space("blue")  # built once
-    assert len(proprio_names()) == 66 and len(proprio_names(False)) == 55
+    assert len(proprio_names()) == 67 and len(proprio_names(False)) == 55
 
 
 # ---------------------------------------------------------------- invariants over rollouts

@@ -30,6 +30,7 @@
   <worldbody>
     <body name="torso" pos="0 0 1.28">
       <freejoint name="root"/>
+      <site name="torso_site" size=".01"/>
       <geom name="torso" fromto="0 -.07 0 0 .07 0" size=".07" rgba=".75 .45 .4 1"/>
       <geom name="upper_waist" fromto="-.01 -.06 -.12 -.01 .06 -.12" size=".06" rgba=".75 .45 .4 1"/>
       <body name="head" pos="0 0 .19">
