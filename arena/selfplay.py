@@ -13,6 +13,7 @@ snapshots; or always a fixed opponent (``random``, ``still`` or a checkpoint).
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from collections.abc import Callable
@@ -32,6 +33,8 @@ from agents.base import Policy
 from arena.core import NU, TERMS, SwordfightConfig, SwordfightCore
 from arena.rewards import RewardConfig
 from arena.swordfight_v0 import observation_space as swordfight_observation_space
+
+log = logging.getLogger(__name__)
 
 LATEST = "latest"
 STANDING_HEAD_HEIGHT = 1.0  #: metres; a fighter whose head is above this counts as standing
@@ -176,6 +179,9 @@ class SelfPlayEnv(EnvBase):
         self.rng = np.random.default_rng(seed)
         self.side = np.arange(n) % 2  # the learner's fighter in each match (0 red, 1 blue)
         self.opponents: list[str] = [LATEST] * n
+        # Snapshot and fixed opponents are resolved once per episode (the pool may delete a
+        # snapshot file mid-episode); LATEST is looked up every step, to follow the learner.
+        self._opp_policy: list[Policy | None] = [None] * n
         self.opp_states: list[Any] = [None] * n
         self.opp_reward: np.ndarray = np.zeros(n)
         self.episodes = np.zeros(n, np.int64)
@@ -223,12 +229,12 @@ class SelfPlayEnv(EnvBase):
         out = np.zeros((self.num_envs, NU), np.float32)
         opp_side = 1 - self.side
         latest = self.latest()
-        groups: dict[str, list[int]] = {}
-        for i, ref in enumerate(self.opponents):
+        groups: dict[int, tuple[Policy, list[int]]] = {}
+        for i, policy in enumerate(self._opp_policy):
             if not self.core.done[i]:
-                groups.setdefault(ref, []).append(i)
-        for ref, idx in groups.items():
-            policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
+                policy = latest if policy is None else policy
+                groups.setdefault(id(policy), (policy, []))[1].append(i)
+        for policy, idx in groups.values():
             ix = np.array(idx)
             obs = {k: v[ix, opp_side[ix]] for k, v in self._obs.items()}
             if policy.initial_state(1) is None:  # memoryless: one call for the whole group
@@ -258,8 +264,14 @@ class SelfPlayEnv(EnvBase):
             self.core.reset(int(i), int(self.rng.integers(2**31)))
             self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
             self.episodes[i] += 1
-            self.opponents[i] = ref = self.pool.sample(self.rng)
-            policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
+            ref = self.pool.sample(self.rng)
+            try:
+                policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
+            except (OSError, ValueError) as exc:  # a snapshot deleted or unreadable: play latest
+                log.warning("opponent %s unavailable (%s); playing the latest learner", ref, exc)
+                ref, policy = LATEST, latest
+            self.opponents[i] = ref
+            self._opp_policy[i] = None if ref == LATEST else policy
             self.opp_states[i] = policy.initial_state(1)
             self._first[i] = True
         self._obs = self.core.observe()

@@ -420,3 +420,23 @@ def test_overrides_parse_as_toml():
     }
     with pytest.raises(TrainError, match="pool.windw"):
         TrainConfig.from_dict({"pool": {"windw": 3}})
+
+
+def test_snapshot_deleted_mid_episode_or_missing_does_not_stop_training(tmp_path):
+    pool = OpponentPool(tmp_path, PoolConfig(window=1, latest_prob=0.0))
+    env = SelfPlayEnv(2, pool, latest=lambda: learner, config=SwordfightConfig(max_steps=5))
+    agent = agents.make("ppo", env.observation_space, env.action_space)
+    learner = agent.policy()
+    agent.steps = 1
+    pool.add(agent)
+    td = env.reset()
+    assert all(ref.endswith("snap_0000000001.pt") for ref in env.opponents)
+    agent.steps = 2
+    pool.add(agent)  # the window of 1 deletes the snapshot both matches are playing against
+    for _ in range(8):
+        td["action"] = env.action_spec.zero()
+        td = env.step_and_maybe_reset(td)[1]
+    (tmp_path / "snap_0000000002.pt").write_bytes(b"not a checkpoint")
+    pool._cache.clear()
+    env.reset()  # an unreadable snapshot: the episode is played against the latest learner
+    assert env.opponents == [LATEST, LATEST]
