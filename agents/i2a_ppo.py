@@ -45,16 +45,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor, ValueOperator
 
+from agents import ppo
 from agents.base import register
-from agents.nets import ObsEncoder, mlp, resolve_device
-from agents.ppo import GaussianActorNet, PPOAgent, PPOConfig, ValueNet, make_loss
+from agents.nets import ObsEncoder, mlp
+from agents.ppo import PPOAgent, PPOConfig
 
 # --------------------------------------------------------------------------------------------
 # Config
@@ -181,32 +180,13 @@ class ImaginationCore(nn.Module):
 def make_networks(
     observation_space: gym.Space, action_dim: int, config: I2AConfig
 ) -> tuple[ProbabilisticActor, ValueOperator]:
-    """PPO's actor with an `ImaginationCore` as its encoder, and PPO's model-free critic.
-
-    The actor reads ``"observation"`` and writes ``"action"`` and its log-prob, as `agents.ppo`'s.
-    """
-    encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
-    critic_encoder = (
-        encoder
-        if config.share_encoder
-        else ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
+    """PPO's actor with an `ImaginationCore` around its encoder, and PPO's model-free critic."""
+    return ppo.make_networks(
+        observation_space,
+        action_dim,
+        config,
+        actor_features=lambda encoder: ImaginationCore(encoder, action_dim, config),
     )
-    core = ImaginationCore(encoder, action_dim, config)
-    net = TensorDictModule(
-        GaussianActorNet(core, action_dim, config),
-        in_keys=["observation"],
-        out_keys=["loc", "scale"],
-    )
-    actor = ProbabilisticActor(
-        net,
-        in_keys=["loc", "scale"],
-        out_keys=["action"],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": -1.0, "high": 1.0},
-        return_log_prob=True,
-    )
-    critic = ValueOperator(ValueNet(critic_encoder, config), in_keys=["observation"])
-    return actor, critic
 
 
 # --------------------------------------------------------------------------------------------
@@ -260,30 +240,22 @@ class I2AAgent(PPOAgent):
         device: str = "auto",
         seed: int = 0,
     ):
-        # Not PPOAgent.__init__: the networks differ. The attributes are the ones PPO's `update`,
-        # `policy`, `collector_policy` and checkpoints use.
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = config = config or I2AConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
-        action_dim = int(np.prod(action_space.shape))
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            actor, critic = make_networks(observation_space, action_dim, config)
-        self.actor, self.critic = actor.to(self.device), critic.to(self.device)
-        self.loss, self.gae = make_loss(self.actor, self.critic, config)
+        super().__init__(
+            observation_space, action_space, config or I2AConfig(), device=device, seed=seed
+        )
         core = self.core
-        model_params = [*core.env_model.parameters(), *core.rollout_policy.parameters()]
-        model_ids = {id(p) for p in model_params}
-        params = {id(p): p for m in (self.actor, self.critic) for p in m.parameters()}
-        # PPO's optimiser: everything but the model and the rollout policy (they get no PPO
-        # gradient anyway; keeping them out also keeps them out of PPO's gradient-norm clip).
-        self.params = [p for i, p in params.items() if i not in model_ids]
-        self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
-        self.model_params = model_params
-        self.model_optimizer = torch.optim.Adam(model_params, lr=config.model_lr)
-        self.updates = 0
-        self.steps = 0
+        self.model_params = [*core.env_model.parameters(), *core.rollout_policy.parameters()]
+        self.model_optimizer = torch.optim.Adam(self.model_params, lr=self.config.model_lr)
+
+    def _make_networks(self, observation_space, action_dim: int, config):
+        return make_networks(observation_space, action_dim, config)
+
+    def _ppo_parameters(self) -> list[nn.Parameter]:
+        # Everything but the model and the rollout policy: they get no PPO gradient anyway, and
+        # keeping them out also keeps them out of PPO's gradient-norm clip.
+        core = self.actor.module[0].module.encoder
+        model_ids = {id(p) for m in (core.env_model, core.rollout_policy) for p in m.parameters()}
+        return [p for p in super()._ppo_parameters() if id(p) not in model_ids]
 
     @property
     def core(self) -> ImaginationCore:

@@ -24,6 +24,7 @@ Read top to bottom: config -> networks -> loss -> agent.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -116,18 +117,25 @@ class ValueNet(nn.Module):
 
 
 def make_networks(
-    observation_space: gym.Space, action_dim: int, config: PPOConfig
+    observation_space: gym.Space,
+    action_dim: int,
+    config: PPOConfig,
+    actor_features: Callable[[ObsEncoder], nn.Module] | None = None,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """The actor (a torchrl `ProbabilisticActor`: reads ``"observation"``, writes ``"action"``
-    and its log-prob) and the critic (a `ValueOperator`: writes ``"state_value"``)."""
+    and its log-prob) and the critic (a `ValueOperator`: writes ``"state_value"``).
+
+    ``actor_features(encoder)`` may wrap the actor's encoder in a module with the same interface
+    (``out_dim``, ``forward(obs)``), as I2A does with its imagination core."""
 
     def encoder() -> ObsEncoder:
         return ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
 
     actor_encoder = encoder()
     critic_encoder = actor_encoder if config.share_encoder else encoder()
+    features = actor_features(actor_encoder) if actor_features else actor_encoder
     net = TensorDictModule(
-        GaussianActorNet(actor_encoder, action_dim, config),
+        GaussianActorNet(features, action_dim, config),
         in_keys=["observation"],
         out_keys=["loc", "scale"],
     )
@@ -211,15 +219,21 @@ class PPOAgent(Agent):
         action_dim = int(np.prod(action_space.shape))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            actor, critic = make_networks(observation_space, action_dim, config)
+            actor, critic = self._make_networks(observation_space, action_dim, config)
         self.actor, self.critic = actor.to(self.device), critic.to(self.device)
         self.loss, self.gae = make_loss(self.actor, self.critic, config)
-        # De-duplicated: with a shared encoder its parameters belong to both modules.
-        params = {id(p): p for m in (self.actor, self.critic) for p in m.parameters()}
-        self.params = list(params.values())
+        self.params = self._ppo_parameters()
         self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
         self.updates = 0
         self.steps = 0
+
+    def _make_networks(self, observation_space, action_dim: int, config: PPOConfig):
+        return make_networks(observation_space, action_dim, config)
+
+    def _ppo_parameters(self) -> list[nn.Parameter]:
+        """What PPO's optimiser trains; de-duplicated (a shared encoder belongs to both)."""
+        params = {id(p): p for m in (self.actor, self.critic) for p in m.parameters()}
+        return list(params.values())
 
     # -- acting ---------------------------------------------------------------------------------
 
