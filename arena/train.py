@@ -56,6 +56,7 @@ class EvalConfig:
     snapshots: int = 2  #: the most recent snapshots played at each evaluation
     baselines: tuple[str, ...] = ("random", "still")
     record: bool = True  #: record the first evaluation game of each evaluation to .rrd
+    keep_recordings: int = 10  #: evaluation recordings kept (older ones are deleted)
     k: float = 32.0  #: Elo K factor
 
 
@@ -477,6 +478,8 @@ class Trainer:
                 self.elo.record(name, result.score_a, step)
                 scores.setdefault(name, []).append(result.score_a)
         self.trainer_state["last_eval"] = step
+        for old in sorted(self.run.recordings.glob("eval_*.rrd"))[: -ecfg.keep_recordings or None]:
+            old.unlink(missing_ok=True)  # recordings must not grow without bound
         self.run.write_json(self.run.elo, self.elo.state())
         out = {"elo/learner": self.elo.rating}
         for name, s in scores.items():

@@ -134,8 +134,11 @@ def test_resume_continues_counters_pool_and_elo(tmp_path):
     assert _train("ppo", out, steps=128).exit_code == 0
     first = load(out / "checkpoints" / "latest.pt")
     games_before = len(json.loads((out / "elo.json").read_text())["games"])
-    result = runner.invoke(app, ["train", "--resume", str(out), "--steps", "256"])
+    result = runner.invoke(
+        app, ["train", "--resume", str(out), "--steps", "256", "--set", "eval.keep_recordings=1"]
+    )
     assert result.exit_code == 0, result.output
+    assert len(list((out / "recordings").glob("eval_*.rrd"))) == 1  # old recordings pruned
     second = load(out / "checkpoints" / "latest.pt")
     assert first.steps == 128 and second.steps == 256
     assert len(json.loads((out / "elo.json").read_text())["games"]) > games_before
