@@ -16,18 +16,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-if Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    # Run as a script, this file's own folder comes first on sys.path and its name, matches.py,
-    # would shadow the `matches` package: look in the repository root instead.
-    sys.path[0] = str(Path(__file__).resolve().parent.parent)
-
-from matches.match import Entrant, EnvSpec, MatchJob, run_job  # noqa: E402
-from matches.tournament import MatchRunner  # noqa: E402
+from matches.match import Entrant, EnvSpec, MatchJob, run_job
+from matches.tournament import MatchRunner
 
 
 def jobs(spec: EnvSpec, n: int, first_seed: int = 0) -> list[MatchJob]:
