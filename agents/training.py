@@ -125,7 +125,10 @@ def train(
                 if callback is not None and callback(m) is True:
                     break
         finally:
+            threads = torch.get_num_threads()
             collector.shutdown()
+            # torchrl's batched envs raise the thread count when they close; keep the caller's.
+            torch.set_num_threads(threads)
     return metrics
 
 
