@@ -46,32 +46,23 @@ TINY = [
     "--set",
     "checkpoint_every=64",
 ]
+
+
+def _sets(*pairs: str) -> list[str]:
+    return [arg for pair in pairs for arg in ("--set", pair)]
+
+
+_OFF_POLICY_TINY = _sets(
+    "agent.warmup_steps=32",
+    "agent.batch_size=16",
+    "agent.buffer_size=512",
+    "agent.hidden=[32]",
+    "agent.encoder_dim=32",
+)
 AGENT_TINY = {
-    "ppo": ["--set", "agent.epochs=1", "--set", "agent.minibatch_size=32"],
-    "sac": [
-        "--set",
-        "agent.warmup_steps=32",
-        "--set",
-        "agent.batch_size=16",
-        "--set",
-        "agent.buffer_size=512",
-        "--set",
-        "agent.hidden=[32]",
-        "--set",
-        "agent.encoder_dim=32",
-    ],
-    "ddpg": [
-        "--set",
-        "agent.warmup_steps=32",
-        "--set",
-        "agent.batch_size=16",
-        "--set",
-        "agent.buffer_size=512",
-        "--set",
-        "agent.hidden=[32]",
-        "--set",
-        "agent.encoder_dim=32",
-    ],
+    "ppo": _sets("agent.epochs=1", "agent.minibatch_size=32"),
+    "sac": _OFF_POLICY_TINY,
+    "ddpg": _OFF_POLICY_TINY,
 }
 
 
