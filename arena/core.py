@@ -34,6 +34,7 @@ from arena.rewards import TERMS, RewardConfig, reward_terms
 
 NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
+HEAD_HEIGHT = 1.48  #: head height at reset, metres
 _DIVERGED_SPEED = 1e3  #: a dof velocity above this (m/s or rad/s) counts as a blow-up
 
 _BADQACC, _BADQPOS, _BADQVEL = (
@@ -63,6 +64,9 @@ class SwordfightConfig:
     arena_size: float = 3.0  #: half width of the square floor inside the walls, metres
     max_steps: int = 1000  #: truncation, env steps (25 s at 40 Hz)
     hits_to_win: int = 3  #: a fighter reaching this many hits ends the episode
+    #: a fighter whose head drops below this height (metres; about 1.48 standing) is knocked down:
+    #: the episode ends and the fighter loses. 0 turns the rule off.
+    knockdown_height: float = 0.8
     start_distance: float = 2.0  #: torso-to-torso distance at reset, metres
     start_noise: float = 0.03  #: std of the seeded reset noise (rad for joints and yaw, m for xy)
     camera: str = "raycast"  #: "raycast" (no OpenGL) or "opengl" (mujoco.Renderer)
@@ -80,6 +84,10 @@ class SwordfightConfig:
         for name in ("max_steps", "hits_to_win", "camera_height", "camera_width", "frame_skip"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.knockdown_height < HEAD_HEIGHT:
+            raise ValueError(
+                f"knockdown_height must be in [0, {HEAD_HEIGHT}) metres, got {self.knockdown_height}"
+            )
         if self.start_distance >= 2 * self.arena_size - 0.5:
             raise ValueError("start_distance does not fit inside the arena")
 
@@ -242,9 +250,13 @@ class SwordfightCore:
         """Advance every running match by one env step (``frame_skip`` physics steps).
 
         Returns a dict of fresh arrays: ``obs`` ({"vision": (N,2,H,W,3), "proprio": (N,2,D)}),
-        ``reward`` (N,2), ``terms`` (N,2,4) in `TERMS` order, ``terminated``/``truncated``
-        (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``events`` (a list per match of
-        {"type", "attacker", "target", "part"} dicts), ``winner`` (N,) -1 draw/none, 0, 1.
+        ``reward`` (N,2), ``terms`` (N,2,5) in `TERMS` order, ``terminated``/``truncated``
+        (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``down`` (N,2: knocked down this
+        step), ``events`` (a list per match of {"type", "attacker", "target", "part"} dicts),
+        ``winner`` (N,) -1 draw/none, 0, 1.
+
+        A knocked-down fighter loses whatever the score; if both go down in the same step the
+        score decides. Otherwise the fighter with more hits wins.
         """
         actions = self.validate_actions(actions)
         n, L, m = self.num_matches, self.layout, self.model
@@ -273,10 +285,13 @@ class SwordfightCore:
         self.steps += running
         obs = self.observe()
         feats = self._features
+        live = running & ~self.diverged
+        down = live[:, None] & (feats["head_height"] < self.config.knockdown_height)
         dist_prev, self.dist = self.dist, np.where(running, feats["dist"], self.dist)
         terms = reward_terms(
             self.reward_weights,
             new_hits,
+            down,
             feats["head_above_pelvis"],
             dist_prev,
             self.dist,
@@ -286,7 +301,8 @@ class SwordfightCore:
         if frozen.any():
             terms[frozen] = 0.0
         reward = terms.sum(axis=2)
-        terminated = running & (self.score.max(axis=1) >= self.config.hits_to_win)
+        knocked = down.any(axis=1)
+        terminated = running & ((self.score.max(axis=1) >= self.config.hits_to_win) | knocked)
         truncated = running & ~terminated & ((self.steps >= self.config.max_steps) | self.diverged)
         ended = terminated | truncated
         self.done |= ended
@@ -294,6 +310,8 @@ class SwordfightCore:
         if ended.any():
             lead = self.score[:, 0] - self.score[:, 1]
             winner[lead > 0], winner[lead < 0] = 0, 1
+            one_down = down[:, 0] != down[:, 1]
+            winner[one_down] = down[one_down, 0].astype(int)  # red down: blue (1) wins
         return {
             "obs": obs,
             "reward": reward,
@@ -304,6 +322,7 @@ class SwordfightCore:
             "diverged": self.diverged.copy(),
             "score": self.score.copy(),
             "blocks": self.blocks.copy(),
+            "down": down,
             "events": events,
             "winner": winner,
         }

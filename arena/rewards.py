@@ -2,6 +2,8 @@
 
 - ``hit``: +``hit`` to the attacker and -``hit`` to the one hit, for each new blade contact with the
   opponent's body (not its sword or shield). Zero-sum: the outcome never inflates Elo.
+- ``knockdown``: +``knockdown`` to a fighter whose opponent is knocked down (head below the env's
+  ``knockdown_height``, which ends the episode) and -``knockdown`` to the one down. Zero-sum.
 - ``upright``: head height above the pelvis, metres (about 0.6 standing, 0 or less fallen).
 - ``approach``: decrease of the torso-to-torso distance since the last step, metres.
 - ``control``: minus the mean squared action.
@@ -16,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TERMS = ("hit", "upright", "approach", "control")
+TERMS = ("hit", "knockdown", "upright", "approach", "control")
 
 
 @dataclass(frozen=True)
@@ -24,6 +26,7 @@ class RewardConfig:
     """Weights of the reward terms."""
 
     hit: float = 1.0  #: per hit landed (and minus per hit taken)
+    knockdown: float = 3.0  #: for knocking the opponent down (minus for going down): a bout's worth
     upright: float = 0.01  #: per metre of head height above the pelvis, per step
     approach: float = 0.5  #: per metre the distance to the opponent shrank this step
     control: float = 0.001  #: per unit of mean squared action, per step
@@ -34,25 +37,31 @@ class RewardConfig:
             raise ValueError(f"RewardConfig.shaping must be in [0, 1], got {self.shaping}")
 
     def weights(self) -> np.ndarray:
-        """``(4,)`` effective weight of each term in `TERMS` order."""
+        """``(5,)`` effective weight of each term in `TERMS` order."""
         s = self.shaping
-        return np.array([self.hit, s * self.upright, s * self.approach, -s * self.control])
+        return np.array(
+            [self.hit, self.knockdown, s * self.upright, s * self.approach, -s * self.control]
+        )
 
 
 def reward_terms(
     weights: np.ndarray,
     new_hits: np.ndarray,
+    down: np.ndarray,
     head_above_pelvis: np.ndarray,
     dist_prev: np.ndarray,
     dist_now: np.ndarray,
     action_sq: np.ndarray,
 ) -> np.ndarray:
-    """``(..., 2, 4)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
-    ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step."""
+    """``(..., 2, 5)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
+    ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step; ``down[..., f]`` is
+    1 where fighter f was knocked down this step."""
     raw = np.empty((*head_above_pelvis.shape, len(TERMS)))
     raw[..., 0] = new_hits - new_hits[..., ::-1]
-    raw[..., 1] = head_above_pelvis
-    raw[..., 2] = (dist_prev - dist_now)[..., None]
-    raw[..., 3] = action_sq
+    down = down.astype(float)
+    raw[..., 1] = down[..., ::-1] - down
+    raw[..., 2] = head_above_pelvis
+    raw[..., 3] = (dist_prev - dist_now)[..., None]
+    raw[..., 4] = action_sq
     raw *= weights
     return raw

@@ -148,8 +148,9 @@ class SelfPlayEnv(EnvBase):
 
     Keys: ``"observation"`` ({"vision", "proprio"} of the learner's fighter), ``"action"`` (N, 21),
     ``"reward"`` (N, 1), ``done``/``terminated``/``truncated``, and for statistics
-    (`batch_stats`) ``"reward_terms"`` (N, 4), ``"outcome"`` (N, 1: +1 won, -1 lost, 0 a draw
-    or not over) and ``"standing"`` (N, 1: the learner's head above `STANDING_HEAD_HEIGHT`).
+    (`batch_stats`) ``"reward_terms"`` (N, 5), ``"outcome"`` (N, 1: +1 won, -1 lost, 0 a draw
+    or not over), ``"standing"`` (N, 1: the learner's head above `STANDING_HEAD_HEIGHT`),
+    and ``"down"`` (N, 1: the learner was knocked down this step).
     """
 
     ACTION_SPACE = gym.spaces.Box(-1.0, 1.0, (NU,), np.float32)
@@ -199,6 +200,7 @@ class SelfPlayEnv(EnvBase):
             reward_terms=Unbounded((n, len(TERMS)), dtype=f32),
             outcome=Unbounded((n, 1), dtype=f32),
             standing=Categorical(2, (n, 1), dtype=torch.bool),
+            down=Categorical(2, (n, 1), dtype=torch.bool),
             shape=(n,),
         )
         self.action_spec = Bounded(-1.0, 1.0, (n, NU), dtype=f32)
@@ -282,6 +284,7 @@ class SelfPlayEnv(EnvBase):
                 "reward_terms": torch.zeros((n, len(TERMS))),
                 "outcome": torch.zeros((n, 1)),
                 "standing": self._standing(),
+                "down": torch.zeros((n, 1), dtype=torch.bool),
                 "done": done,
                 "terminated": done.clone(),
                 "truncated": done.clone(),
@@ -312,6 +315,7 @@ class SelfPlayEnv(EnvBase):
                 "reward_terms": torch.from_numpy(out["terms"][rows, self.side].astype(np.float32)),
                 "outcome": torch.from_numpy(outcome.astype(np.float32)).reshape(n, 1),
                 "standing": self._standing(),
+                "down": torch.from_numpy(out["down"][rows, self.side]).reshape(n, 1),
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,
@@ -322,8 +326,10 @@ class SelfPlayEnv(EnvBase):
 
 def batch_stats(batch: TensorDictBase) -> dict[str, float]:
     """Learner statistics of a collected `SelfPlayEnv` batch: ``selfplay/win_rate`` (finished
-    episodes, draws half), ``selfplay/episodes``, ``selfplay/standing`` (fraction of steps with
-    the head above `STANDING_HEAD_HEIGHT`), and the mean ``reward/<term>`` per step."""
+    episodes, draws half), ``selfplay/episodes``, ``selfplay/knocked_down`` (the fraction of them
+    the learner ended on the floor),
+    ``selfplay/standing`` (fraction of steps with the head above `STANDING_HEAD_HEIGHT`), and the
+    mean ``reward/<term>`` per step."""
     nxt = batch["next"]
     done = nxt["done"].reshape(-1)
     outcome = nxt["outcome"].reshape(-1)[done]
@@ -331,6 +337,9 @@ def batch_stats(batch: TensorDictBase) -> dict[str, float]:
     out = {
         "selfplay/episodes": float(games),
         "selfplay/win_rate": float((outcome + 1).mean() / 2) if games else math.nan,
+        "selfplay/knocked_down": (
+            float(nxt["down"].reshape(-1)[done].float().mean()) if games else math.nan
+        ),
         "selfplay/standing": float(nxt["standing"].float().mean()),
     }
     terms = nxt["reward_terms"].reshape(-1, len(TERMS)).mean(0)

@@ -9,7 +9,8 @@ Observation space  ``Dict({"vision": Box(0, 255, (H, W, 3), uint8), "proprio": B
                    float32)})`` with H = W = 10 and D = 67 by default (55 with
                    ``opponent_state=False``)
 Timing             physics dt 0.005 s, ``frame_skip`` 5: one env step is 0.025 s (40 Hz)
-Episode            terminated when a fighter reaches ``hits_to_win`` (3) hits; truncated after
+Episode            terminated when a fighter reaches ``hits_to_win`` (3) hits or is knocked
+                   down (head below ``knockdown_height``, 0.8 m); truncated after
                    ``max_steps`` (1000) steps or if the simulation goes unstable
 =================  ==========================================================================
 
@@ -35,8 +36,15 @@ holding NaN/inf raises ``ValueError`` naming the fighter.
   velocity, heading (its forward axis) and sword tip; every vector in the fighter's own torso
   frame (MuJoCo frame sensors, computed in C). See `arena.core.proprio_names`.
 
+**Knockdown.** A fighter whose head drops below ``knockdown_height`` (0.8 m; 1.48 m standing) is
+down: the episode ends and that fighter loses, whatever the score (both down in the same step:
+the score decides). As in RoboSumo (Bansal et al. 2017), falling loses; without the rule a fallen
+humanoid lies there for the rest of the episode and "standing" is hardly learnable.
+``knockdown_height=0`` turns it off.
+
 **Rewards** (each term in ``info[agent]["reward_terms"]``; the reward is exactly their sum):
-``hit`` (+w to the attacker, -w to the one hit: zero-sum; a contact counts once), ``upright``
+``hit`` (+w to the attacker, -w to the one hit: zero-sum; a contact counts once), ``knockdown``
+(+3 to the fighter left standing, -3 to the one down: a bout's worth), ``upright``
 (head above pelvis), ``approach`` (distance closed this step), ``control`` (action cost). The
 last three are scaled by ``shaping`` in [0, 1]. A blade on the shield is a block: reported in info,
 no reward.
@@ -44,10 +52,10 @@ no reward.
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
 ``blocks``, ``events`` (this step's hits and blocks: type, attacker, target, body part),
 ``diverged``, ``step``; on the final step also ``winner`` ("red", "blue" or None for a draw) and
-``end_reason`` ("hits_to_win", "time_limit" or "diverged").
+``end_reason`` ("hits_to_win", "knockdown", "time_limit" or "diverged").
 
 **Arguments**: the fields of `arena.core.SwordfightConfig` (``arena_size``, ``max_steps``,
-``hits_to_win``, ``start_distance``, ``start_noise``, ``camera``, ``camera_height``,
+``hits_to_win``, ``knockdown_height``, ``start_distance``, ``start_noise``, ``camera``, ``camera_height``,
 ``camera_width``, ``opponent_state``, ``frame_skip``, ``rewards``; ``shaping`` as a shortcut),
 plus ``render_mode`` (None or "rgb_array": a third-person frame through OpenGL).
 
@@ -164,6 +172,8 @@ class SwordfightParallelEnv(ParallelEnv):
             shared["winner"] = None if w < 0 else FIGHTERS[w]
             if core.diverged[0]:
                 shared["end_reason"] = "diverged"
+            elif out["down"][0].any():
+                shared["end_reason"] = "knockdown"
             elif out["terminated"][0]:
                 shared["end_reason"] = "hits_to_win"
             else:

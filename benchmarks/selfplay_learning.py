@@ -50,6 +50,8 @@ def main() -> None:
         used = time.process_time() - start_cpu
         print(
             f"steps {m['steps']:>9.0f}  cpu {used / 60:5.1f} min  "
+            f"ep {m.get('train/episode_length', float('nan')):6.1f}  "
+            f"down {m.get('selfplay/knocked_down', float('nan')):.2f}  "
             f"standing {m.get('selfplay/standing', float('nan')):.2f}  "
             f"win {m.get('selfplay/win_rate', float('nan')):.2f}  "
             f"elo {m.get('elo/learner', 0):.0f}",

@@ -148,7 +148,8 @@ def test_reward_is_exactly_sum_of_terms():
 def test_shaping_scales_non_outcome_terms():
     w1 = SwordfightConfig.from_kwargs(shaping=1.0).rewards.weights()
     w0 = SwordfightConfig.from_kwargs(shaping=0.0).rewards.weights()
-    assert w0[0] == w1[0] != 0 and (w0[1:] == 0).all() and (w1[1:] != 0).all()
+    assert (w0[:2] == w1[:2]).all() and (w1[:2] != 0).all()  # hit, knockdown: outcome terms
+    assert (w0[2:] == 0).all() and (w1[2:] != 0).all()
     with pytest.raises(ValueError, match="shaping"):
         SwordfightConfig.from_kwargs(shaping=1.5)
 
@@ -242,6 +243,60 @@ def test_truncation_after_max_steps_is_a_draw():
     assert infos["red"]["winner"] is None and infos["red"]["end_reason"] == "time_limit"
 
 
+def _fall_red(env, max_steps: int = 200):
+    """Random actions for red, the zero action (stands) for blue, until the episode ends."""
+    rng = np.random.default_rng(0)
+    for t in range(max_steps):
+        actions = {"red": rng.uniform(-1, 1, NU).astype(np.float32), "blue": zero_actions()["red"]}
+        _, rewards, term, trunc, infos = env.step(actions)
+        if term["red"] or trunc["red"]:
+            return t + 1, rewards, term, trunc, infos
+    raise AssertionError("the episode did not end")
+
+
+def test_knockdown_ends_the_episode_and_the_fallen_fighter_loses():
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=0)
+    steps, rewards, term, trunc, infos = _fall_red(env)
+    heads = env.core.head_heights()[0]
+    assert heads[0] < 0.8 < 1.3 < heads[1]  # red fell, blue still stands
+    assert term == {"red": True, "blue": True} and not any(trunc.values())
+    assert infos["red"]["winner"] == "blue" and infos["red"]["end_reason"] == "knockdown"
+    assert infos["red"]["score"] == {"red": 0, "blue": 0}  # won on the knockdown, not on hits
+    assert infos["red"]["reward_terms"]["knockdown"] == -3.0
+    assert infos["blue"]["reward_terms"]["knockdown"] == 3.0
+    assert rewards["red"] == sum(infos["red"]["reward_terms"].values())
+    assert 10 < steps < 200
+
+
+def test_knockdown_beats_the_score_and_can_be_turned_off():
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=0)
+    env.core.score[0] = (2, 0)  # red leads on hits, then falls: red still loses
+    *_, infos = _fall_red(env)
+    assert infos["red"]["winner"] == "blue"
+    off = swordfight_v0.parallel_env(knockdown_height=0.0, max_steps=200)
+    off.reset(seed=0)
+    steps, *_, infos = _fall_red(off)
+    assert steps == 200 and infos["red"]["end_reason"] == "time_limit"
+    assert off.core.head_heights()[0, 0] < 0.8  # fell, and the fight went on
+    with pytest.raises(ValueError, match="knockdown_height"):
+        swordfight_v0.parallel_env(knockdown_height=2.0)
+
+
+def test_both_down_in_one_step_the_score_decides():
+    # Standing still, both heads (1.48 m at the mirrored start) sink below 1.476 m in one step.
+    core = SwordfightCore(SwordfightConfig(knockdown_height=1.476), 2)
+    core.reset_all(seed=0)
+    core.score[0], core.score[1] = (1, 0), (0, 0)
+    for _ in range(50):
+        out = core.step(np.zeros((2, 2, NU)))
+        if out["ended"].all():
+            break
+    assert out["down"].all() and (out["terms"][:, :, 1] == 0).all()  # zero-sum: cancels out
+    assert out["winner"].tolist() == [0, -1]  # red's lead wins match 0; match 1 is a draw
+
+
 # ---------------------------------------------------------------- fairness
 
 
@@ -266,7 +321,7 @@ def _rotate_and_swap(env) -> np.ndarray:
 
 
 def test_mirror_fairness_of_observations():
-    env = swordfight_v0.parallel_env()
+    env = swordfight_v0.parallel_env(knockdown_height=0.0)  # random actions fall within 30 steps
     env.reset(seed=5)
     rng = np.random.default_rng(5)
     for _ in range(30):  # a generic, asymmetric situation
@@ -294,7 +349,7 @@ def test_mirrored_start_is_symmetric():
 
 def test_same_seed_same_actions_identical_trajectory():
     def run():
-        env = swordfight_v0.parallel_env(max_steps=120)
+        env = swordfight_v0.parallel_env(max_steps=120, knockdown_height=0.0)
         env.reset(seed=42)
         rng = np.random.default_rng(7)
         out = []

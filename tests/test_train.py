@@ -389,10 +389,12 @@ def test_curriculum_reaches_the_env_through_the_learner_step_count():
     td = env.reset()
     td["action"] = env.action_spec.zero()
     env.step(td)
-    assert env.core.reward_weights[0] == 0.0  # standing stage: hits do not count yet
+    w = env.core.reward_weights
+    assert w[0] == 0.0 and w[1] == 3.0  # standing stage: hits do not count yet; falling does
     steps["n"] = 20
     env.step(td)
-    assert env.core.reward_weights[0] == 1.0 and (env.core.reward_weights[1:] == 0).all()
+    w = env.core.reward_weights  # hit, knockdown, then the shaping terms, annealed to 0
+    assert w[0] == 1.0 and w[1] == 3.0 and (w[2:] == 0).all()
 
 
 def test_env_worker_processes_train_end_to_end(tmp_path):
