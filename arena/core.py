@@ -86,7 +86,8 @@ class SwordfightConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.knockdown_height < HEAD_HEIGHT:
             raise ValueError(
-                f"knockdown_height must be in [0, {HEAD_HEIGHT}) metres, got {self.knockdown_height}"
+                f"knockdown_height must be in [0, {HEAD_HEIGHT}) metres, "
+                f"got {self.knockdown_height}"
             )
         if self.start_distance >= 2 * self.arena_size - 0.5:
             raise ValueError("start_distance does not fit inside the arena")

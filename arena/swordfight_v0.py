@@ -55,9 +55,10 @@ no reward.
 ``end_reason`` ("hits_to_win", "knockdown", "time_limit" or "diverged").
 
 **Arguments**: the fields of `arena.core.SwordfightConfig` (``arena_size``, ``max_steps``,
-``hits_to_win``, ``knockdown_height``, ``start_distance``, ``start_noise``, ``camera``, ``camera_height``,
-``camera_width``, ``opponent_state``, ``frame_skip``, ``rewards``; ``shaping`` as a shortcut),
-plus ``render_mode`` (None or "rgb_array": a third-person frame through OpenGL).
+``hits_to_win``, ``knockdown_height``, ``start_distance``, ``start_noise``, ``camera``,
+``camera_height``, ``camera_width``, ``opponent_state``, ``frame_skip``, ``rewards``;
+``shaping`` as a shortcut), plus ``render_mode`` (None or "rgb_array": a third-person frame
+through OpenGL).
 
 **Version history**: v0 (initial release).
 """
