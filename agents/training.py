@@ -5,9 +5,13 @@ and hands each batch (shape ``[*env_batch, T]``) to ``agent.update``. What the a
 depends on its ``kind`` (see `agents.base.Agent`): on-policy agents run their epochs on the
 rollout, off-policy agents add it to their replay buffer and take gradient steps.
 
-Weight sync: the collector runs the agent's own modules (same parameter objects) in this process,
-so every update is seen by the next collected step without any copying. Rollout workers in other
-processes would instead receive ``agent.state_dict()`` (see DESIGN.md, "Growing past one machine").
+Weight sync: given an env, the collector runs the agent's own modules (same parameter objects) in
+this process, so every update is seen by the next collected step without any copying. Given a
+list of env factories, a torchrl `MultiAsyncCollector` runs one collector process per factory,
+each with a copy of the policy, and they keep collecting while this process learns; after every
+update the new weights (and normaliser buffers) are pushed to them with
+``update_policy_weights_()``. Batches then come from the policy one update behind, which PPO's
+clipped ratio against the stored behaviour log-probabilities is built for.
 
 Sampling uses torch's global generator; `train` and `evaluate` run inside
 ``torch.random.fork_rng`` seeded with ``seed``, so they are reproducible and leave the caller's
@@ -19,14 +23,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiAsyncCollector
 from torchrl.envs import EnvBase, GymEnv, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import ActionScaling
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -37,36 +41,35 @@ log = logging.getLogger(__name__)
 
 
 class _EpisodeTracker:
-    """Running undiscounted returns per env; reports the episodes a batch finishes."""
+    """Undiscounted returns and lengths of the episodes each batch finishes, carried across
+    batches by the collector's trajectory ids (unique across collector processes too)."""
 
     def __init__(self) -> None:
-        self.acc: torch.Tensor | None = None  # (N,)
-        self.length: torch.Tensor | None = None  # (N,)
+        self.open: dict[int, tuple[float, int]] = {}  # traj id -> (return, length) so far
 
     def __call__(self, batch: TensorDictBase) -> tuple[list[float], list[int]]:
-        time_len = batch.shape[-1]
-        reward = batch["next", "reward"].reshape(-1, time_len).float()  # (N, T)
-        done = batch["next", "done"].reshape(-1, time_len)  # (N, T)
-        if self.acc is None:
-            self.acc = torch.zeros(reward.shape[0], device=reward.device)
-            self.length = torch.zeros(reward.shape[0], dtype=torch.long, device=reward.device)
+        ids = batch["collector", "traj_ids"].reshape(-1)
+        uniq, inv = torch.unique(ids, return_inverse=True)
+        sums = torch.zeros(len(uniq), dtype=torch.float64)
+        sums.index_add_(0, inv, batch["next", "reward"].reshape(-1).double())
+        counts = torch.bincount(inv, minlength=len(uniq))
+        ended = torch.zeros(len(uniq), dtype=torch.bool)
+        ended[inv[batch["next", "done"].reshape(-1)]] = True
         returns: list[float] = []
         lengths: list[int] = []
-        for t in range(time_len):
-            self.acc += reward[:, t]
-            self.length += 1
-            d = done[:, t]
-            if d.any():
-                returns += self.acc[d].tolist()
-                lengths += self.length[d].tolist()
-                self.acc[d] = 0.0
-                self.length[d] = 0
+        for u, r, n, e in zip(uniq.tolist(), sums.tolist(), counts.tolist(), ended.tolist()):
+            r0, n0 = self.open.pop(u, (0.0, 0))
+            if e:
+                returns.append(r0 + r)
+                lengths.append(n0 + n)
+            else:
+                self.open[u] = (r0 + r, n0 + n)
         return returns, lengths
 
 
 def train(
     agent: Agent,
-    env: EnvBase,
+    env: EnvBase | Sequence[Callable[[], EnvBase]],
     total_frames: int,
     frames_per_batch: int,
     *,
@@ -83,22 +86,29 @@ def train(
     called after every batch; a callback returning ``True`` stops training early.
     ``batch_metrics(batch)`` adds metrics computed from each collected batch (env statistics).
     ``init_random_frames`` uniform random frames come first (off-policy warm-up).
+    `env` is an env, or a list of env factories for asynchronous collector processes (see the
+    module docstring); their batches are ``[*env_batch, T]`` too, one worker's at a time.
     """
     metrics: list[dict[str, float]] = []
     tracker = _EpisodeTracker()
-    with torch.random.fork_rng(devices=_cuda_devices(env)):
+    remote = not isinstance(env, EnvBase)
+    options = dict(
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames,
+        init_random_frames=init_random_frames or None,
+        exploration_type=ExplorationType.RANDOM,
+        # Our policies read the env's keys only; they need no InitTracker or other transform.
+        auto_register_policy_transforms=False,
+    )
+    policy = agent.collector_policy(explore=True)
+    with torch.random.fork_rng(devices=[] if remote else _cuda_devices(env)):
         torch.manual_seed(seed)
-        env.set_seed(seed)
-        collector = Collector(
-            env,
-            agent.collector_policy(explore=True),
-            frames_per_batch=frames_per_batch,
-            total_frames=total_frames,
-            init_random_frames=init_random_frames or None,
-            exploration_type=ExplorationType.RANDOM,
-            # Our policies read the env's keys only; they need no InitTracker or other transform.
-            auto_register_policy_transforms=False,
-        )
+        if remote:
+            collector = MultiAsyncCollector(list(env), policy, **options)
+            collector.set_seed(seed)
+        else:
+            env.set_seed(seed)
+            collector = Collector(env, policy, **options)
         frames = 0
         try:
             tic = time.perf_counter()
@@ -108,6 +118,8 @@ def train(
                 agent.steps += n
                 returns, lengths = tracker(batch)
                 info = agent.update(batch)
+                if remote:
+                    collector.update_policy_weights_()
                 toc = time.perf_counter()
                 m = {
                     "frames": float(frames),

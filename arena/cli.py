@@ -52,7 +52,11 @@ def train_cmd(
     steps: Annotated[int | None, typer.Option(help="Total env steps to train for.")] = None,
     num_envs: Annotated[int | None, typer.Option(help="Matches stepped together.")] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Env worker processes sharing the matches (0: in-process).")
+        int | None,
+        typer.Option(
+            help="Collector processes stepping the matches while the learner updates "
+            "(0: in the learner's process; default: 1 on 2+ cores)."
+        ),
     ] = None,
     out: Annotated[str | None, typer.Option(help="Run directory (default runs/ALGO).")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed.")] = None,

@@ -27,7 +27,8 @@ def evaluate_checkpoint(
 
     With ``env="gym:ENV_ID"``: ``{"mean_return", "episodes"}`` acting deterministically. Otherwise
     `episodes` swordfight games against `opponent` (colours alternate): wins, draws, losses,
-    win rate (draws half), hits landed and taken per game, mean return.
+    win rate (draws half), hits landed and taken per game, mean return, mean game length in steps
+    and how the games ended (``end_reasons``: e.g. {"knockdown": 7, "time_limit": 3}).
     """
     from agents.checkpoint import CheckpointError, load
 
@@ -61,7 +62,8 @@ def evaluate_checkpoint(
     except (CheckpointError, FileNotFoundError, KeyError) as exc:
         raise EvalError(str(exc)) from None
     wins = draws = losses = 0
-    hits, taken, returns = [], [], []
+    hits, taken, returns, lengths = [], [], [], []
+    reasons: dict[str, int] = {}
     for g in range(episodes):
         colour = ("red", "blue")[g % 2]
         other = ("blue", "red")[g % 2]
@@ -74,6 +76,8 @@ def evaluate_checkpoint(
         hits.append(r.hits[colour])
         taken.append(r.hits[other])
         returns.append(r.returns[colour])
+        lengths.append(r.steps)
+        reasons[r.end_reason] = reasons.get(r.end_reason, 0) + 1
     return {
         "opponent": opponent,
         "games": episodes,
@@ -84,4 +88,6 @@ def evaluate_checkpoint(
         "hits_per_game": float(np.mean(hits)),
         "hits_taken_per_game": float(np.mean(taken)),
         "mean_return": float(np.mean(returns)),
+        "steps_per_game": float(np.mean(lengths)),
+        "end_reasons": reasons,
     }

@@ -67,7 +67,9 @@ class TrainConfig:
     algo: str = "ppo"
     steps: int = 100_000  #: total env steps to train for (offline agents: gradient updates)
     num_envs: int = 8  #: matches stepped together
-    workers: int = 0  #: env worker processes sharing the matches (0: step them in this process)
+    #: collector processes stepping the matches while the learner updates (0: step them in the
+    #: learner's process; -1: one on a machine with 2 or more cores, else 0)
+    workers: int = -1
     frames_per_batch: int = 1024  #: env steps collected between updates
     seed: int = 0
     device: str = "auto"
@@ -266,6 +268,10 @@ class Trainer:
         self.env_config = SwordfightConfig.from_kwargs(**config.env)
         self.pool = OpponentPool(self.run.pool, config.pool, fixed=config.opponent)
         self.selfplay = not (config.gym_env or config.dataset)
+        if config.workers < -1:
+            raise TrainError(f"workers must be -1 (auto), 0 or more, got {config.workers}")
+        auto = 1 if (os.cpu_count() or 1) >= 2 else 0
+        self.workers = (auto if config.workers == -1 else config.workers) if self.selfplay else 0
         self._rng_state_to_restore: Mapping[str, Any] | None = None
         self.env: Any = None
         if config.gym_env:
@@ -287,7 +293,7 @@ class Trainer:
 
     def _make_selfplay_env(self):
         cfg = self.config
-        if cfg.workers <= 0:  # in this process: the opponent "latest" shares the agent's weights
+        if self.workers == 0:  # in this process: the opponent "latest" shares the agent's weights
             return SelfPlayEnv(
                 cfg.num_envs,
                 self.pool,
@@ -299,20 +305,20 @@ class Trainer:
             )
         from functools import partial
 
-        from torchrl.envs import ParallelEnv
-
         from arena.selfplay import make_worker_env
 
-        if cfg.num_envs % cfg.workers:
+        if cfg.num_envs % self.workers:
             raise TrainError(
-                f"num_envs ({cfg.num_envs}) must be a multiple of workers ({cfg.workers})"
+                f"num_envs ({cfg.num_envs}) must be a multiple of workers ({self.workers})"
             )
         save(self.agent, self.latest_path, role="latest")
         seed = cfg.seed + 7919 * self.trainer_state["resumes"]
-        shards = [
+        # One factory per collector process (see agents.training.train): each steps its share of
+        # the matches with its own copy of the policy while this process learns.
+        return [
             partial(
                 make_worker_env,
-                cfg.num_envs // cfg.workers,
+                cfg.num_envs // self.workers,
                 str(self.run.pool),
                 cfg.pool,
                 cfg.opponent,
@@ -321,12 +327,8 @@ class Trainer:
                 self.env_config,
                 cfg.curriculum,
             )
-            for w in range(cfg.workers)
+            for w in range(self.workers)
         ]
-        env = ParallelEnv(cfg.workers, shards, mp_start_method="spawn")
-        obs_space, act_space = self._spaces()
-        env.observation_space, env.action_space = obs_space, act_space
-        return env
 
     def _spaces(self):
         if self.config.gym_env:
@@ -452,7 +454,7 @@ class Trainer:
 
         ecfg, step = self.config.eval, self.agent.steps
         spec = EnvSpec(SWORDFIGHT_ENTRY, {**self.config.env, "max_steps": ecfg.max_steps})
-        obs_space, act_space = self.env.observation_space, self.env.action_space
+        obs_space, act_space = self._spaces()
         opponents = list(ecfg.baselines)
         opponents += [str(p) for p in self.pool.snapshots()[-ecfg.snapshots :]]
         scores: dict[str, list[float]] = {}
@@ -549,7 +551,7 @@ class Trainer:
             steps = self.agent.steps
             st["batches"] += 1
             if selfplay:
-                if cfg.workers > 0:  # the workers follow this file (policy and step count)
+                if self.workers:  # the workers follow this file (policy and step count)
                     save(self.agent, self.latest_path, role="latest")
                 rewards = cfg.curriculum.rewards(steps, base_rewards)
                 m["curriculum/shaping"] = rewards.shaping
@@ -567,6 +569,9 @@ class Trainer:
 
         frames = max(cfg.frames_per_batch // cfg.num_envs, 1) * cfg.num_envs
         total = math.ceil(remaining / frames) * frames
+        threads = torch.get_num_threads()
+        if self.workers:  # leave the collector processes their cores
+            torch.set_num_threads(max(1, min(threads, (os.cpu_count() or 1) - self.workers)))
         try:
             train(
                 self.agent,
@@ -578,8 +583,7 @@ class Trainer:
                 batch_metrics=batch_stats if selfplay else None,
             )
         finally:
-            if cfg.workers > 0 and selfplay and not self.env.is_closed:
-                self.env.close()
+            torch.set_num_threads(threads)
 
 
 def load_config(

@@ -1,14 +1,21 @@
-"""Learning evidence on the swordfight env: a fixed CPU budget of self-play, then evaluation.
+"""Learning evidence on the swordfight env: a fixed time budget of self-play, then evaluation.
 
-    python benchmarks/selfplay_learning.py ppo --cpu-minutes 30 --out runs/bench_ppo
+    python benchmarks/selfplay_learning.py ppo --minutes 20 --out runs/bench_ppo
 
-Trains `ALGO` by self-play (the default pool, curriculum and evaluation of `arena train`) until
-the process has used ``--cpu-minutes`` of CPU time, then reports:
+Trains `ALGO` by self-play (the defaults of `arena train`: pool, curriculum, evaluation, and one
+collector process on a 2-core machine) for ``--minutes`` of wall time on this machine, then
+reports:
 
-- standing: the fraction of the learner's steps with its head above 1 m, in the first and the
-  last 10% of training (from RUN_DIR/metrics.jsonl),
-- games against `random` (``--games``, colours alternating, full 1000-step matches): wins, draws,
-  losses and the win rate (draws count half); the target is a win rate >= 0.8,
+- time on feet during training: the mean episode length and the fraction of finished episodes
+  in which the learner was knocked down, over the first and the last 10% of the batches
+  (RUN_DIR/metrics.jsonl); in self-play the episode ends when either fighter falls,
+- games (``--games``, colours alternating, full 1000-step limit) of the final checkpoint and of
+  the untrained one (RUN_DIR/initial.pt, the same seed) against `random` and against `still`:
+  win rate (draws half; the target against `random` is >= 0.8), hits, how games ended, and the
+  mean game length. Against `still`, which stands and never attacks, the game length is how long
+  the learner's greedy policy stays up (or how fast it knocks `still` down),
+- for reference, `still` against `random`: under the knockdown rule a fighter that merely stays
+  upright beats `random`, which falls within a second,
 - the learner's Elo from the evaluation games during training.
 
 Figures go to stdout and RUN_DIR/learning.json; curves are in RUN_DIR/metrics.jsonl and
@@ -19,40 +26,73 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
+import agents
 from arena.evaluation import evaluate_checkpoint
 from arena.train import Trainer, load_config
+
+
+def _first_last(rows: list[dict], key: str) -> tuple[float, float]:
+    values = [r[key] for r in rows if r.get(key) is not None and np.isfinite(r[key])]
+    k = max(1, len(values) // 10)
+    return float(np.mean(values[:k])), float(np.mean(values[-k:]))
+
+
+def _games(checkpoint: str, games: int, seed: int) -> dict[str, dict]:
+    return {
+        opp: evaluate_checkpoint(checkpoint, opponent=opp, episodes=games, seed=seed)
+        for opp in ("random", "still")
+    }
+
+
+def _still_vs_random(games: int, seed: int) -> dict:
+    from matches.match import Entrant, EnvSpec, load_policy, play_match
+
+    spec = EnvSpec("arena.swordfight_v0", {})
+    probe = spec.make()
+    spaces = probe.observation_space("red"), probe.action_space("red")
+    probe.close()
+    still = load_policy(Entrant.parse("still"), *spaces, seed=seed)
+    rnd = load_policy(Entrant.parse("random"), *spaces, seed=seed)
+    wins = 0.0
+    for g in range(games):
+        r = play_match(spec, still, rnd, seed=seed + g, a_colour=("red", "blue")[g % 2])
+        wins += r.score_a
+    return {"games": games, "still_win_rate": wins / games}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("algo")
-    parser.add_argument("--cpu-minutes", type=float, default=30.0)
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--minutes", type=float, default=20.0, help="wall-clock training budget")
+    parser.add_argument("--out", default=None, help="run directory (default: a temp dir)")
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--games", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", action="append", default=[], help="config override key=value")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    out = args.out or tempfile.mkdtemp(prefix=f"selfplay_{args.algo}_")
     cfg = load_config(
         args.algo, None, args.set, steps=10**9, num_envs=args.num_envs, seed=args.seed
     )
-    trainer = Trainer(cfg, args.out)
-    budget = args.cpu_minutes * 60
-    start_cpu, start_wall = time.process_time(), time.perf_counter()
+    trainer = Trainer(cfg, out)
+    initial = str(agents.save(trainer.agent, Path(out) / "initial.pt"))
+    budget = args.minutes * 60
+    start = time.perf_counter()
 
     def progress(m: dict[str, float]) -> bool:
-        used = time.process_time() - start_cpu
+        used = time.perf_counter() - start
         print(
-            f"steps {m['steps']:>9.0f}  cpu {used / 60:5.1f} min  "
-            f"ep {m.get('train/episode_length', float('nan')):6.1f}  "
+            f"steps {m['steps']:>9.0f}  {used / 60:5.1f} min  "
+            f"episode {m.get('train/episode_length', float('nan')):6.1f}  "
             f"down {m.get('selfplay/knocked_down', float('nan')):.2f}  "
-            f"standing {m.get('selfplay/standing', float('nan')):.2f}  "
             f"win {m.get('selfplay/win_rate', float('nan')):.2f}  "
             f"elo {m.get('elo/learner', 0):.0f}",
             flush=True,
@@ -60,21 +100,20 @@ def main() -> None:
         return used >= budget
 
     summary = trainer.fit(progress)
-    wall = time.perf_counter() - start_wall
+    wall = time.perf_counter() - start
     rows = [json.loads(x) for x in trainer.run.metrics.read_text().splitlines()]
-    stand = [r["selfplay/standing"] for r in rows if r.get("selfplay/standing") is not None]
-    k = max(1, len(stand) // 10)
     report = {
         "algo": args.algo,
         "steps": summary["steps"],
-        "cpu_minutes": (time.process_time() - start_cpu) / 60,
         "wall_minutes": wall / 60,
-        "standing_first_10pct": float(np.mean(stand[:k])),
-        "standing_last_10pct": float(np.mean(stand[-k:])),
+        "workers": trainer.workers,
+        "episode_length_first_last_10pct": _first_last(rows, "train/episode_length"),
+        "knocked_down_first_last_10pct": _first_last(rows, "selfplay/knocked_down"),
+        "standing_first_last_10pct": _first_last(rows, "selfplay/standing"),
         "elo": summary["elo"],
-        "vs_random": evaluate_checkpoint(
-            summary["checkpoint"], opponent="random", episodes=args.games, seed=args.seed + 1
-        ),
+        "final": _games(summary["checkpoint"], args.games, args.seed + 1),
+        "untrained": _games(initial, args.games, args.seed + 1),
+        "reference": _still_vs_random(args.games, args.seed + 1),
     }
     (trainer.run.root / "learning.json").write_text(json.dumps(report, indent=1))
     print(json.dumps(report, indent=1))

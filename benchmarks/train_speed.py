@@ -2,12 +2,14 @@
 
     python benchmarks/train_speed.py [--algos ppo,sac] [--frames 8192] [--num-envs 16]
 
-For each algorithm, measured back to back in one run (wall time; run it on a quiet machine):
+For each algorithm, measured back to back in one run, interleaved over ``--rounds`` rounds with
+the best of each kept (wall time; run it on a quiet machine):
 
 - env alone: `SelfPlayEnv` stepped in this process with random learner actions and the learner
   (a fresh agent of that algorithm) as the opponent, i.e. the same env work training does;
 - training on 1 core: `arena.train.Trainer` with the env in this process (``workers=0``);
-- training on 2 cores: the matches split over 2 env worker processes (``workers=2``).
+- training on 2 cores: one collector process steps the matches while this one learns
+  (``workers=1``; ``--workers 0,1,2`` also measures two collector processes).
 
 Prints steps/s and the ratio training / env alone (target >= 0.6 for PPO). Evaluation games and
 snapshots are switched off so the loop measured is collection + learning.
@@ -75,21 +77,26 @@ def main() -> None:
     parser.add_argument("--algos", default="ppo,sac")
     parser.add_argument("--frames", type=int, default=16384)
     parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--workers", default="0,1", help="collector processes to measure")
+    parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds; best kept")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    workers = [int(w) for w in args.workers.split(",")]
     print(
-        f"{'algo':6s} {'env alone':>10s} {'train 1 core':>13s} {'ratio':>6s} "
-        f"{'train 2 cores':>14s} {'ratio':>6s}"
+        f"{'algo':6s} {'env alone':>10s}"
+        + "".join(f" {f'workers={w}':>10s} {'ratio':>6s}" for w in workers)
     )
     for algo in args.algos.split(","):
-        env_rate = env_alone(algo, args.num_envs, args.frames // 2)
-        one = training(algo, args.num_envs, args.frames, workers=0)
-        two = training(algo, args.num_envs, args.frames, workers=2)
-        print(
-            f"{algo:6s} {env_rate:10.0f} {one:13.0f} {one / env_rate:6.2f} "
-            f"{two:14.0f} {two / env_rate:6.2f}",
-            flush=True,
-        )
+        # Shared machines are noisy: interleave the measurements and keep each one's best round.
+        env_rate, rates = 0.0, dict.fromkeys(workers, 0.0)
+        for _ in range(args.rounds):
+            env_rate = max(env_rate, env_alone(algo, args.num_envs, args.frames // 2))
+            for w in workers:
+                rates[w] = max(rates[w], training(algo, args.num_envs, args.frames, workers=w))
+        line = f"{algo:6s} {env_rate:10.0f}"
+        for w in workers:
+            line += f" {rates[w]:10.0f} {rates[w] / env_rate:6.2f}"
+        print(line, flush=True)
 
 
 if __name__ == "__main__":

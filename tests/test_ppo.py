@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 import torch
@@ -162,6 +163,19 @@ def test_ppo_learns_reach():
     train(agent, env, total_frames=40_960, frames_per_batch=1024, seed=0)
     score = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
     assert score > COMPETENT_RETURN, score
+
+
+def test_ppo_learns_reach_with_collector_processes():
+    """Two collector processes keep stepping while this one learns. The episodes they collect
+    must improve too: with stale weights in the workers they would stay at random's -52."""
+    factories = [partial(ReachEnv, num_envs=8, seed=s) for s in (0, 1)]
+    env = ReachEnv(num_envs=2)
+    agent = PPOAgent(env.observation_space, env.action_space, device="cpu", seed=0)
+    metrics = train(agent, factories, total_frames=40_960, frames_per_batch=1024, seed=0)
+    assert agent.steps == 40_960
+    collected = np.mean([m["train/episode_return"] for m in metrics[-4:]])
+    score = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
+    assert score > COMPETENT_RETURN and collected > -30, (score, collected)
 
 
 def test_ppo_learns_reach_from_pixels():
