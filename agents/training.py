@@ -57,7 +57,8 @@ class _EpisodeTracker:
         ended[inv[batch["next", "done"].reshape(-1)]] = True
         returns: list[float] = []
         lengths: list[int] = []
-        for u, r, n, e in zip(uniq.tolist(), sums.tolist(), counts.tolist(), ended.tolist()):
+        rows = zip(uniq.tolist(), sums.tolist(), counts.tolist(), ended.tolist(), strict=True)
+        for u, r, n, e in rows:
             r0, n0 = self.open.pop(u, (0.0, 0))
             if e:
                 returns.append(r0 + r)
