@@ -127,10 +127,20 @@ class OpponentPool:
 class CurriculumConfig:
     """Reward schedule: an optional standing stage, then shaping annealed from dense to sparse."""
 
-    stand_steps: int = 0  #: first stage, env steps: hits are not rewarded (learn to stand first)
+    #: first stage, env steps: hits are not rewarded and the opponent is `stand_opponent`
+    #: (learn to stand before you fight); 0 skips it
+    stand_steps: int = 100_000
+    #: the first stage's opponent: "still" stands and never attacks, so an episode ends when the
+    #: learner falls (a pool opponent's fall would end it too, hiding how long the learner stood);
+    #: "" keeps the pool's opponents
+    stand_opponent: str = "still"
     shaping_start: float = 1.0  #: shaping scale when the anneal begins
     shaping_end: float = 0.1  #: shaping scale after the anneal
     anneal_steps: int = 2_000_000  #: env steps over which shaping goes linearly start -> end
+
+    def opponent(self, step: int) -> str | None:
+        """The fixed opponent in force at env step `step`, or None for the pool's choice."""
+        return (self.stand_opponent or None) if step < self.stand_steps else None
 
     def rewards(self, step: int, base: RewardConfig) -> RewardConfig:
         """The reward weights in force at env step `step`."""
@@ -267,6 +277,8 @@ class SelfPlayEnv(EnvBase):
             self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
             self.episodes[i] += 1
             ref = self.pool.sample(self.rng)
+            if self.pool.fixed is None and self.curriculum and self.learner_steps:
+                ref = self.curriculum.opponent(self.learner_steps()) or ref
             try:
                 policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
             except (OSError, ValueError) as exc:  # a snapshot deleted or unreadable: play latest

@@ -113,6 +113,20 @@ def _reject_unknown(cls: type, d: Mapping[str, Any], prefix: str) -> None:
         )
 
 
+def _as_field_types(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
+    """TOML and ``--set`` write ``-3`` for a float field: give float fields floats, tuple fields
+    tuples."""
+    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    out = dict(values)
+    for key, value in values.items():
+        kind = types.get(key, "")
+        if kind == "float" and isinstance(value, int) and not isinstance(value, bool):
+            out[key] = float(value)
+        elif kind.startswith("tuple") and isinstance(value, list):
+            out[key] = tuple(value)
+    return out
+
+
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     """``["pool.window=5", "agent.lr=1e-4", "algo=sac"]`` -> nested dict (values parsed as TOML,
     else kept as strings)."""
@@ -372,7 +386,7 @@ class Trainer:
                     raise TrainError(
                         f"unknown {self.config.algo} option(s) {unknown}; valid: {sorted(names)}"
                     )
-                kwargs["config"] = config_class(**self.config.agent)
+                kwargs["config"] = config_class(**_as_field_types(config_class, self.config.agent))
             elif self.config.agent:
                 raise TrainError(f"agent {self.config.algo!r} takes no options")
             agent = agents.make(self.config.algo, obs_space, act_space, **kwargs)
@@ -586,6 +600,16 @@ class Trainer:
             torch.set_num_threads(threads)
 
 
+#: Agent settings for self-play that differ from the agents' own defaults (written into the run's
+#: config.toml; ``--set agent.KEY=...`` overrides them). Exploration noise on position servos
+#: knocks a fighter over: with per-step Gaussian noise of std 0.2 on its targets it falls within
+#: about 30 steps, with 0.05 within about 95; with PPO's default initial std (0.6), about 25.
+SELFPLAY_AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {"init_log_std": -3.0},
+    "i2a-ppo": {"init_log_std": -3.0},
+}
+
+
 def load_config(
     algo: str | None, config_file: str | None, overrides: list[str], **options: Any
 ) -> TrainConfig:
@@ -600,6 +624,9 @@ def load_config(
         data["algo"] = algo
     data = merge(data, {k: v for k, v in options.items() if v is not None})
     data = merge(data, parse_overrides(overrides))
+    if not (data.get("gym_env") or data.get("dataset")):
+        preset = SELFPLAY_AGENT_DEFAULTS.get(data.get("algo", TrainConfig.algo), {})
+        data["agent"] = {**preset, **data.get("agent", {})}
     return TrainConfig.from_dict(data)
 
 

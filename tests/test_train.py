@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from arena.selfplay import (
     SelfPlayEnv,
     batch_stats,
 )
+from arena.swordfight_v0 import observation_space
 from arena.train import TrainConfig, Trainer, TrainError, load_config, parse_overrides
 
 runner = CliRunner()
@@ -397,6 +399,32 @@ def test_curriculum_reaches_the_env_through_the_learner_step_count():
     assert w[0] == 1.0 and w[1] == 3.0 and (w[2:] == 0).all()
 
 
+def test_standing_stage_plays_its_own_opponent_then_the_pool(tmp_path):
+    pool = OpponentPool(tmp_path)  # empty: the pool's draw is the latest learner
+    steps = {"n": 0}
+    cur = CurriculumConfig(stand_steps=10)
+    learner = agents.make("random", observation_space(SwordfightConfig()), SelfPlayEnv.ACTION_SPACE)
+    learner = learner.policy()
+    latest = lambda: learner  # noqa: E731
+    env = SelfPlayEnv(4, pool, latest=latest, curriculum=cur, learner_steps=lambda: steps["n"])
+    env.reset()
+    assert env.opponents == ["still"] * 4
+    steps["n"] = 10
+    env.reset()
+    assert env.opponents == [LATEST] * 4
+    keep_pool = replace(cur, stand_opponent="")
+    env = SelfPlayEnv(1, pool, latest=latest, curriculum=keep_pool, learner_steps=lambda: 0)
+    env.reset()
+    assert env.opponents == [LATEST]
+
+
+def test_selfplay_presets_reach_the_config_and_yield_to_overrides():
+    assert load_config("ppo", None, []).agent == {"init_log_std": -3.0}
+    assert load_config("ppo", None, ["agent.init_log_std=-1"]).agent["init_log_std"] == -1
+    assert load_config("ppo", None, [], gym_env="Pendulum-v1").agent == {}
+    assert load_config("sac", None, []).agent == {}
+
+
 def test_env_worker_processes_train_end_to_end(tmp_path):
     out = tmp_path / "w"
     result = _train("ppo", out, steps=128, extra=["--workers", "2"])
@@ -416,6 +444,13 @@ def test_overrides_parse_as_toml():
     }
     with pytest.raises(TrainError, match="pool.windw"):
         TrainConfig.from_dict({"pool": {"windw": 3}})
+
+
+def test_an_integer_written_for_a_float_agent_option_is_a_float(tmp_path):
+    cfg = load_config("ppo", None, ["agent.init_log_std=-3", "agent.hidden=[32,32]"], workers=0)
+    agent = Trainer(cfg, tmp_path / "r").agent
+    assert agent.config.init_log_std == -3.0 and isinstance(agent.config.init_log_std, float)
+    assert agent.config.hidden == (32, 32)
 
 
 def test_snapshot_deleted_mid_episode_or_missing_does_not_stop_training(tmp_path):
