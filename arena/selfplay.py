@@ -339,9 +339,8 @@ class SelfPlayEnv(EnvBase):
 def batch_stats(batch: TensorDictBase) -> dict[str, float]:
     """Learner statistics of a collected `SelfPlayEnv` batch: ``selfplay/win_rate`` (finished
     episodes, draws half), ``selfplay/episodes``, ``selfplay/knocked_down`` (the fraction of them
-    the learner ended on the floor),
-    ``selfplay/standing`` (fraction of steps with the head above `STANDING_HEAD_HEIGHT`), and the
-    mean ``reward/<term>`` per step."""
+    the learner ended on the floor), ``selfplay/standing`` (fraction of steps with the head above
+    `STANDING_HEAD_HEIGHT`), and the mean ``reward/<term>`` per step."""
     nxt = batch["next"]
     done = nxt["done"].reshape(-1)
     outcome = nxt["outcome"].reshape(-1)[done]

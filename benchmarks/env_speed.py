@@ -3,9 +3,10 @@
     python benchmarks/env_speed.py [--steps 400] [--rounds 5]
 
 Every path plays the *same* episode: reset with seed 0, then the same sequence of random actions
-(uniform in [-0.5, 0.5]), so the physics costs the same everywhere and the ratios isolate our
-overhead. Paths run interleaved for ``--rounds`` rounds and each keeps its best round, measured in
-thread CPU time (this machine is shared: CPU time is far less noisy than wall time).
+(uniform in [-0.5, 0.5]; the knockdown rule off so that the episode never ends), so the physics
+costs the same everywhere and the ratios isolate our overhead. Paths run interleaved for
+``--rounds`` rounds and each keeps its best round, measured in thread CPU time (this machine is
+shared: CPU time is far less noisy than wall time).
 
 Rows (steps/s = env steps of one match, both fighters acting; "x bound" = ratio to the bound):
 
@@ -44,7 +45,7 @@ def actions(steps: int) -> np.ndarray:
 
 
 def bound(acts: np.ndarray) -> Callable[[], int]:
-    env = swordfight_v0.parallel_env(max_steps=10**9)
+    env = swordfight_v0.parallel_env(max_steps=10**9, knockdown_height=0.0)
     m, L = env.model, env.core.layout
     cam = RayCastCamera(m, L, 10, 10)
     geomid, dist = np.empty((2, cam.n), np.int32), np.empty((2, cam.n))
@@ -65,7 +66,7 @@ def bound(acts: np.ndarray) -> Callable[[], int]:
 
 
 def pettingzoo(acts: np.ndarray) -> Callable[[], int]:
-    env = swordfight_v0.parallel_env(max_steps=10**9, hits_to_win=10**6)
+    env = swordfight_v0.parallel_env(max_steps=10**9, hits_to_win=10**6, knockdown_height=0.0)
     dicts = [{"red": a[0], "blue": a[1]} for a in acts]
 
     def run() -> int:
@@ -78,7 +79,7 @@ def pettingzoo(acts: np.ndarray) -> Callable[[], int]:
 
 
 def batched(acts: np.ndarray, n: int) -> Callable[[], int]:
-    env = SwordfightTorchEnv(n, max_steps=10**9, hits_to_win=10**6)
+    env = SwordfightTorchEnv(n, max_steps=10**9, hits_to_win=10**6, knockdown_height=0.0)
     red = [torch.from_numpy(np.repeat(a[None, 0], n, 0)) for a in acts]
     blue = [torch.from_numpy(np.repeat(a[None, 1], n, 0)) for a in acts]
 
@@ -109,7 +110,7 @@ def wrapper(acts: np.ndarray) -> Callable[[], int]:
             obs, rew, term, trunc, _ = self.env.step(actions)
             return obs, rew, term, trunc, {a: {} for a in obs}
 
-    inner = swordfight_v0.parallel_env(max_steps=10**9, hits_to_win=10**6)
+    inner = swordfight_v0.parallel_env(max_steps=10**9, hits_to_win=10**6, knockdown_height=0.0)
     env = PettingZooWrapper(NoInfo(inner), done_on_any=True)
     red = [torch.from_numpy(a[None, 0]) for a in acts]
     blue = [torch.from_numpy(a[None, 1]) for a in acts]

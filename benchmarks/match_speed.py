@@ -8,8 +8,8 @@ Prints, measured side by side in this run:
 - the wall time of a 1000-step match recorded vs not (min of interleaved repeats); target <= 15%,
 - the .rrd size of that 1000-step match; target <= 5 MB.
 
-Matches are `random` vs `random` with ``hits_to_win`` high enough that every match lasts
-``--steps`` env steps, so the work per match is fixed.
+Matches are `random` vs `random` with ``hits_to_win`` high enough and the knockdown rule off, so
+that every match lasts ``--steps`` env steps and the work per match is fixed.
 """
 
 from __future__ import annotations
@@ -63,14 +63,16 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=200, help="env steps per throughput match")
     p.add_argument("--repeats", type=int, default=3, help="recorded/plain pairs of 1000 steps")
     args = p.parse_args()
-    spec = EnvSpec(args.env, {"max_steps": args.steps, "hits_to_win": 10**6})
+    spec = EnvSpec(
+        args.env, {"max_steps": args.steps, "hits_to_win": 10**6, "knockdown_height": 0.0}
+    )
 
     one = throughput(spec, args.jobs, 1)
     two = throughput(spec, args.jobs, 2)
     print(f"matches/s ({args.steps} steps): 1 worker {one:.2f}, 2 workers {two:.2f}")
     print(f"  speed-up {two / one:.2f}x (target >= 1.8x; {os.cpu_count()} cores here)")
 
-    long = EnvSpec(args.env, {"max_steps": 1000, "hits_to_win": 10**6})
+    long = EnvSpec(args.env, {"max_steps": 1000, "hits_to_win": 10**6, "knockdown_height": 0.0})
     with tempfile.TemporaryDirectory() as tmp:
         plain, rec, size = recording(long, args.repeats, Path(tmp))
     print(f"1000-step match: {plain:.2f} s plain, {rec:.2f} s recorded")
