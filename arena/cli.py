@@ -173,6 +173,9 @@ def eval_cmd(
     episodes: Annotated[int, typer.Option(help="Episodes (games) to play.")] = 10,
     max_steps: Annotated[int, typer.Option(help="Swordfight: env steps per game.")] = 1000,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    explore: Annotated[
+        bool, typer.Option(help="Swordfight: sample actions as in training (default: greedy).")
+    ] = False,
     json_: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Evaluate a checkpoint: mean return on a Gymnasium task, or games against an opponent."""
@@ -188,6 +191,7 @@ def eval_cmd(
             episodes=episodes,
             max_steps=max_steps,
             seed=seed,
+            explore=explore,
         )
     except EvalError as exc:
         console.print(f"[red]error:[/red] {exc}")

@@ -22,6 +22,7 @@ def evaluate_checkpoint(
     episodes: int = 10,
     max_steps: int = 1000,
     seed: int = 0,
+    explore: bool = False,
 ) -> dict[str, Any]:
     """Evaluate `checkpoint`.
 
@@ -29,6 +30,7 @@ def evaluate_checkpoint(
     `episodes` swordfight games against `opponent` (colours alternate): wins, draws, losses,
     win rate (draws half), hits landed and taken per game, mean return, mean game length in steps
     and how the games ended (``end_reasons``: e.g. {"knockdown": 7, "time_limit": 3}).
+    ``explore`` samples actions as in training instead of acting greedily.
     """
     from agents.checkpoint import CheckpointError, load
 
@@ -68,7 +70,13 @@ def evaluate_checkpoint(
         colour = ("red", "blue")[g % 2]
         other = ("blue", "red")[g % 2]
         r = play_match(
-            spec, learner, opp, seed=seed + g, a_colour=colour, names=("learner", "opponent")
+            spec,
+            learner,
+            opp,
+            seed=seed + g,
+            a_colour=colour,
+            names=("learner", "opponent"),
+            explore=explore,
         )
         wins += r.winner == "learner"
         losses += r.winner == "opponent"

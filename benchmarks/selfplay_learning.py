@@ -12,8 +12,10 @@ reports:
 - games (``--games``, colours alternating, full 1000-step limit) of the final checkpoint and of
   the untrained one (RUN_DIR/initial.pt, the same seed) against `random` and against `still`:
   win rate (draws half; the target against `random` is >= 0.8), hits, how games ended, and the
-  mean game length. Against `still`, which stands and never attacks, the game length is how long
-  the learner's greedy policy stays up (or how fast it knocks `still` down),
+  mean game length; and against `still` once more with the actions sampled as in training.
+  Against `still`, which stands and never attacks, the game length is how long the learner stays
+  up (or how fast it knocks `still` down); greedy, both checkpoints stand about as well as
+  `still` itself, so the sampled games are the ones that show what training changed,
 - for reference, `still` against `random`: under the knockdown rule a fighter that merely stays
   upright beats `random`, which falls within a second,
 - the learner's Elo from the evaluation games during training.
@@ -45,9 +47,23 @@ def _first_last(rows: list[dict], key: str) -> tuple[float, float]:
 
 
 def _games(checkpoint: str, games: int, seed: int) -> dict[str, dict]:
-    return {
+    out = {
         opp: evaluate_checkpoint(checkpoint, opponent=opp, episodes=games, seed=seed)
         for opp in ("random", "still")
+    }
+    # With the actions sampled as in training, the game length against `still` is how long the
+    # policy stays up under its own exploration noise.
+    out["still_sampled"] = evaluate_checkpoint(
+        checkpoint, opponent="still", episodes=games, seed=seed, explore=True
+    )
+    return out
+
+
+def _evaluate(run_dir: Path, games: int, seed: int) -> dict[str, dict]:
+    return {
+        "final": _games(str(run_dir / "checkpoints" / "latest.pt"), games, seed),
+        "untrained": _games(str(run_dir / "initial.pt"), games, seed),
+        "reference": _still_vs_random(games, seed),
     }
 
 
@@ -76,14 +92,28 @@ def main() -> None:
     parser.add_argument("--games", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", action="append", default=[], help="config override key=value")
+    parser.add_argument(
+        "--eval-only", action="store_true", help="re-run the games of a finished --out run"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.eval_only:
+        if not args.out:
+            parser.error("--eval-only needs --out RUN_DIR")
+        path = Path(args.out) / "learning.json"
+        report = {
+            **json.loads(path.read_text()),
+            **_evaluate(Path(args.out), args.games, args.seed + 1),
+        }
+        path.write_text(json.dumps(report, indent=1))
+        print(json.dumps(report, indent=1))
+        return
     out = args.out or tempfile.mkdtemp(prefix=f"selfplay_{args.algo}_")
     cfg = load_config(
         args.algo, None, args.set, steps=10**9, num_envs=args.num_envs, seed=args.seed
     )
     trainer = Trainer(cfg, out)
-    initial = str(agents.save(trainer.agent, Path(out) / "initial.pt"))
+    agents.save(trainer.agent, Path(out) / "initial.pt")
     budget = args.minutes * 60
     start = time.perf_counter()
 
@@ -111,9 +141,7 @@ def main() -> None:
         "knocked_down_first_last_10pct": _first_last(rows, "selfplay/knocked_down"),
         "standing_first_last_10pct": _first_last(rows, "selfplay/standing"),
         "elo": summary["elo"],
-        "final": _games(summary["checkpoint"], args.games, args.seed + 1),
-        "untrained": _games(initial, args.games, args.seed + 1),
-        "reference": _still_vs_random(args.games, args.seed + 1),
+        **_evaluate(trainer.run.root, args.games, args.seed + 1),
     }
     (trainer.run.root / "learning.json").write_text(json.dumps(report, indent=1))
     print(json.dumps(report, indent=1))

@@ -266,8 +266,11 @@ def play_match(
     names: tuple[str, str] = ("a", "b"),
     index: int = 0,
     meta: Mapping[str, Any] | None = None,
+    explore: bool = False,
 ) -> MatchResult:
     """Play one game of `policy_a` (as `a_colour`) against `policy_b`; return its result.
+
+    Policies act greedily unless ``explore`` (sample, as in training).
 
     ``recorder`` is a `matches.recorder.MatchRecorder` or a path to write an .rrd to;
     ``archive`` a `matches.archive.MatchArchive` that receives both fighters' episodes;
@@ -311,7 +314,7 @@ def play_match(
             for c in env.agents:
                 try:
                     out = policies[c].act(
-                        _batch(obs[c]), states[c], reward=last_reward[c], explore=False
+                        _batch(obs[c]), states[c], reward=last_reward[c], explore=explore
                     )
                     actions[c] = _checked_action(c, out, spaces[c])
                     states[c] = out[1]

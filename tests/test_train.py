@@ -16,6 +16,7 @@ import agents
 from agents.checkpoint import load
 from arena.cli import app
 from arena.core import SwordfightConfig
+from arena.evaluation import evaluate_checkpoint
 from arena.rewards import RewardConfig
 from arena.selfplay import (
     LATEST,
@@ -263,6 +264,12 @@ def test_eval_against_an_opponent(tmp_path):
     assert ev.exit_code == 0, ev.output
     report = json.loads(ev.output.strip().splitlines()[-1])
     assert report["games"] == 2 and report["wins"] + report["draws"] + report["losses"] == 2
+    assert report["steps_per_game"] == 20 and report["end_reasons"] == {"time_limit": 2}
+    # Sampled actions (--explore) differ from the greedy ones: the returns differ.
+    ckpt = str(out / "checkpoints" / "latest.pt")
+    greedy = evaluate_checkpoint(ckpt, opponent="still", episodes=1, max_steps=20)
+    sampled = evaluate_checkpoint(ckpt, opponent="still", episodes=1, max_steps=20, explore=True)
+    assert sampled["mean_return"] != greedy["mean_return"]
 
 
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
