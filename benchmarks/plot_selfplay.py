@@ -1,0 +1,60 @@
+"""Curves of self-play runs (from their metrics.jsonl): episode length, knocked-down fraction,
+win rate and Elo against env steps.
+
+    python benchmarks/plot_selfplay.py RUN_DIR [RUN_DIR ...] --to benchmarks/results/selfplay.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+PANELS = (
+    ("train/episode_length", "episode length (steps)"),
+    ("selfplay/knocked_down", "learner knocked down (fraction of episodes)"),
+    ("selfplay/win_rate", "win rate in training"),
+    ("elo/learner", "Elo (evaluation games)"),
+)
+
+
+def _smooth(y: np.ndarray, k: int = 20) -> np.ndarray:
+    """Moving average over `k` batches, NaN-aware."""
+    out = np.full_like(y, np.nan)
+    for i in range(len(y)):
+        window = y[max(0, i - k + 1) : i + 1]
+        if np.isfinite(window).any():
+            out[i] = np.nanmean(window)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("runs", nargs="+")
+    parser.add_argument("--to", required=True)
+    args = parser.parse_args()
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(5 * len(PANELS), 3.6))
+    for run in args.runs:
+        lines = (Path(run) / "metrics.jsonl").read_text().splitlines()
+        rows = [r for r in map(json.loads, lines) if "steps" in r]
+        label = Path(run).name
+        steps = np.array([r["steps"] for r in rows], float)
+        for ax, (key, title) in zip(axes, PANELS, strict=True):
+            y = np.array([r.get(key, np.nan) for r in rows], float)
+            ax.plot(steps, _smooth(y), label=label)
+            ax.set_title(title, fontsize=10)
+            ax.set_xlabel("env steps")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(args.to, dpi=90)
+    print(f"wrote {args.to}")
+
+
+if __name__ == "__main__":
+    main()
