@@ -94,10 +94,7 @@ class TrainConfig:
         for key, sub in subs.items():
             if key in d:
                 _reject_unknown(sub, d[key], f"{key}.")
-                values = dict(d[key])
-                if key == "eval" and "baselines" in values:
-                    values["baselines"] = tuple(values["baselines"])
-                d[key] = sub(**values)
+                d[key] = sub(**_as_field_types(sub, d[key]))
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:

@@ -458,6 +458,8 @@ def test_an_integer_written_for_a_float_agent_option_is_a_float(tmp_path):
     agent = Trainer(cfg, tmp_path / "r").agent
     assert agent.config.init_log_std == -3.0 and isinstance(agent.config.init_log_std, float)
     assert agent.config.hidden == (32, 32)
+    sub = load_config("ppo", None, ['eval.baselines=["random"]', "pool.latest_prob=1"])
+    assert sub.eval.baselines == ("random",) and isinstance(sub.pool.latest_prob, float)
 
 
 def test_snapshot_deleted_mid_episode_or_missing_does_not_stop_training(tmp_path):
