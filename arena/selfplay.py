@@ -272,13 +272,16 @@ class SelfPlayEnv(EnvBase):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(n).numpy()
         latest = self.latest()
+        stage_opponent = None  # the curriculum's fixed opponent of the current stage, if any
+        if self.curriculum is not None and self.learner_steps is not None:
+            stage_opponent = self.curriculum.opponent(self.learner_steps())
         for i in np.arange(n) if mask is None else np.flatnonzero(mask):
             self.core.reset(int(i), int(self.rng.integers(2**31)))
             self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
             self.episodes[i] += 1
             ref = self.pool.sample(self.rng)
-            if self.pool.fixed is None and self.curriculum and self.learner_steps:
-                ref = self.curriculum.opponent(self.learner_steps()) or ref
+            if self.pool.fixed is None and stage_opponent:
+                ref = stage_opponent
             try:
                 policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
             except (OSError, ValueError) as exc:  # a snapshot deleted or unreadable: play latest
