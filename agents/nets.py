@@ -96,12 +96,16 @@ class ImageCNN(nn.Module):
     def __init__(self, shape: tuple[int, int, int], channels: tuple[int, int] = (16, 32)):
         super().__init__()
         h, w, c = shape
+        conv_hw = ((h + 1) // 2, (w + 1) // 2)  # after the stride-2 convolution
+        pool_hw = (min(5, conv_hw[0]), min(5, conv_hw[1]))
         self.net = nn.Sequential(
             nn.Conv2d(c, channels[0], 3, stride=2, padding=1),
             nn.ReLU(),
             nn.Conv2d(channels[0], channels[1], 3, stride=1, padding=1),
             nn.ReLU(),
-            nn.AdaptiveAvgPool2d((min(5, (h + 1) // 2), min(5, (w + 1) // 2))),
+            # No pooling where it would be the identity (10x10 cameras): the identity pool's
+            # backward alone was a fifth of a PPO update's CPU time.
+            nn.AdaptiveAvgPool2d(pool_hw) if pool_hw != conv_hw else nn.Identity(),
             nn.Flatten(),
         )
         with torch.no_grad():
