@@ -22,15 +22,23 @@ Read top to bottom: config -> network -> agent -> numpy policy.
   step.
 - Return-to-go is divided by ``return_scale`` (from the config, else the largest absolute episode
   return of the first dataset trained on).
-- Acting is deterministic (``explore`` is ignored); there is no online fine-tuning (the Online
-  DT's `OnlineDTLoss` would need a stochastic actor and an online replay, not written yet).
+- Acting is deterministic; ``explore=True`` adds Gaussian noise (``explore_std``) to the
+  predicted action, and the noisy action is what the context remembers.
+- Online fine-tuning (`online_round`, after Zheng et al., "Online Decision Transformer", 2022):
+  episodes played with exploration are appended to an online dataset, where their returns-to-go
+  are the returns they actually got (hindsight relabelling: the writer computes them), and the
+  agent keeps training on batches that mix offline and online windows. The target return
+  follows the best episode return seen so far, so the policy asks for what it has achieved.
+  The Online DT's entropy-regularised stochastic actor (torchrl's `OnlineDTLoss`) is not used:
+  its exploration here is fixed Gaussian noise on a deterministic actor.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -41,7 +49,7 @@ from torch import nn
 from torchrl.objectives import DTLoss
 
 from agents.base import Agent, Observation, Policy, register
-from agents.datasets import TrajectoryDataset
+from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.nets import ObsEncoder, obs_to_torch, resolve_device
 
 # ----------------------------------------------------------------------------------------------
@@ -82,6 +90,11 @@ class DTConfig:
     training data. Overridable per policy (``agent.policy(target_return=...)``)."""
     return_scale: float | None = None
     """Returns-to-go are divided by this; None -> largest |episode return| of the dataset."""
+    explore_std: float = 0.1
+    """Std of the Gaussian noise added to actions when acting with ``explore=True`` (online
+    fine-tuning)."""
+    online_fraction: float = 0.5
+    """Online fine-tuning: the fraction of each batch drawn from the online episodes."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -242,22 +255,48 @@ class DecisionTransformerAgent(Agent):
         }
 
     def fit(
-        self, dataset: TrajectoryDataset, steps: int, batch_size: int | None = None
+        self,
+        dataset: TrajectoryDataset | None,
+        steps: int,
+        batch_size: int | None = None,
+        *,
+        online: TrajectoryDataset | None = None,
     ) -> dict[str, float]:
         """Take `steps` gradient steps on windows sampled from `dataset`; return the metrics
         averaged over the last tenth of the steps. Sampling is seeded by the agent's seed (and
-        resumes from checkpoints); dropout draws from torch's global RNG."""
+        resumes from checkpoints); dropout draws from torch's global RNG.
+
+        With ``online`` (episodes the agent played), ``online_fraction`` of each batch is drawn
+        from it; without an offline `dataset` every window is."""
+        first = dataset if dataset is not None else online
+        if first is None:
+            raise ValueError("fit needs a dataset or online episodes")
         if not self.prepared:
-            self.prepare(dataset)
+            self.prepare(first)
+        if not 0.0 <= self.config.online_fraction <= 1.0:
+            fraction = self.config.online_fraction
+            raise ValueError(f"DTConfig.online_fraction must be in [0, 1], got {fraction}")
         batch_size = batch_size or self.config.batch_size
+        k = self.config.context_len
+        n_online = 0
+        if online is not None and len(online):
+            n_online = round(batch_size * (self.config.online_fraction if dataset else 1.0))
+        sources = [(dataset, batch_size - n_online), (online, n_online)]
         history = []
         for _ in range(steps):
-            batch = dataset.sample(batch_size, self.config.context_len, self._sample_gen)
+            parts = [ds.sample(n, k, self._sample_gen) for ds, n in sources if n]
+            batch = parts[0] if len(parts) == 1 else torch.cat(parts, dim=0)
             history.append(self.update(batch))
         tail = history[-max(1, math.ceil(steps / 10)) :]
         return {k: float(np.mean([m[k] for m in tail])) for k in tail[0]} if tail else {}
 
     # -- acting --------------------------------------------------------------------------------
+
+    def observe_returns(self, returns: np.ndarray) -> None:
+        """Raise the default target return to the best of `returns` (episodes played online)."""
+        if len(returns):
+            best = float(np.max(returns))
+            self.best_return = best if self.best_return is None else max(self.best_return, best)
 
     def policy(self, target_return: float | None = None) -> DTPolicy:
         """A numpy policy conditioned on `target_return` (default: the config's, else the best
@@ -322,6 +361,8 @@ class DTPolicy(Policy):
         self.observation_space, self.action_space = agent.observation_space, agent.action_space
         self.target_return = target_return
         self.k = agent.config.context_len
+        # Exploration noise; seeded so that a run's online episodes repeat.
+        self._rng = np.random.default_rng([agent.seed, agent.updates])
 
     def initial_state(self, batch_size: int) -> DTState:
         def zeros(space: gym.spaces.Box) -> np.ndarray:
@@ -389,7 +430,10 @@ class DTPolicy(Policy):
         )  # (B, K, A)
         net.train(was_training)
         action = pred[:, pos].cpu().numpy().astype(np.float32)  # (B, A)
-        ctx_action[:, pos] = action
+        if explore and self.agent.config.explore_std > 0:
+            noise = self._rng.normal(0.0, self.agent.config.explore_std, action.shape)
+            action = np.clip(action + noise, -1.0, 1.0).astype(np.float32)
+        ctx_action[:, pos] = action  # what was done, noise included
         new_state = DTState(
             observation=ctx_obs,
             action=ctx_action,
@@ -401,10 +445,62 @@ class DTPolicy(Policy):
         return action.reshape(batch, *self.action_space.shape), new_state
 
 
+# ----------------------------------------------------------------------------------------------
+# Online fine-tuning
+# ----------------------------------------------------------------------------------------------
+
+
+class EpisodeLike(Protocol):
+    """One episode as `matches.archive.Episode` holds it."""
+
+    observations: Any  # (T, ...) array or dict of them
+    actions: np.ndarray  # (T, A)
+    rewards: np.ndarray  # (T,)
+    terminated: bool
+    truncated: bool
+    meta: dict[str, Any]
+
+
+def online_round(
+    agent: DecisionTransformerAgent,
+    episodes: Iterable[EpisodeLike],
+    writer: TrajectoryWriter,
+    offline: TrajectoryDataset | None,
+    updates: int,
+    batch_size: int | None = None,
+) -> dict[str, float]:
+    """One round of online fine-tuning: append `episodes` (played by ``agent.policy()`` with
+    ``explore=True``) to `writer`'s dataset, raise the target return to the best one reached,
+    and take `updates` gradient steps on batches mixing `offline` and all online windows."""
+    returns, steps = [], 0
+    for ep in episodes:
+        writer.add_episode(
+            ep.observations,
+            ep.actions,
+            ep.rewards,
+            terminated=ep.terminated,
+            truncated=ep.truncated,
+            meta=ep.meta,
+        )
+        returns.append(float(np.sum(ep.rewards, dtype=np.float64)))
+        steps += len(ep.rewards)
+    online = TrajectoryDataset(writer.path)  # a snapshot that includes this round's episodes
+    agent.observe_returns(online.episode_returns())
+    metrics = agent.fit(offline, updates, batch_size, online=online) if updates > 0 else {}
+    return {
+        **metrics,
+        "online/episodes": float(len(returns)),
+        "online/env_steps": float(steps),
+        "online/episode_return": float(np.mean(returns)) if returns else math.nan,
+        "online/target_return": float(agent.best_return or math.nan),
+    }
+
+
 __all__ = [
     "DTConfig",
     "DTPolicy",
     "DTState",
     "DecisionTransformerAgent",
     "DecisionTransformerNet",
+    "online_round",
 ]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -131,8 +131,9 @@ def train_cmd(
     ]
     with Progress(*columns, console=console, transient=False) as bar:
         task = bar.add_task(
-            f"train {cfg.algo}", total=cfg.steps, completed=trainer.agent.steps, stats=""
+            f"train {cfg.algo}", total=cfg.steps, completed=trainer.progress_steps, stats=""
         )
+        online: list[Any] = [None]  # the fine-tuning task, once it starts
 
         def progress(m: dict[str, float]) -> None:
             parts = [f"{m.get('time/fps', float('nan')):.0f} steps/s"]
@@ -140,12 +141,20 @@ def train_cmd(
                 ("train/episode_return", "return"),
                 ("selfplay/win_rate", "win"),
                 ("elo/learner", "elo"),
-                ("loss/dt", "loss"),
+                ("loss/action", "loss"),
             ):
                 v = m.get(key)
                 if v is not None and v == v:
                     parts.append(f"{label} {v:.2f}" if label != "elo" else f"elo {v:.0f}")
-            bar.update(task, completed=m.get("steps", 0), stats="  ".join(parts))
+            if "online/steps" in m:  # an offline agent's self-play fine-tuning
+                if online[0] is None:
+                    bar.update(task, completed=cfg.steps)
+                    online[0] = bar.add_task(
+                        f"fine-tune {cfg.algo} by self-play", total=cfg.online_steps, stats=""
+                    )
+                bar.update(online[0], completed=m["online/steps"], stats="  ".join(parts))
+            else:
+                bar.update(task, completed=m.get("steps", 0), stats="  ".join(parts))
 
         try:
             summary = trainer.fit(progress)

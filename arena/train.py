@@ -9,6 +9,8 @@ A run directory holds everything::
     RUN_DIR/metrics.rrd          the same metrics (and Elo) as Rerun time series
     RUN_DIR/elo.json             the learner's Elo and its evaluation games (survives resume)
     RUN_DIR/recordings/          evaluation matches now and then (.rrd)
+    RUN_DIR/online/              offline agents fine-tuned by self-play: the games they played
+                                 (an `agents.datasets` trajectory dataset)
 
 Checkpoints are written to a temp file and renamed (`agents.checkpoint.save`), so a crash, a full
 disk or Ctrl-C never leaves a broken ``latest.pt``.
@@ -22,6 +24,7 @@ import logging
 import math
 import os
 import shutil
+import time
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -79,6 +82,10 @@ class TrainConfig:
     dataset: str | None = None  #: offline agents (dt): the trajectory dataset to fit
     batch_size: int = 64  #: offline agents: dataset batch size
     slice_len: int | None = None  #: offline agents: context length (default: the agent's)
+    #: offline agents: env steps of self-play fine-tuning after the offline updates (0: none);
+    #: games are played `num_envs` at a time, then the agent trains on offline + online windows
+    online_steps: int = 0
+    online_utd: float = 0.25  #: offline agents: gradient updates per env step played online
     env: dict[str, Any] = field(default_factory=dict)  #: SwordfightConfig fields
     agent: dict[str, Any] = field(default_factory=dict)  #: the agent's config fields
     pool: PoolConfig = field(default_factory=PoolConfig)
@@ -196,6 +203,7 @@ class RunDir:
         self.elo = self.root / "elo.json"
         self.config = self.root / "config.toml"
         self.recordings = self.root / "recordings"
+        self.online = self.root / "online"
 
     def prepare(self) -> None:
         """Create the folders; a clear `TrainError` if they can't be written or the disk is full."""
@@ -260,8 +268,11 @@ class Trainer:
             raise TrainError(
                 f"unknown agent {config.algo!r}; available: {', '.join(agents.available())}"
             )
-        if agents.base.factory(config.algo).kind == "offline" and not config.dataset:
+        offline = agents.base.factory(config.algo).kind == "offline"
+        if offline and not config.dataset:
             raise TrainError(f"agent {config.algo!r} learns offline: pass --dataset PATH")
+        if config.online_steps and not offline:
+            raise TrainError("online_steps is for offline agents (dt); online agents train online")
         self.run.prepare()
         self.trainer_state: dict[str, Any] = {
             "resumes": 0,
@@ -295,6 +306,13 @@ class Trainer:
         self._restore_rng(self._rng_state_to_restore)
         self.elo = TrainingElo(self.run.elo, config.eval.k)
         self._rerun = None
+
+    @property
+    def progress_steps(self) -> int:
+        """What `config.steps` counts so far: env steps, or an offline agent's updates."""
+        if self.agent.kind == "offline":
+            return int(self.trainer_state.get("updates", 0))
+        return int(self.agent.steps)
 
     # -- construction
     @property
@@ -547,6 +565,88 @@ class Trainer:
             if st["updates"] - st["last_checkpoint"] >= cfg.checkpoint_every:
                 self.save_checkpoint()
                 st["last_checkpoint"] = st["updates"]
+        if cfg.online_steps and st["updates"] >= cfg.steps:
+            self._fit_offline_by_selfplay(ds, progress)
+
+    def _fit_offline_by_selfplay(self, ds, progress) -> None:
+        """Online fine-tuning of an offline agent (`agents.decision_transformer.online_round`):
+        rounds of `num_envs` self-play games against the pool, played with exploration; the
+        learner's episodes go to RUN_DIR/online, then ``online_utd`` updates per step played."""
+        from agents.datasets import TrajectoryWriter
+        from agents.decision_transformer import online_round
+        from arena.swordfight_v0 import observation_space
+        from matches.match import EnvSpec, play_match
+
+        cfg, st = self.config, self.trainer_state
+        if not hasattr(self.agent, "observe_returns"):
+            raise TrainError(f"agent {cfg.algo!r} has no online fine-tuning")
+        obs_space, act_space = ds.observation_space, ds.action_space
+        if obs_space != observation_space(self.env_config) or act_space != SelfPlayEnv.ACTION_SPACE:
+            raise TrainError(
+                f"the dataset {cfg.dataset} is not from this swordfight env "
+                f"(observation space {obs_space}); online fine-tuning plays the swordfight env"
+            )
+        for key in ("online_steps", "online_games", "last_online_snapshot", "last_online_eval"):
+            st.setdefault(key, 0)
+        st.setdefault("last_online_checkpoint", 0)
+        spec = EnvSpec(SWORDFIGHT_ENTRY, cfg.env)
+        rng = np.random.default_rng([cfg.seed, 17, st["resumes"]])
+        capacity = max(1_000_000, 2 * (cfg.online_steps + cfg.num_envs * self.env_config.max_steps))
+        try:
+            writer = TrajectoryWriter(self.run.online, obs_space, act_space, max_steps=capacity)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise TrainError(f"cannot open the online dataset {self.run.online}: {exc}") from None
+        try:
+            while st["online_steps"] < cfg.online_steps:
+                t0 = time.perf_counter()
+                learner = self.agent.policy()
+                episodes, scores, played = [], [], 0
+                for _ in range(cfg.num_envs):
+                    ref = self.pool.sample(rng)
+                    opponent = self.pool.policy(ref, learner, obs_space, act_space)
+                    name = Path(ref).stem if ref.endswith(".pt") else ref
+                    game = st["online_games"]
+                    result = play_match(
+                        spec,
+                        learner,
+                        opponent,
+                        seed=cfg.seed * 7919 + 104729 * (st["resumes"] + 1) + game,
+                        a_colour=("red", "blue")[game % 2],
+                        keep_episodes=True,
+                        names=("learner", name),
+                        explore=True,
+                    )
+                    st["online_games"] += 1
+                    played += result.steps
+                    scores.append(result.score_a)
+                    episodes += [e for e in result.episodes if e.meta["entrant"] == "learner"]
+                updates = max(1, round(cfg.online_utd * played))
+                try:
+                    m = online_round(self.agent, episodes, writer, ds, updates, cfg.batch_size)
+                except OSError as exc:
+                    raise TrainError(f"could not write the online dataset: {exc}") from None
+                st["online_steps"] += played
+                steps = st["online_steps"]
+                m["online/steps"] = float(steps)
+                m["selfplay/win_rate"] = float(np.mean(scores))
+                m["time/fps"] = played / (time.perf_counter() - t0)
+                if cfg.opponent is None and (
+                    steps - st["last_online_snapshot"] >= cfg.pool.snapshot_every
+                ):
+                    self.pool.add(self.agent)
+                    st["last_online_snapshot"] = steps
+                if cfg.eval.every and steps - st["last_online_eval"] >= cfg.eval.every:
+                    m.update(self.evaluate())
+                    st["last_online_eval"] = steps
+                m["elo/learner"] = self.elo.rating
+                self._log({"steps": float(self.agent.updates), **m})  # gradient updates in all
+                if steps - st["last_online_checkpoint"] >= cfg.checkpoint_every:
+                    self.save_checkpoint()
+                    st["last_online_checkpoint"] = steps
+                if progress and progress(m):
+                    break
+        finally:
+            writer.close()
 
     def _fit_online(self, progress) -> None:
         from agents.training import train

@@ -8,8 +8,14 @@ import torch
 
 import agents
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
-from agents.decision_transformer import DecisionTransformerAgent, DecisionTransformerNet, DTConfig
+from agents.decision_transformer import (
+    DecisionTransformerAgent,
+    DecisionTransformerNet,
+    DTConfig,
+    online_round,
+)
 from agents.toy import RANDOM_RETURN, SPEED, ReachEnv
+from matches.archive import Episode
 
 SMALL = DTConfig(context_len=5, embed_dim=32, n_layer=2, n_head=2, max_timestep=64, dropout=0.1)
 
@@ -222,3 +228,102 @@ def test_learns_reach_from_mixed_dataset(reach_dataset):
     print(f"normalised score: conditioned on the best return {high:.2f}, on a low one {low:.2f}")
     assert high >= 0.8, (high, low)
     assert high - low >= 0.3, (high, low)
+
+
+# ---------------------------------------------------------------------- online fine-tuning
+
+
+def play_reach(policy, num_envs: int, seed: int, explore: bool) -> tuple[list[Episode], float]:
+    """One batch of ReachEnv episodes (``reward="progress"``) played by a numpy `policy` with
+    rewards fed back; returns them as `Episode`s (what self-play games give) and their mean
+    return."""
+    env = ReachEnv(num_envs, seed=seed, reward="progress")
+    td, state, reward = env.reset(), None, None
+    obs, actions, rewards, ends = [], [], [], {}
+    for t in range(env.horizon):
+        o = td["observation"].numpy()
+        action, state = policy.act(o, state, reward=reward, explore=explore)
+        td = env.step(td.set("action", torch.from_numpy(action)))
+        reward = td["next", "reward"].squeeze(-1).numpy()
+        obs.append(o), actions.append(action), rewards.append(reward)
+        for i in td["next", "done"].squeeze(-1).nonzero().flatten().tolist():
+            ends.setdefault(i, (t + 1, bool(td["next", "terminated"][i])))
+        td = td["next"].exclude("reward")
+        if len(ends) == num_envs:
+            break
+    o_, a_, r_ = np.stack(obs, 1), np.stack(actions, 1), np.stack(rewards, 1)
+    episodes = [
+        Episode(o_[i, :T], a_[i, :T], r_[i, :T], terminated=term, truncated=not term)
+        for i, (T, term) in sorted(ends.items())
+    ]
+    return episodes, float(np.mean([e.rewards.sum() for e in episodes]))
+
+
+ENDED = {"terminated": True, "truncated": False}
+
+
+def test_exploration_noise_is_what_the_context_remembers():
+    env = ReachEnv(3)
+    agent = DecisionTransformerAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    policy = agent.policy(target_return=1.0)
+    obs = env.reset()["observation"].numpy()
+    greedy, _ = policy.act(obs)
+    noisy, state = policy.act(obs, explore=True)
+    assert np.all(np.abs(noisy) <= 1) and not np.allclose(noisy, greedy)
+    np.testing.assert_allclose(state.action[:, 0], noisy)  # the action taken, noise included
+    np.testing.assert_allclose(policy.act(obs)[0], greedy)  # greedy stays deterministic
+
+
+def test_fit_mixes_offline_and_online_windows(tmp_path):
+    """``online_fraction`` of each batch comes from the online episodes (actions tell the two
+    datasets apart here), and all of it without an offline dataset."""
+    env = ReachEnv(1)
+    datasets = []
+    for name, action in (("offline", 0.5), ("online", -0.5)):
+        with TrajectoryWriter(tmp_path / name, env.observation_space, env.action_space) as w:
+            for _ in range(4):
+                w.add_episode(np.zeros((8, 4)), np.full((8, 2), action), np.ones(8), **ENDED)
+        datasets.append(TrajectoryDataset(tmp_path / name))
+    offline, online = datasets
+    config = DTConfig(**{**SMALL.__dict__, "online_fraction": 0.25})
+    agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device="cpu")
+    seen = []
+    agent.update = lambda batch: seen.append(batch["action"][..., 0]) or {"loss/action": 0.0}
+    agent.fit(offline, 2, batch_size=16, online=online)
+    agent.fit(None, 1, batch_size=16, online=online)
+    assert [int((a < 0).all(-1).sum()) for a in seen] == [4, 4, 16]
+    assert [int((a > 0).all(-1).sum()) for a in seen] == [12, 12, 0]
+
+
+@pytest.mark.slow
+def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
+    """With no offline data at all, a DT that plays ReachEnv with exploration noise and trains
+    on its own episodes (`online_round`: hindsight returns-to-go, a target return that follows
+    the best one reached) learns to go to the target. Mean return ("progress" reward): uniform
+    random about 0.01, the best target-blind policy 0.30, optimal 0.97; this run about 0.46.
+    If the online episodes were not trained on, or the target stayed put, it stays near -0.1."""
+    env = ReachEnv(1)
+    config = DTConfig(
+        context_len=5,
+        embed_dim=64,
+        n_layer=2,
+        n_head=1,
+        dropout=0.0,
+        lr=1e-3,
+        warmup_steps=100,
+        batch_size=64,
+        max_timestep=64,
+        explore_std=0.5,
+    )
+    agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device="cpu")
+    agent.best_return = 0.0  # nothing played yet: ask for no progress
+    untrained = play_reach(agent.policy(), 200, seed=123, explore=False)[1]
+    with TrajectoryWriter(tmp_path, env.observation_space, env.action_space) as writer:
+        for r in range(6):
+            episodes, _ = play_reach(agent.policy(), 100, seed=1000 + r, explore=True)
+            metrics = online_round(agent, episodes, writer, None, updates=200)
+    assert metrics["online/episodes"] == 100 and len(TrajectoryDataset(tmp_path)) > 100
+    assert agent.best_return > 0.5  # the target rose with the returns reached
+    trained = play_reach(agent.policy(), 200, seed=123, explore=False)[1]
+    print(f"mean return: untrained {untrained:.2f}, after 6 online rounds {trained:.2f}")
+    assert trained >= 0.3, (untrained, trained)

@@ -13,7 +13,8 @@ import torch
 from typer.testing import CliRunner
 
 import agents
-from agents.checkpoint import load
+from agents.checkpoint import load, read
+from agents.datasets import TrajectoryDataset
 from arena.cli import app
 from arena.core import SwordfightConfig
 from arena.evaluation import evaluate_checkpoint
@@ -308,6 +309,12 @@ def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
             "slice_len=5",
             "--set",
             "agent.context_len=5",
+            "--set",
+            "num_envs=2",
+            "--set",
+            "env.max_steps=30",
+            "--set",
+            "eval.every=0",
         ],
     )
     assert result.exit_code == 0, result.output
@@ -315,6 +322,29 @@ def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
     assert agent.name == "dt" and agent.updates == 20
     result = runner.invoke(app, ["train", "dt", "--steps", "5", "--out", str(tmp_path / "dt2")])
     assert result.exit_code != 0 and "--dataset" in _text(result)
+
+    # Online fine-tuning by self-play, then --resume with a larger budget continues it.
+    run = tmp_path / "dt"
+    for online_steps in (60, 120):
+        result = runner.invoke(
+            app, ["train", "--resume", str(run), "--set", f"online_steps={online_steps}"]
+        )
+        assert result.exit_code == 0, result.output
+        trainer = read(run / "checkpoints" / "latest.pt")["extra"]["trainer"]
+        assert online_steps <= trainer["online_steps"] < online_steps + 2 * 30
+        online = TrajectoryDataset(run / "online")
+        metas = [online.episode_info(i)["meta"] for i in range(online.num_episodes)]
+        assert all(m["entrant"] == "learner" for m in metas)
+        # Every game gave the learner at least one episode (two when it met itself).
+        assert len({m["seed"] for m in metas}) == trainer["online_games"]
+        assert len(online) >= trainer["online_steps"]
+    agent = load(run / "checkpoints" / "latest.pt")
+    assert agent.updates > 20 + 0.25 * 60  # online_utd updates per env step played
+    lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert any("online/episode_return" in m for m in lines)
+    args = ["train", "ppo", "--steps", "5", "--out", str(tmp_path / "p"), "--set", "online_steps=9"]
+    result = runner.invoke(app, args)
+    assert result.exit_code != 0 and "online_steps" in _text(result)
 
 
 # ---------------------------------------------------------------------- pool and curriculum
