@@ -164,10 +164,12 @@ def train_cmd(
         except TrainError as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(1) from None
-    console.print(
-        f"trained {summary['algo']} for {summary['steps']:,} steps; "
-        f"checkpoint {summary['checkpoint']}"
-    )
+    done = f"{summary['steps']:,} steps"
+    if trainer.agent.kind == "offline":
+        done = f"{trainer.progress_steps:,} updates"
+        if trainer.trainer_state.get("online_steps"):
+            done += f" and {trainer.trainer_state['online_steps']:,} env steps of self-play"
+    console.print(f"trained {summary['algo']} for {done}; checkpoint {summary['checkpoint']}")
 
 
 @app.command("eval")

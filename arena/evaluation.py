@@ -3,6 +3,7 @@ opponent."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,7 @@ def evaluate_checkpoint(
     max_steps: int = 1000,
     seed: int = 0,
     explore: bool = False,
+    env_config: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate `checkpoint`.
 
@@ -30,7 +32,8 @@ def evaluate_checkpoint(
     `episodes` swordfight games against `opponent` (colours alternate): wins, draws, losses,
     win rate (draws half), hits landed and taken per game, mean return, mean game length in steps
     and how the games ended (``end_reasons``: e.g. {"knockdown": 7, "time_limit": 3}).
-    ``explore`` samples actions as in training instead of acting greedily.
+    ``explore`` samples actions as in training instead of acting greedily. ``env_config`` holds
+    swordfight options for the games (a run's ``env`` table, e.g. ``{"start_distance": 1.5}``).
     """
     from agents.checkpoint import CheckpointError, load
 
@@ -54,7 +57,7 @@ def evaluate_checkpoint(
 
     from matches.match import Entrant, EnvSpec, load_policy, play_match
 
-    spec = EnvSpec(SWORDFIGHT_ENTRY, {"max_steps": max_steps})
+    spec = EnvSpec(SWORDFIGHT_ENTRY, {**(env_config or {}), "max_steps": max_steps})
     probe = spec.make()
     obs_space, act_space = probe.observation_space("red"), probe.action_space("red")
     probe.close()

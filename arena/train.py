@@ -37,7 +37,14 @@ import torch
 import agents
 from agents.checkpoint import CheckpointError, load, save
 from arena.core import SwordfightConfig
-from arena.selfplay import CurriculumConfig, OpponentPool, PoolConfig, SelfPlayEnv, batch_stats
+from arena.selfplay import (
+    LATEST,
+    CurriculumConfig,
+    OpponentPool,
+    PoolConfig,
+    SelfPlayEnv,
+    batch_stats,
+)
 
 log = logging.getLogger(__name__)
 
@@ -603,7 +610,11 @@ class Trainer:
                 episodes, scores, played = [], [], 0
                 for _ in range(cfg.num_envs):
                     ref = self.pool.sample(rng)
-                    opponent = self.pool.policy(ref, learner, obs_space, act_space)
+                    try:
+                        opponent = self.pool.policy(ref, learner, obs_space, act_space)
+                    except (OSError, ValueError) as exc:  # a snapshot deleted or unreadable
+                        log.warning("opponent %s unavailable (%s); playing the learner", ref, exc)
+                        ref, opponent = LATEST, learner
                     name = Path(ref).stem if ref.endswith(".pt") else ref
                     game = st["online_games"]
                     result = play_match(
@@ -619,7 +630,9 @@ class Trainer:
                     st["online_games"] += 1
                     played += result.steps
                     scores.append(result.score_a)
-                    episodes += [e for e in result.episodes if e.meta["entrant"] == "learner"]
+                    # The learner's side; both sides when it met itself.
+                    mine = {"learner", LATEST} if ref == LATEST else {"learner"}
+                    episodes += [e for e in result.episodes if e.meta["entrant"] in mine]
                 updates = max(1, round(cfg.online_utd * played))
                 try:
                     m = online_round(self.agent, episodes, writer, ds, updates, cfg.batch_size)

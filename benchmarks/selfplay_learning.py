@@ -37,7 +37,7 @@ import torch
 
 import agents
 from arena.evaluation import evaluate_checkpoint
-from arena.train import Trainer, load_config
+from arena.train import Trainer, load_config, resume_config
 
 
 def _first_last(rows: list[dict], key: str) -> tuple[float, float]:
@@ -46,31 +46,35 @@ def _first_last(rows: list[dict], key: str) -> tuple[float, float]:
     return float(np.mean(values[:k])), float(np.mean(values[-k:]))
 
 
-def _games(checkpoint: str, games: int, seed: int) -> dict[str, dict]:
+def _games(checkpoint: str, games: int, seed: int, env: dict) -> dict[str, dict]:
     out = {
-        opp: evaluate_checkpoint(checkpoint, opponent=opp, episodes=games, seed=seed)
+        opp: evaluate_checkpoint(
+            checkpoint, opponent=opp, episodes=games, seed=seed, env_config=env
+        )
         for opp in ("random", "still")
     }
     # With the actions sampled as in training, the game length against `still` is how long the
     # policy stays up under its own exploration noise.
     out["still_sampled"] = evaluate_checkpoint(
-        checkpoint, opponent="still", episodes=games, seed=seed, explore=True
+        checkpoint, opponent="still", episodes=games, seed=seed, explore=True, env_config=env
     )
     return out
 
 
 def _evaluate(run_dir: Path, games: int, seed: int) -> dict[str, dict]:
+    """Games in the env the run trained in (its config's ``env`` table)."""
+    env = resume_config(run_dir, []).env
     return {
-        "final": _games(str(run_dir / "checkpoints" / "latest.pt"), games, seed),
-        "untrained": _games(str(run_dir / "initial.pt"), games, seed),
-        "reference": _still_vs_random(games, seed),
+        "final": _games(str(run_dir / "checkpoints" / "latest.pt"), games, seed, env),
+        "untrained": _games(str(run_dir / "initial.pt"), games, seed, env),
+        "reference": _still_vs_random(games, seed, env),
     }
 
 
-def _still_vs_random(games: int, seed: int) -> dict:
+def _still_vs_random(games: int, seed: int, env: dict) -> dict:
     from matches.match import Entrant, EnvSpec, load_policy, play_match
 
-    spec = EnvSpec("arena.swordfight_v0", {})
+    spec = EnvSpec("arena.swordfight_v0", env)
     probe = spec.make()
     spaces = probe.observation_space("red"), probe.action_space("red")
     probe.close()

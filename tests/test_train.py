@@ -271,6 +271,11 @@ def test_eval_against_an_opponent(tmp_path):
     greedy = evaluate_checkpoint(ckpt, opponent="still", episodes=1, max_steps=20)
     sampled = evaluate_checkpoint(ckpt, opponent="still", episodes=1, max_steps=20, explore=True)
     assert sampled["mean_return"] != greedy["mean_return"]
+    # Games in the env a run trained in: its options reach the game (here a farther start).
+    far = evaluate_checkpoint(
+        ckpt, opponent="still", episodes=1, max_steps=20, env_config={"start_distance": 4.0}
+    )
+    assert far["mean_return"] != greedy["mean_return"]
 
 
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
@@ -334,9 +339,10 @@ def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
         assert online_steps <= trainer["online_steps"] < online_steps + 2 * 30
         online = TrajectoryDataset(run / "online")
         metas = [online.episode_info(i)["meta"] for i in range(online.num_episodes)]
-        assert all(m["entrant"] == "learner" for m in metas)
-        # Every game gave the learner at least one episode (two when it met itself).
-        assert len({m["seed"] for m in metas}) == trainer["online_games"]
+        # The learner's side of every game, and both sides where it met itself ("latest").
+        assert {m["entrant"] for m in metas} == {"learner", "latest"}
+        learner_games = [m["seed"] for m in metas if m["entrant"] == "learner"]
+        assert len(set(learner_games)) == len(learner_games) == trainer["online_games"]
         assert len(online) >= trainer["online_steps"]
     agent = load(run / "checkpoints" / "latest.pt")
     assert agent.updates > 20 + 0.25 * 60  # online_utd updates per env step played
