@@ -67,7 +67,8 @@ class SwordfightConfig:
     #: a fighter whose head drops below this height (metres; about 1.48 standing) is knocked down:
     #: the episode ends and the fighter loses. 0 turns the rule off.
     knockdown_height: float = 0.8
-    start_distance: float = 2.0  #: torso-to-torso distance at reset, metres
+    #: torso-to-torso distance at reset, metres (1.5: within reach of a lunge, "en garde")
+    start_distance: float = 1.5
     start_noise: float = 0.03  #: std of the seeded reset noise (rad for joints and yaw, m for xy)
     camera: str = "raycast"  #: "raycast" (no OpenGL) or "opengl" (mujoco.Renderer)
     camera_height: int = 10  #: head camera image height, pixels

@@ -17,8 +17,10 @@ Episode            terminated when a fighter reaches ``hits_to_win`` (3) hits or
 **Fighters.** Each humanoid has the DeepMind humanoid's 21 joints (abdomen z/y/x; hip x/z/y,
 knee, ankle y/x per leg; shoulder 1/2 and elbow per arm), a 0.75 m blade fixed to the right hand,
 a shield on the left forearm and a camera in the head. The two fighters collide with each other,
-the floor and the walls, not with themselves. Starts are mirrored (blue's pose is red's rotated
-180 degrees about the vertical) with small seeded noise shared by both.
+the floor and the walls, not with themselves. They start ``start_distance`` (1.5 m) apart, torso
+to torso, facing each other: within reach of a lunge, as fencers start en garde. Starts are
+mirrored (blue's pose is red's rotated 180 degrees about the vertical) with small seeded noise
+shared by both.
 
 **Actions.** Position servos: an action ``a`` in [-1, 1] sets each joint's target angle
 piecewise linearly, -1 the joint's lower limit, 0 the upright reference pose, +1 its upper limit.
@@ -60,7 +62,9 @@ no reward.
 ``shaping`` as a shortcut), plus ``render_mode`` (None or "rgb_array": a third-person frame
 through OpenGL).
 
-**Version history**: v0 (initial release).
+**Version history**: v0 (initial release). Defaults changed before the first tagged release:
+the knockdown rule (``knockdown_height=0.8``) and ``start_distance`` 2.0 -> 1.5 m (from 2 m apart
+a fighter must walk before its blade reaches; self-play PPO learned to stand but never to hit).
 """
 
 from __future__ import annotations

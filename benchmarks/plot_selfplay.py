@@ -1,5 +1,5 @@
 """Curves of self-play runs (from their metrics.jsonl): episode length, knocked-down fraction,
-win rate and Elo against env steps.
+win rate, score against `still` in the evaluation games and Elo against env steps.
 
     python benchmarks/plot_selfplay.py RUN_DIR [RUN_DIR ...] --to benchmarks/results/selfplay.png
 """
@@ -20,6 +20,7 @@ PANELS = (
     ("train/episode_length", "episode length (steps)"),
     ("selfplay/knocked_down", "learner knocked down (fraction of episodes)"),
     ("selfplay/win_rate", "win rate in training"),
+    ("eval/score_vs_still", "score vs still (evaluation games)"),
     ("elo/learner", "Elo (evaluation games)"),
 )
 
@@ -47,7 +48,11 @@ def main() -> None:
         steps = np.array([r["steps"] for r in rows], float)
         for ax, (key, title) in zip(axes, PANELS, strict=True):
             y = np.array([r.get(key, np.nan) for r in rows], float)
-            ax.plot(steps, _smooth(y), label=label)
+            if key.startswith("eval/"):  # a few games now and then: the points themselves
+                seen = np.isfinite(y)
+                ax.plot(steps[seen], y[seen], marker="o", label=label)
+            else:
+                ax.plot(steps, _smooth(y), label=label)
             ax.set_title(title, fontsize=10)
             ax.set_xlabel("env steps")
     axes[0].legend()

@@ -321,7 +321,8 @@ def _rotate_and_swap(env) -> np.ndarray:
 
 
 def test_mirror_fairness_of_observations():
-    env = swordfight_v0.parallel_env(knockdown_height=0.0)  # random actions fall within 30 steps
+    # Random actions fall within 30 steps (no knockdown) and may land hits (no hits limit).
+    env = swordfight_v0.parallel_env(knockdown_height=0.0, hits_to_win=1000)
     env.reset(seed=5)
     rng = np.random.default_rng(5)
     for _ in range(30):  # a generic, asymmetric situation
