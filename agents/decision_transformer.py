@@ -280,7 +280,8 @@ class DecisionTransformerAgent(Agent):
         k = self.config.context_len
         n_online = 0
         if online is not None and len(online):
-            n_online = round(batch_size * (self.config.online_fraction if dataset else 1.0))
+            fraction = 1.0 if dataset is None else self.config.online_fraction
+            n_online = round(batch_size * fraction)
         sources = [(dataset, batch_size - n_online), (online, n_online)]
         history = []
         for _ in range(steps):
