@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -18,6 +20,18 @@ from agents.toy import RANDOM_RETURN, SPEED, ReachEnv
 from matches.archive import Episode
 
 SMALL = DTConfig(context_len=5, embed_dim=32, n_layer=2, n_head=2, max_timestep=64, dropout=0.1)
+#: The learning tests' settings.
+LEARN = DTConfig(
+    context_len=5,
+    embed_dim=64,
+    n_layer=2,
+    n_head=1,
+    dropout=0.0,
+    lr=1e-3,
+    warmup_steps=100,
+    batch_size=64,
+    max_timestep=64,
+)
 
 
 def collect_reach(path, num_envs=100, rounds=3, seed=0, noise=(0.0, 0.25, 0.5, 0.75, 1.0)):
@@ -204,19 +218,8 @@ def test_learns_reach_from_mixed_dataset(reach_dataset):
     returns = reach_dataset.episode_returns()
     eps = np.array([reach_dataset.episode_info(i)["meta"]["eps"] for i in range(len(returns))])
     best_behaviour, noisiest = returns[eps == 0].mean(), returns[eps == 1].mean()
-    config = DTConfig(
-        context_len=5,
-        embed_dim=64,
-        n_layer=2,
-        n_head=1,
-        dropout=0.0,
-        lr=1e-3,
-        warmup_steps=100,
-        batch_size=64,
-        max_timestep=64,
-    )
     agent = DecisionTransformerAgent(
-        reach_dataset.observation_space, reach_dataset.action_space, config, device="cpu"
+        reach_dataset.observation_space, reach_dataset.action_space, LEARN, device="cpu"
     )
     agent.fit(reach_dataset, steps=500)
 
@@ -285,7 +288,7 @@ def test_fit_mixes_offline_and_online_windows(tmp_path):
                 w.add_episode(np.zeros((8, 4)), np.full((8, 2), action), np.ones(8), **ENDED)
         datasets.append(TrajectoryDataset(tmp_path / name))
     offline, online = datasets
-    config = DTConfig(**{**SMALL.__dict__, "online_fraction": 0.25})
+    config = replace(SMALL, online_fraction=0.25)
     agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device="cpu")
     seen = []
     agent.update = lambda batch: seen.append(batch["action"][..., 0]) or {"loss/action": 0.0}
@@ -303,18 +306,7 @@ def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
     random about 0.01, the best target-blind policy 0.30, optimal 0.97; this run about 0.46.
     If the online episodes were not trained on, or the target stayed put, it stays near -0.1."""
     env = ReachEnv(1)
-    config = DTConfig(
-        context_len=5,
-        embed_dim=64,
-        n_layer=2,
-        n_head=1,
-        dropout=0.0,
-        lr=1e-3,
-        warmup_steps=100,
-        batch_size=64,
-        max_timestep=64,
-        explore_std=0.5,
-    )
+    config = replace(LEARN, explore_std=0.5)
     agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device="cpu")
     agent.best_return = 0.0  # nothing played yet: ask for no progress
     untrained = play_reach(agent.policy(), 200, seed=123, explore=False)[1]
