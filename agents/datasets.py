@@ -43,7 +43,7 @@ import fcntl
 import json
 import logging
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -282,6 +282,22 @@ class TrajectoryWriter:
         # Saves the storage's length (the data itself is already in the memory-mapped files).
         self._storage.dumps(self.path / _STORAGE)
         return episode_id
+
+    def add_episodes(self, episodes: Iterable[Any]) -> list[int]:
+        """Append episodes given as objects with ``observations``, ``actions``, ``rewards``,
+        ``terminated``, ``truncated`` and ``meta`` (as `matches.archive.Episode`); returns
+        their ids."""
+        return [
+            self.add_episode(
+                e.observations,
+                e.actions,
+                e.rewards,
+                terminated=e.terminated,
+                truncated=e.truncated,
+                meta=e.meta,
+            )
+            for e in episodes
+        ]
 
     def _release(self) -> None:
         fcntl.flock(self._lock, fcntl.LOCK_UN)

@@ -473,25 +473,17 @@ def online_round(
     """One round of online fine-tuning: append `episodes` (played by ``agent.policy()`` with
     ``explore=True``) to `writer`'s dataset, raise the target return to the best one reached,
     and take `updates` gradient steps on batches mixing `offline` and all online windows."""
-    returns, steps = [], 0
-    for ep in episodes:
-        writer.add_episode(
-            ep.observations,
-            ep.actions,
-            ep.rewards,
-            terminated=ep.terminated,
-            truncated=ep.truncated,
-            meta=ep.meta,
-        )
-        returns.append(float(np.sum(ep.rewards, dtype=np.float64)))
-        steps += len(ep.rewards)
+    episodes = list(episodes)
+    writer.add_episodes(episodes)
+    returns = [float(np.sum(ep.rewards, dtype=np.float64)) for ep in episodes]
+    steps = sum(len(ep.rewards) for ep in episodes)
     online = TrajectoryDataset(writer.path)  # a snapshot that includes this round's episodes
     agent.observe_returns(online.episode_returns())
     metrics = agent.fit(offline, updates, batch_size, online=online) if updates > 0 else {}
     return {
         **metrics,
         "online/episodes": float(len(returns)),
-        "online/env_steps": float(steps),
+        "online/stored_steps": float(steps),  # both sides' where the learner met itself
         "online/episode_return": float(np.mean(returns)) if returns else math.nan,
         "online/target_return": float(agent.best_return or math.nan),
     }

@@ -119,17 +119,7 @@ class MatchArchive:
 
     def add(self, episodes: list[Episode]) -> list[int]:
         """Append episodes; returns their episode ids."""
-        return [
-            self.writer.add_episode(
-                e.observations,
-                e.actions,
-                e.rewards,
-                terminated=e.terminated,
-                truncated=e.truncated,
-                meta=e.meta,
-            )
-            for e in episodes
-        ]
+        return self.writer.add_episodes(episodes)
 
     def close(self) -> None:
         self.writer.close()
