@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import shutil
+import tempfile
 import time
 import tomllib
 from collections.abc import Callable, Mapping
@@ -217,9 +218,9 @@ class RunDir:
         try:
             for folder in (self.root, self.checkpoints, self.pool, self.recordings):
                 folder.mkdir(parents=True, exist_ok=True)
-            probe = self.root / ".write-test"
-            probe.write_bytes(b"ok")
-            probe.unlink()
+            fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=self.root)  # unique name
+            os.close(fd)
+            os.unlink(probe)
         except OSError as exc:
             raise TrainError(f"run directory {self.root} is not writable: {exc}") from None
         free = shutil.disk_usage(self.root).free

@@ -29,6 +29,7 @@ import logging
 import multiprocessing as mp
 import os
 import signal
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
@@ -205,9 +206,10 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
 def _check_writable_dir(folder: Path, what: str) -> str | None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".arena-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        # A unique name: tournaments in threads of one process check the same folder at once.
+        fd, probe = tempfile.mkstemp(prefix=".arena-write-test-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         return f"{what} {folder} is not writable ({exc.strerror or exc})"
     return None
