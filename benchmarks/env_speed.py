@@ -32,9 +32,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from arena import swordfight_v0  # noqa: E402
-from arena.cameras import OpenGLCamera, RayCastCamera  # noqa: E402
-from arena.core import NU  # noqa: E402
-from arena.torchrl_env import SwordfightTorchEnv  # noqa: E402
+from arena.env.cameras import OpenGLCamera, RayCastCamera  # noqa: E402
+from arena.env.core import NU  # noqa: E402
+from arena.env.torchrl_env import SwordfightTorchEnv  # noqa: E402
 
 SEED = 0
 

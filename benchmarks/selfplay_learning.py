@@ -36,8 +36,8 @@ import numpy as np
 import torch
 
 import agents
-from arena.evaluation import evaluate_checkpoint
-from arena.train import Trainer, load_config, resume_config
+from arena.training.evaluation import evaluate_checkpoint
+from arena.training.trainer import Trainer, load_config, resume_config
 
 
 def _first_last(rows: list[dict], key: str) -> tuple[float, float]:

@@ -7,7 +7,7 @@ the best of each kept (wall time; run it on a quiet machine):
 
 - env alone: `SelfPlayEnv` stepped in this process with random learner actions and the learner
   (a fresh agent of that algorithm) as the opponent, i.e. the same env work training does;
-- training on 1 core: `arena.train.Trainer` with the env in this process (``workers=0``);
+- training on 1 core: `arena.training.trainer.Trainer` with the env in this process (``workers=0``);
 - training on 2 cores: one collector process steps the matches while this one learns
   (``workers=1``; ``--workers 0,1,2`` also measures two collector processes).
 
@@ -24,8 +24,8 @@ import time
 import torch
 
 import agents
-from arena.selfplay import OpponentPool, SelfPlayEnv
-from arena.train import Trainer, load_config
+from arena.training.selfplay import OpponentPool, SelfPlayEnv
+from arena.training.trainer import Trainer, load_config
 
 AGENT_SETTINGS = {
     "ppo": ["frames_per_batch=2048"],

@@ -1,31 +1,30 @@
-"""The small interface an env offers so the match recorder can draw it.
+"""What the match recorder reads from an env to draw it, as structural protocols.
 
-The recorder knows nothing about swords: any env whose ``unwrapped`` object implements `Drawable`
-gets its bodies drawn in Rerun. Shapes are static and attached to a body; each step the env gives
-every body's world pose.
+The recorder knows nothing about swords: any env whose ``unwrapped`` object has the three
+`Drawable` methods gets its bodies drawn in Rerun. Shapes are static and attached to a body; each
+step the env gives every body's world pose. The env owns the concrete shape type (for the
+swordfight env, `arena.env.drawing.Shape`); this package only states what it reads of it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class Shape:
+class ShapeLike(Protocol):
     """One static shape fixed to a body, in that body's frame."""
 
     body: int  #: index into `Drawable.draw_bodies()`
     kind: Literal["capsule", "box", "sphere"]
-    #: capsule: (radius, half_length) along the local z axis; box: half sizes (x, y, z);
-    #: sphere: (radius,)
+    #: capsule: (radius, half_length) along the local z axis; box: half sizes; sphere: (radius,)
     size: tuple[float, ...]
     pos: tuple[float, float, float]  #: offset from the body frame, metres
     quat: tuple[float, float, float, float]  #: rotation from the body frame, (w, x, y, z)
     color: tuple[int, int, int]  #: RGB, 0-255
-    name: str = ""  #: readable name (e.g. the MJCF geom name)
+    name: str  #: readable name (e.g. the MJCF geom name)
 
 
 @runtime_checkable
@@ -35,7 +34,7 @@ class Drawable(Protocol):
     def draw_bodies(self) -> list[str]:
         """Entity paths of the bodies, e.g. ``"red/body/torso"``; the order indexes poses."""
 
-    def draw_shapes(self) -> list[Shape]:
+    def draw_shapes(self) -> Sequence[ShapeLike]:
         """Every static shape, each attached to one body."""
 
     def draw_poses(self) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from matches.drawing import Shape
+from matches.drawing import ShapeLike
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ class MatchRecorder:
             for m in ("draw_bodies", "draw_shapes", "draw_poses")
         )
         self.bodies: list[str] = list(self.env.draw_bodies()) if self.drawable else []
-        self.shapes: list[Shape] = list(self.env.draw_shapes()) if self.drawable else []
+        self.shapes: list[ShapeLike] = list(self.env.draw_shapes()) if self.drawable else []
         # Images come from the observation when it holds them (free); otherwise from the env's
         # camera_images(), which renders again and costs about as much as the obs did.
         self.image_source = None
@@ -209,7 +209,7 @@ class MatchRecorder:
 
         if not self.bodies:
             return
-        by_body: dict[int, dict[str, list[Shape]]] = {}
+        by_body: dict[int, dict[str, list[ShapeLike]]] = {}
         for s in self.shapes:
             by_body.setdefault(s.body, {}).setdefault(s.kind, []).append(s)
         for b, kinds in by_body.items():
@@ -225,7 +225,7 @@ class MatchRecorder:
             )
 
 
-def _shape_archetypes(kinds: Mapping[str, list[Shape]]) -> list[Any]:
+def _shape_archetypes(kinds: Mapping[str, list[ShapeLike]]) -> list[Any]:
     """One Rerun archetype per shape kind of one body, in the body frame."""
     import rerun as rr
 

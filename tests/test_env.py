@@ -12,10 +12,10 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 from torchrl.envs.utils import check_env_specs
 
 from arena import swordfight_v0
-from arena.core import NU, SwordfightConfig, SwordfightCore, proprio_names
-from arena.physics import JOINTS
-from arena.rewards import TERMS
-from arena.torchrl_env import SwordfightTorchEnv
+from arena.env.core import NU, SwordfightConfig, SwordfightCore, proprio_names
+from arena.env.physics import JOINTS
+from arena.env.rewards import TERMS
+from arena.env.torchrl_env import SwordfightTorchEnv
 from matches.drawing import Drawable
 
 
@@ -433,7 +433,7 @@ def test_camera_resolution_is_configurable():
 
 def _opponent_columns(image: np.ndarray, opponent_rgb: np.ndarray) -> np.ndarray:
     """Columns of pixels whose chromaticity is nearest the opponent body's colour."""
-    from arena.cameras import PALETTE
+    from arena.env.cameras import PALETTE
 
     img = image.astype(float) + 1.0
     chroma = img / img.sum(-1, keepdims=True)
@@ -444,7 +444,7 @@ def _opponent_columns(image: np.ndarray, opponent_rgb: np.ndarray) -> np.ndarray
 
 
 def test_raycast_and_opengl_cameras_agree_coarsely():
-    from arena.cameras import PALETTE
+    from arena.env.cameras import PALETTE
 
     try:
         gl = swordfight_v0.parallel_env(camera="opengl", camera_height=24, camera_width=24)

@@ -16,10 +16,11 @@ import agents
 from agents.checkpoint import load, read
 from agents.datasets import TrajectoryDataset
 from arena.cli import app
-from arena.core import SwordfightConfig
-from arena.evaluation import evaluate_checkpoint
-from arena.rewards import RewardConfig
-from arena.selfplay import (
+from arena.env.core import SwordfightConfig
+from arena.env.rewards import RewardConfig
+from arena.env.swordfight_v0 import observation_space
+from arena.training.evaluation import evaluate_checkpoint
+from arena.training.selfplay import (
     LATEST,
     CurriculumConfig,
     OpponentPool,
@@ -27,8 +28,7 @@ from arena.selfplay import (
     SelfPlayEnv,
     batch_stats,
 )
-from arena.swordfight_v0 import observation_space
-from arena.train import TrainConfig, Trainer, TrainError, load_config, parse_overrides
+from arena.training.trainer import TrainConfig, Trainer, TrainError, load_config, parse_overrides
 
 runner = CliRunner()
 
@@ -187,7 +187,7 @@ def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr("arena.train.save", full)
+    monkeypatch.setattr("arena.training.trainer.save", full)
     with pytest.raises(TrainError, match="previous checkpoint is intact"):
         trainer.save_checkpoint()
     assert (tmp_path / "run" / "checkpoints" / "latest.pt").read_bytes() == before

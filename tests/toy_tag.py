@@ -14,12 +14,24 @@ Drawable methods, for testing the defaults of a plain two-player env.
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from matches.drawing import Shape
+
+class Shape(NamedTuple):
+    """The toy's own shape type: the recorder reads shapes structurally (`ShapeLike`)."""
+
+    body: int
+    kind: str
+    size: tuple[float, ...]
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    color: tuple[int, int, int]
+    name: str = ""
+
 
 AGENTS = ["red", "blue"]
 COLOURS = {"red": (220, 40, 40), "blue": (40, 80, 220)}

@@ -30,9 +30,9 @@ from torchrl.envs import EnvBase
 
 import agents
 from agents.base import Policy
-from arena.core import NU, TERMS, SwordfightConfig, SwordfightCore
-from arena.rewards import RewardConfig
-from arena.swordfight_v0 import observation_space as swordfight_observation_space
+from arena.env.core import NU, TERMS, SwordfightConfig, SwordfightCore
+from arena.env.rewards import RewardConfig
+from arena.env.swordfight_v0 import observation_space as swordfight_observation_space
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from arena.physics import KIND_BODY, KIND_SHIELD, KIND_SWORD, Layout
+from arena.env.physics import KIND_BODY, KIND_SHIELD, KIND_SWORD, Layout
 
 # Egocentric palette (RGB, 0-1). Classes: 0 floor, 1 wall, 2 self body, 3 self sword, 4 self shield,
 # 5 opponent body, 6 opponent sword, 7 opponent shield, 8 sky (no hit).

@@ -37,8 +37,8 @@ import torch
 
 import agents
 from agents.checkpoint import CheckpointError, load, save
-from arena.core import SwordfightConfig
-from arena.selfplay import (
+from arena.env.core import SwordfightConfig
+from arena.training.selfplay import (
     LATEST,
     CurriculumConfig,
     OpponentPool,
@@ -342,7 +342,7 @@ class Trainer:
             )
         from functools import partial
 
-        from arena.selfplay import make_worker_env
+        from arena.training.selfplay import make_worker_env
 
         if cfg.num_envs % self.workers:
             raise TrainError(
@@ -375,7 +375,7 @@ class Trainer:
 
             ds = TrajectoryDataset(self.config.dataset)
             return ds.observation_space, ds.action_space
-        from arena.swordfight_v0 import observation_space
+        from arena.env.swordfight_v0 import observation_space
 
         return observation_space(self.env_config), SelfPlayEnv.ACTION_SPACE
 
@@ -582,7 +582,7 @@ class Trainer:
         learner's episodes go to RUN_DIR/online, then ``online_utd`` updates per step played."""
         from agents.datasets import TrajectoryWriter
         from agents.decision_transformer import online_round
-        from arena.swordfight_v0 import observation_space
+        from arena.env.swordfight_v0 import observation_space
         from matches.match import EnvSpec, play_match
 
         cfg, st = self.config, self.trainer_state

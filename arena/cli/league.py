@@ -1,7 +1,7 @@
 """League commands on the `arena` CLI: ``tournament``, ``leaderboard``, ``replay``.
 
 Thin typer commands; the work is in `matches.tournament`, `leaderboard.store` and the Rerun
-viewer. Importing this module registers the commands on `arena.cli.app`.
+viewer. `arena.cli.app` registers them.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from arena.cli import app, console
+from arena.cli.common import console
 
 #: what `arena tournament` plays with no --entrant: these, plus any other registered agent
 #: that does not learn (kind "none": cheap baselines)
@@ -43,7 +43,6 @@ def default_entrants() -> tuple[str, ...]:
 SWORDFIGHT = "arena.swordfight_v0"
 
 
-@app.command("tournament")
 def tournament_cmd(
     entrant: Annotated[
         list[str] | None,
@@ -175,7 +174,6 @@ def _standings_records(db: Path) -> list[dict]:
     ]
 
 
-@app.command("leaderboard")
 def leaderboard_cmd(
     db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
     format: Annotated[
@@ -323,7 +321,6 @@ def _rerun_binary() -> str:
     return str(here) if here.exists() else (shutil.which("rerun") or "rerun")
 
 
-@app.command("replay")
 def replay_cmd(
     match: Annotated[str, typer.Argument(help="A match id from the league database, or an .rrd.")],
     db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),

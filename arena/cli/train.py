@@ -1,41 +1,15 @@
-"""The `arena` command line: thin typer commands over library functions."""
+"""`arena agents`, `arena train`, `arena eval`: thin typer commands over `arena.training`."""
 
 from __future__ import annotations
 
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
-app = typer.Typer(
-    name="arena",
-    help="Self-play sword fighting: train agents, run Elo-rated tournaments, replay matches.",
-    no_args_is_help=True,
-    add_completion=False,
-)
-console = Console()
+from arena.cli.common import console
 
 
-def _version_callback(value: bool) -> None:
-    if value:
-        from importlib.metadata import version
-
-        console.print(f"arena {version('swordfight-arena')}")
-        raise typer.Exit()
-
-
-@app.callback()
-def main(
-    version: Annotated[
-        bool,
-        typer.Option("--version", callback=_version_callback, is_eager=True, help="Show version."),
-    ] = False,
-) -> None:
-    """Self-play sword fighting: train agents, run Elo-rated tournaments, replay matches."""
-
-
-@app.command("agents")
 def agents_cmd() -> None:
     """List the registered agents (built-in and plugins) with a one-line description each."""
     import agents
@@ -46,7 +20,6 @@ def agents_cmd() -> None:
     console.print(table)
 
 
-@app.command("train")
 def train_cmd(
     algo: Annotated[str | None, typer.Argument(help="Agent to train (see `arena agents`).")] = None,
     steps: Annotated[int | None, typer.Option(help="Total env steps to train for.")] = None,
@@ -81,7 +54,7 @@ def train_cmd(
     """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from arena.train import Trainer, TrainError, load_config, resume_config
+    from arena.training.trainer import Trainer, TrainError, load_config, resume_config
 
     overrides = list(set_ or [])
     try:
@@ -172,7 +145,6 @@ def train_cmd(
     console.print(f"trained {summary['algo']} for {done}; checkpoint {summary['checkpoint']}")
 
 
-@app.command("eval")
 def eval_cmd(
     checkpoint: Annotated[str, typer.Argument(help="Checkpoint to evaluate.")],
     env: Annotated[
@@ -192,7 +164,7 @@ def eval_cmd(
     """Evaluate a checkpoint: mean return on a Gymnasium task, or games against an opponent."""
     import json
 
-    from arena.evaluation import EvalError, evaluate_checkpoint
+    from arena.training.evaluation import EvalError, evaluate_checkpoint
 
     try:
         report = evaluate_checkpoint(
@@ -214,6 +186,3 @@ def eval_cmd(
     for k, v in report.items():
         table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
     console.print(table)
-
-
-from arena import cli_league  # noqa: E402, F401  (registers tournament, leaderboard, replay)

@@ -10,7 +10,7 @@ Layout of a step (batch size ``[N]``)::
     done / terminated / truncated   bool (N, 1), shared by both fighters
 
 Matches that end are reset by torchrl (``"_reset"`` masks) or by the caller; the simulation core
-is the same `arena.core.SwordfightCore` the PettingZoo face uses.
+is the same `arena.env.core.SwordfightCore` the PettingZoo face uses.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from arena.core import NU, TERMS, SwordfightConfig, SwordfightCore
-from arena.physics import FIGHTERS
+from arena.env.core import NU, TERMS, SwordfightConfig, SwordfightCore
+from arena.env.physics import FIGHTERS
 
 
 class SwordfightTorchEnv(EnvBase):

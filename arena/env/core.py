@@ -17,8 +17,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from arena.cameras import OpenGLCamera, RayCastCamera
-from arena.physics import (
+from arena.env.cameras import OpenGLCamera, RayCastCamera
+from arena.env.physics import (
     FIGHTERS,
     FRAME_SKIP,
     JOINTS,
@@ -30,7 +30,7 @@ from arena.physics import (
     Layout,
     build_spec,
 )
-from arena.rewards import TERMS, RewardConfig, reward_terms
+from arena.env.rewards import TERMS, RewardConfig, reward_terms
 
 NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)

@@ -1,0 +1,5 @@
+"""The `arena` command line: thin typer commands over library functions (`arena.cli.app`)."""
+
+from arena.cli.app import app
+
+__all__ = ["app"]
