@@ -37,6 +37,7 @@ import gymnasium as gym
 import torch
 
 from agents.base import Agent, factory, make
+from agents.errors import CheckpointError
 from agents.spaces import space_from_dict, space_to_dict
 
 log = logging.getLogger(__name__)
@@ -44,10 +45,6 @@ log = logging.getLogger(__name__)
 FORMAT = "arena-checkpoint"
 VERSION = 1
 _PRIMITIVES = (str, int, float, bool, bytes, type(None), torch.Tensor, torch.Size, torch.dtype)
-
-
-class CheckpointError(ValueError):
-    """A file is not a readable arena checkpoint, or does not fit the requested spaces."""
 
 
 def _versions() -> dict[str, str]:
