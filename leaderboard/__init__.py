@@ -7,6 +7,8 @@
   `next_round` / `report` / `standings` interface (`make_bracket`).
 - `leaderboard.store`: the SQLite league store (`Store`): players, tournaments, matches, Elo
   history, standings; safe for several writing processes.
+- `leaderboard.errors`: `LeaderboardError`, the root of every error raised here on purpose
+  (`StoreError`, `DuplicateMatchError`, `ConflictError`, `BracketError`).
 
 Nothing here imports torch, MuJoCo or the rest of arena, so it serves any game.
 """
@@ -16,7 +18,6 @@ from __future__ import annotations
 from .brackets import (
     FORMATS,
     Bracket,
-    BracketError,
     DoubleElimination,
     Pairing,
     RoundRobin,
@@ -38,15 +39,20 @@ from .elo import (
     expected_score,
     update,
 )
-from .store import (
+from .errors import (
+    BracketError,
+    ConflictError,
     DuplicateMatchError,
+    LeaderboardError,
+    StoreError,
+)
+from .store import (
     EloPoint,
     MatchRow,
     PlayerRow,
     RecordedMatch,
     StandingRow,
     Store,
-    StoreError,
     TournamentRow,
 )
 
@@ -55,11 +61,13 @@ __all__ = [
     "DRAW",
     "FORMATS",
     "INITIAL_RATING",
+    "LeaderboardError",
     "LOSS",
     "WIN",
     "BradleyTerryFit",
     "Bracket",
     "BracketError",
+    "ConflictError",
     "DoubleElimination",
     "DuplicateMatchError",
     "EloPoint",

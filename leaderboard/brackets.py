@@ -18,6 +18,10 @@ Every format is an object with one interface, so a tournament runner drives them
   indices, so ``(tournament, index)`` identifies a game across runs. To **resume**, build the
   bracket again from `Bracket.seeding` (with ``ratings=None``) and the same seed and options, and
   report the stored results of the indices already played before playing the rest.
+- **A runner's questions** are answered by the format, so a runner never switches on its name:
+  `Bracket.expected_games` (games in all, for a progress bar), `Bracket.is_final` (the deciding
+  round), `Bracket.decide` (a pairing's winner over several games), and the class attributes
+  `allows_draws`, `options` (constructor options) and `rated_seeding` (seed by rating first).
 - **Seeding.** ``players`` in the given order are the seeds (first = top seed) unless ``ratings``
   is given; then players are sorted by rating, best first, and equal ratings are ordered by a
   shuffle drawn from ``seed``. Round robin also uses ``seed`` to shuffle its schedule.
@@ -44,11 +48,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .errors import BracketError
+
 Player = Hashable
-
-
-class BracketError(RuntimeError):
-    """A bracket was driven out of order (unreported games, unknown pairing, draw in a knockout)."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,11 @@ class Bracket(abc.ABC):
 
     format: ClassVar[str]
     allows_draws: ClassVar[bool] = False
+    #: keyword options the constructor takes besides players, ratings and seed
+    options: ClassVar[tuple[str, ...]] = ()
+    #: whether seeds shape the draw, so a runner should rank players by rating first (knockouts
+    #: and Swiss); round robin meets every pair anyway and only shuffles its schedule
+    rated_seeding: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -189,6 +196,32 @@ class Bracket(abc.ABC):
             return pairing.red if score_red > score_blue else pairing.blue
         return min((pairing.red, pairing.blue), key=self.seed_of)
 
+    def decide(
+        self,
+        pairing: Pairing,
+        points_red: float,
+        points_blue: float,
+        score_red: float,
+        score_blue: float,
+    ) -> Player | None:
+        """The winner of a pairing played over several games: more game points (win 1, draw
+        0.5); on equal points a draw where the format allows one, else `resolve_draw` on the
+        total match scores."""
+        if points_red != points_blue:
+            return pairing.red if points_red > points_blue else pairing.blue
+        if self.allows_draws:
+            return None
+        return self.resolve_draw(pairing, score_red, score_blue)
+
+    @abc.abstractmethod
+    def is_final(self, pairing: Pairing) -> bool:
+        """Whether ``pairing`` belongs to the deciding round (the games worth recording)."""
+
+    @abc.abstractmethod
+    def expected_games(self) -> int:
+        """Games the bracket issues in all, known up front (double elimination: without the
+        grand-final reset, which depends on a result)."""
+
     def placements(self) -> dict[Player, int]:
         """``{player: place}`` from `standings` (1 = best; ties share a place)."""
         return {s.player: s.place for s in self.standings()}
@@ -271,6 +304,8 @@ class RoundRobin(Bracket):
 
     format = "round_robin"
     allows_draws = True
+    options = ("legs",)
+    rated_seeding = False
 
     def __init__(
         self,
@@ -329,6 +364,13 @@ class RoundRobin(Bracket):
     def _is_complete(self) -> bool:
         return self._round >= len(self._rounds)
 
+    def is_final(self, pairing: Pairing) -> bool:
+        """The last round of the schedule."""
+        return pairing.round == len(self._rounds)
+
+    def expected_games(self) -> int:
+        return sum(len(r) for r in self._rounds)
+
     def standings(self) -> list[Standing]:
         """Points, then Sonneborn–Berger (points of beaten opponents + half of drawn), then seed."""
         points = self._points(bye_points=0.0)
@@ -356,6 +398,7 @@ class Swiss(Bracket):
 
     format = "swiss"
     allows_draws = True
+    options = ("rounds",)
     _SEARCH_BUDGET = 20_000  # search nodes per round before settling for a repeat
 
     def __init__(
@@ -446,6 +489,13 @@ class Swiss(Bracket):
 
     def _is_complete(self) -> bool:
         return self._round >= self.rounds
+
+    def is_final(self, pairing: Pairing) -> bool:
+        """The last of the ``rounds`` rounds."""
+        return pairing.round == self.rounds
+
+    def expected_games(self) -> int:
+        return self.rounds * (len(self.seeding) // 2)
 
     def standings(self) -> list[Standing]:
         """Points (bye = 1), then Buchholz (sum of opponents' points), then seed."""
@@ -628,6 +678,13 @@ class SingleElimination(_Knockout):
         if node.id == self._final:
             self._champion = node.winner
 
+    def is_final(self, pairing: Pairing) -> bool:
+        """The last round, the one game between the two halves' winners."""
+        return pairing.stage_round == self.levels
+
+    def expected_games(self) -> int:
+        return len(self.seeding) - 1
+
 
 class DoubleElimination(_Knockout):
     """Winners bracket, losers bracket and a grand final; a player is out after two losses.
@@ -719,6 +776,13 @@ class DoubleElimination(_Knockout):
         elif node.id == self._reset:
             self._champion = node.winner
 
+    def is_final(self, pairing: Pairing) -> bool:
+        """The grand final and its reset game."""
+        return pairing.stage == "grand_final"
+
+    def expected_games(self) -> int:
+        return 2 * len(self.seeding) - 2
+
 
 FORMATS: dict[str, type[Bracket]] = {
     cls.format: cls for cls in (RoundRobin, SingleElimination, DoubleElimination, Swiss)
@@ -733,8 +797,8 @@ def make_bracket(
     ratings: Mapping[Player, float] | None = None,
     **options: Any,
 ) -> Bracket:
-    """Build a bracket by format name (a key of `FORMATS`); ``options`` go to its class
-    (``legs`` for round robin, ``rounds`` for Swiss)."""
+    """Build a bracket by format name (a key of `FORMATS`); ``options`` go to its class (its
+    `Bracket.options`: ``legs`` for round robin, ``rounds`` for Swiss)."""
     try:
         cls = FORMATS[format]
     except KeyError:

@@ -47,6 +47,7 @@ from typing import Any, Literal
 
 from .bradley_terry import fit_bradley_terry
 from .elo import DEFAULT_K, INITIAL_RATING, Game, update
+from .errors import ConflictError, DuplicateMatchError, StoreError
 
 log = logging.getLogger(__name__)
 
@@ -102,18 +103,6 @@ CREATE TABLE IF NOT EXISTS rating_history (
 CREATE INDEX IF NOT EXISTS rating_history_player ON rating_history (player_id, id);
 CREATE INDEX IF NOT EXISTS matches_tournament ON matches (tournament_id, schedule_index);
 """
-
-
-class StoreError(RuntimeError):
-    """The database at ``path`` cannot be used (unwritable, corrupt, newer schema, ...)."""
-
-    def __init__(self, path: str | Path, message: str) -> None:
-        self.path = str(path)
-        super().__init__(f"arena store {self.path}: {message}")
-
-
-class DuplicateMatchError(StoreError):
-    """A match with this ``(tournament_id, schedule_index)`` is already recorded."""
 
 
 @dataclass(frozen=True)
@@ -301,7 +290,7 @@ class Store:
         exist_ok: bool = False,
     ) -> PlayerRow:
         """Register a player. With ``exist_ok``, an existing player of that name is returned if
-        its algorithm and checkpoint hash match (a ValueError if they differ)."""
+        its algorithm and checkpoint hash match (a `ConflictError` if they differ)."""
         ckpt = None if checkpoint_path is None else str(checkpoint_path)
         try:
             with self._transaction() as c:
@@ -309,12 +298,12 @@ class Store:
                 if row is not None:
                     existing = PlayerRow(**row)
                     if not exist_ok:
-                        raise ValueError(f"player {name!r} already exists")
+                        raise ConflictError(f"player {name!r} already exists")
                     if (existing.algorithm, existing.checkpoint_sha256) != (
                         algorithm,
                         checkpoint_sha256,
                     ):
-                        raise ValueError(
+                        raise ConflictError(
                             f"player {name!r} exists with algorithm={existing.algorithm!r}, "
                             f"sha256={existing.checkpoint_sha256!r}; use another name"
                         )
@@ -345,7 +334,7 @@ class Store:
     def create_tournament(
         self, name: str, format: str, seed: int, config: dict[str, Any] | None = None
     ) -> TournamentRow:
-        """Create a tournament (ValueError if the name is taken; use `get_tournament` to resume).
+        """Create a tournament (`ConflictError` if the name is taken; resume with `get_tournament`).
 
         ``config`` must be JSON-serialisable; store the bracket's ``seeding`` in it so a resumed
         run rebuilds the same bracket.
@@ -359,7 +348,7 @@ class Store:
                 )
                 tid = cur.lastrowid
         except sqlite3.IntegrityError as e:
-            raise ValueError(f"tournament {name!r} already exists in {self.path}") from e
+            raise ConflictError(f"tournament {name!r} already exists in {self.path}") from e
         except sqlite3.Error as e:
             raise self._wrap(e) from e
         return self.get_tournament(tid)
@@ -381,7 +370,7 @@ class Store:
     ) -> tuple[TournamentRow, bool]:
         """Get tournament ``name``, or create it. Returns ``(tournament, resumed)``.
 
-        Resuming checks that format, seed and config match what was stored (ValueError if not),
+        Resuming checks that format, seed and config match what was stored (`ConflictError` if not),
         since a different bracket would give the stored schedule indices another meaning.
         """
         try:
@@ -389,11 +378,11 @@ class Store:
         except KeyError:
             try:
                 return self.create_tournament(name, format, seed, config), False
-            except ValueError:  # another process created it just now
+            except ConflictError:  # another process created it just now
                 t = self.get_tournament(name)
         wanted = (format, int(seed), json.loads(json.dumps(config or {}, sort_keys=True)))
         if (t.format, t.seed, t.config) != wanted:
-            raise ValueError(
+            raise ConflictError(
                 f"tournament {name!r} exists with format={t.format!r}, seed={t.seed}, "
                 f"config={t.config}; cannot resume it with different settings"
             )

@@ -265,6 +265,42 @@ def test_rebuild_from_seeding_resumes(fmt: str) -> None:
     assert rebuilt.placements() == original.placements()
 
 
+@pytest.mark.parametrize("fmt", sorted(FORMATS))
+@pytest.mark.parametrize("n", SIZES)
+def test_formats_answer_a_runners_questions(fmt: str, n: int) -> None:
+    bracket = make_bracket(fmt, names(n), seed=n)
+    expected = bracket.expected_games()
+    rounds = play(bracket, seed=n)
+    issued = [p for r in rounds for p in r]
+    reset = sum(p.stage == "grand_final" and p.stage_round == 2 for p in issued)
+    assert len(issued) - reset == expected
+    assert all(bracket.is_final(p) for p in rounds[-1])  # the last round decides
+    finals = {p.round for p in issued if bracket.is_final(p)}
+    assert finals == {r[0].round for r in rounds[-1 - reset :]}
+    assert set(bracket.options) <= {"legs", "rounds"}
+
+
+def test_decide_a_pairing_over_several_games() -> None:
+    knockout, league = SingleElimination(names(2)), RoundRobin(names(2))
+    (k,), (r,) = knockout.next_round(), league.next_round()
+    assert knockout.decide(k, 1.5, 0.5, 0, 9) == k.red  # points first
+    assert league.decide(r, 1.0, 1.0, 3, 0) is None  # a draw where draws count
+    assert knockout.decide(k, 1.0, 1.0, 2, 3) == k.blue  # then the match score
+    assert knockout.decide(k, 1.0, 1.0, 2, 2) == "p00"  # then the better seed
+
+
+def test_errors_share_one_root() -> None:
+    from leaderboard.errors import ConflictError, DuplicateMatchError, LeaderboardError, StoreError
+
+    for cls, old_base in (
+        (BracketError, RuntimeError),
+        (StoreError, RuntimeError),
+        (DuplicateMatchError, StoreError),
+        (ConflictError, ValueError),
+    ):
+        assert issubclass(cls, LeaderboardError) and issubclass(cls, old_base)
+
+
 def test_seeded_by_rating() -> None:
     ratings = {"a": 1000.0, "b": 1500.0, "c": 1300.0, "d": 1100.0}
     bracket = SingleElimination(list(ratings), ratings=ratings)
