@@ -15,6 +15,12 @@ optional and has a default:
 
 A policy that raises, or returns NaN, inf or the wrong shape, forfeits: the game ends there and
 the other side wins, with the reason recorded ("blue forfeits: policy returned NaN").
+
+Inside, `play_match` is three parts: the game loop (`_play_game`: env, two policies, their state,
+rewards, forfeits), the tally of hits and blocks from the info events (`_FightTally`, an
+observer like the recorder), and the winner rule (`_winner`), which holds once for every way a
+game ends, forfeits before the first step included. Seeds and colours of several games follow
+`matches.series`.
 """
 
 from __future__ import annotations
@@ -32,10 +38,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from matches.series import COLOURS, colours, game_seed, play_series, series_seeds
 
-#: Default colour names; an env whose agents are named otherwise maps red -> its first agent.
-COLOURS = ("red", "blue")
+log = logging.getLogger(__name__)
 
 
 # -- references ------------------------------------------------------------------------------
@@ -171,9 +176,8 @@ class Forfeit(Exception):
 
 
 # -- loading entrants --------------------------------------------------------------------------
-def seed_for(seed: int, *path: int) -> int:
-    """A 32-bit seed derived from the match seed (so policies and env draw independent streams)."""
-    return int(np.random.SeedSequence([seed, *path]).generate_state(1)[0])
+#: The seeding rule's older name (`matches.series.game_seed`; the same rule).
+seed_for = game_seed
 
 
 _CHECKPOINT_CACHE: dict[tuple[str, float], Any] = {}
@@ -252,6 +256,173 @@ def _resolve_colour(a_colour: str, agents: Sequence[str]) -> tuple[str, str]:
     return a, agents[1 - list(agents).index(a)]
 
 
+@dataclass
+class _Played:
+    """What the game loop saw, before any tally or winner rule."""
+
+    steps: int
+    returns: dict[str, float]  #: {colour: undiscounted return}
+    info: dict[str, Any]  #: match-level info (`_shared_info`), the latest value of each key
+    end_reason: str
+    forfeits: list[Forfeit]  #: the sides that broke the rules (then end_reason is "forfeit")
+
+
+def _play_game(
+    env: Any,
+    policies: Mapping[str, Any],
+    *,
+    seed: int,
+    max_steps: int | None,
+    explore: bool,
+    observers: Sequence[MatchObserver],
+    names: Mapping[str, str],
+) -> _Played:
+    """Step `env` with ``policies`` ({colour: policy}, A's colour first) until the env ends the
+    game, the runner's cap ``max_steps`` is reached, or a policy forfeits. Knows nothing of what
+    the game is about: hits and winners are read from the result by `_FightTally` and `_winner`.
+    """
+    sides = tuple(policies)
+    obs, infos = env.reset(seed=seed)
+    spaces = {c: env.action_space(c) for c in sides}
+    states = {c: p.initial_state(1) for c, p in policies.items()}
+    last_reward: dict[str, np.ndarray | None] = dict.fromkeys(sides)
+    returns = dict.fromkeys(sides, 0.0)
+    info = _shared_info(infos, sides)
+    for o in observers:
+        o.on_reset(env, obs, infos, names)
+    steps, forfeits, capped = 0, [], False
+    terms = truncs = {}
+    while env.agents:
+        if max_steps is not None and steps >= max_steps:
+            capped = True
+            break
+        actions = {}
+        for c in env.agents:
+            try:
+                out = policies[c].act(
+                    _batch(obs[c]), states[c], reward=last_reward[c], explore=explore
+                )
+                actions[c] = _checked_action(c, out, spaces[c])
+                states[c] = out[1]
+            except Forfeit as f:
+                forfeits.append(f)
+            except Exception as exc:  # any error in a policy is that side's forfeit
+                log.info("policy for %s raised", c, exc_info=True)
+                forfeits.append(Forfeit(c, f"policy raised {type(exc).__name__}: {exc}"))
+        if forfeits:
+            break
+        prev_obs = obs
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        steps += 1
+        for c in sides:
+            r = float(rewards.get(c, 0.0))
+            returns[c] += r
+            last_reward[c] = np.array([r], dtype=np.float32)
+        info.update(_shared_info(infos, sides))
+        for o in observers:
+            o.on_step(steps, prev_obs, actions, obs, rewards, terms, truncs, infos)
+    if forfeits:
+        end_reason = "forfeit"
+    elif capped:
+        end_reason = "max_steps"
+    elif info.get("diverged") and "end_reason" not in info:
+        end_reason = "diverged"
+    else:
+        end_reason = str(info.get("end_reason") or _default_end_reason(terms, truncs))
+    return _Played(steps, returns, info, end_reason, forfeits)
+
+
+class _FightTally:
+    """Hits and blocks per colour from ``info["events"]`` (`MatchObserver` of one game).
+
+    A hit is credited to its attacker (and the body part it struck), a block to the target who
+    made it. The score is the env's ``info["score"]`` where it keeps one, else hits landed.
+    """
+
+    def __init__(self, sides: Sequence[str]):
+        self.sides = tuple(sides)
+        self.hits = dict.fromkeys(self.sides, 0)
+        self.blocks = dict.fromkeys(self.sides, 0)
+        self.hits_by_part: dict[str, dict[str, int]] = {c: {} for c in self.sides}
+
+    def on_reset(self, env: Any, obs: dict, infos: dict, colours: Mapping[str, str]) -> None:
+        pass
+
+    def on_step(self, step, prev_obs, actions, obs, rewards, terms, truncs, infos) -> None:
+        for ev in _shared_info(infos, self.sides).get("events", ()) or ():
+            if ev.get("type") == "hit" and ev.get("attacker") in self.hits:
+                self.hits[ev["attacker"]] += 1
+                by_part = self.hits_by_part[ev["attacker"]]
+                part = str(ev.get("part", "?"))
+                by_part[part] = by_part.get(part, 0) + 1
+            elif ev.get("type") == "block" and ev.get("target") in self.blocks:
+                self.blocks[ev["target"]] += 1
+
+    def on_end(self, result: MatchResult) -> str | None:
+        return None
+
+    def score(self, info: Mapping[str, Any]) -> dict[str, int]:
+        """``{colour: score}`` at the end of a game whose match-level info is ``info``."""
+        score = {c: int(v) for c, v in (info.get("score") or self.hits).items() if c in self.sides}
+        return {c: score.get(c, 0) for c in self.sides}
+
+
+def _winner(
+    sides: tuple[str, str], played: _Played, tally: _FightTally, score: Mapping[str, int]
+) -> str | None:
+    """The winning colour, or None for a draw; the one winner rule, forfeits included:
+
+    1. a side that forfeits loses (both forfeiting: a draw);
+    2. else the env's ``info["winner"]``, unless the runner's cap ended the game;
+    3. else the higher score, where the env keeps a score or any hit landed;
+    4. else the higher return.
+    """
+    ca, cb = sides
+    forfeited = {f.colour for f in played.forfeits}
+    if forfeited:
+        return None if forfeited >= {ca, cb} else (cb if ca in forfeited else ca)
+    if played.end_reason != "max_steps" and "winner" in played.info:
+        return played.info["winner"]
+    if "score" in played.info or any(tally.hits.values()):
+        return _larger(score, ca, cb)
+    return _larger(played.returns, ca, cb)
+
+
+def _result(
+    sides: tuple[str, str],
+    names: tuple[str, str],
+    played: _Played,
+    tally: _FightTally,
+    *,
+    seed: int,
+    index: int,
+    meta: Mapping[str, Any] | None,
+) -> MatchResult:
+    """A game's `MatchResult` from what the loop saw and what the tally counted."""
+    score = tally.score(played.info)
+    winner_colour = _winner(sides, played, tally, score)
+    entrant = dict(zip(sides, names, strict=True))
+    return MatchResult(
+        a=names[0],
+        b=names[1],
+        a_colour=sides[0],
+        b_colour=sides[1],
+        winner=entrant.get(winner_colour) if winner_colour is not None else None,
+        winner_colour=winner_colour,
+        score=score,
+        hits=tally.hits,
+        blocks=tally.blocks,
+        hits_by_part=tally.hits_by_part,
+        steps=played.steps,
+        end_reason=played.end_reason,
+        forfeit="; ".join(str(f) for f in played.forfeits) or None,
+        returns=played.returns,
+        seed=seed,
+        index=index,
+        meta=dict(meta or {}),
+    )
+
+
 def play_match(
     env_fn_or_spec: EnvSpec | Callable[[], Any],
     policy_a: Any,
@@ -288,102 +459,22 @@ def play_match(
         from matches.archive import EpisodeCollector
 
         collector = EpisodeCollector()
-    observers = [o for o in (recorder, collector) if o is not None]
     try:
-        obs, infos = env.reset(seed=seed)
-        ca, cb = _resolve_colour(a_colour, env.possible_agents)
-        policies = {ca: policy_a, cb: policy_b}
-        colours = {ca: names[0], cb: names[1]}
-        spaces = {c: env.action_space(c) for c in (ca, cb)}
-        states = {c: p.initial_state(1) for c, p in policies.items()}
-        last_reward: dict[str, np.ndarray | None] = {ca: None, cb: None}
-        returns = {ca: 0.0, cb: 0.0}
-        hits, blocks = {ca: 0, cb: 0}, {ca: 0, cb: 0}
-        hits_by_part: dict[str, dict[str, int]] = {ca: {}, cb: {}}
-        final_info: dict[str, Any] = _shared_info(infos, (ca, cb))
-        for o in observers:
-            o.on_reset(env, obs, infos, colours)
-
-        steps, forfeit, end_reason = 0, None, None
-        terms = truncs = {}
-        while env.agents:
-            if max_steps is not None and steps >= max_steps:
-                end_reason = "max_steps"
-                break
-            actions, failed = {}, []
-            for c in env.agents:
-                try:
-                    out = policies[c].act(
-                        _batch(obs[c]), states[c], reward=last_reward[c], explore=explore
-                    )
-                    actions[c] = _checked_action(c, out, spaces[c])
-                    states[c] = out[1]
-                except Forfeit as f:
-                    failed.append(f)
-                except Exception as exc:  # any error in a policy is that side's forfeit
-                    log.info("policy for %s raised", c, exc_info=True)
-                    failed.append(Forfeit(c, f"policy raised {type(exc).__name__}: {exc}"))
-            if failed:
-                forfeit = "; ".join(str(f) for f in failed)
-                end_reason = "forfeit"
-                break
-            prev_obs = obs
-            obs, rewards, terms, truncs, infos = env.step(actions)
-            steps += 1
-            for c in (ca, cb):
-                r = float(rewards.get(c, 0.0))
-                returns[c] += r
-                last_reward[c] = np.array([r], dtype=np.float32)
-            info = _shared_info(infos, (ca, cb))
-            final_info.update(info)
-            for ev in info.get("events", ()) or ():
-                if ev.get("type") == "hit" and ev.get("attacker") in hits:
-                    hits[ev["attacker"]] += 1
-                    part = str(ev.get("part", "?"))
-                    by_part = hits_by_part[ev["attacker"]]
-                    by_part[part] = by_part.get(part, 0) + 1
-                elif ev.get("type") == "block" and ev.get("target") in blocks:
-                    blocks[ev["target"]] += 1
-            for o in observers:
-                o.on_step(steps, prev_obs, actions, obs, rewards, terms, truncs, infos)
+        sides = _resolve_colour(a_colour, env.possible_agents)
+        tally = _FightTally(sides)
+        observers = [o for o in (tally, recorder, collector) if o is not None]
+        played = _play_game(
+            env,
+            dict(zip(sides, (policy_a, policy_b), strict=True)),
+            seed=seed,
+            max_steps=max_steps,
+            explore=explore,
+            observers=observers,
+            names=dict(zip(sides, names, strict=True)),
+        )
     finally:
         env.close()
-
-    score = {c: int(v) for c, v in (final_info.get("score") or hits).items() if c in (ca, cb)}
-    score = {ca: score.get(ca, 0), cb: score.get(cb, 0)}
-    if forfeit is not None:
-        losers = {f.colour for f in failed}
-        winner_colour = None if len(losers) == 2 else (cb if ca in losers else ca)
-    else:
-        if end_reason is None:
-            end_reason = final_info.get("end_reason") or _default_end_reason(terms, truncs)
-            if final_info.get("diverged") and "end_reason" not in final_info:
-                end_reason = "diverged"
-        if end_reason != "max_steps" and "winner" in final_info:
-            winner_colour = final_info["winner"]
-        elif "score" in final_info or any(hits.values()):
-            winner_colour = _larger(score, ca, cb)
-        else:
-            winner_colour = _larger(returns, ca, cb)
-    result = MatchResult(
-        a=names[0],
-        b=names[1],
-        a_colour=ca,
-        b_colour=cb,
-        winner=colours.get(winner_colour) if winner_colour is not None else None,
-        winner_colour=winner_colour,
-        score=score,
-        hits=hits,
-        blocks=blocks,
-        hits_by_part=hits_by_part,
-        steps=steps,
-        end_reason=str(end_reason),
-        forfeit=forfeit,
-        returns=returns,
-        seed=seed,
-        index=index,
-        meta=dict(meta or {}),
-    )
+    result = _result(sides, names, played, tally, seed=seed, index=index, meta=meta)
     path = None
     for o in observers:
         written = o.on_end(result)
@@ -431,60 +522,39 @@ def run_job(job: MatchJob) -> MatchResult:
     """
     env = job.env.make()
     try:
-        ca, cb = _resolve_colour(job.a_colour, env.possible_agents)
-        obs_spaces = {c: env.observation_space(c) for c in (ca, cb)}
-        act_spaces = {c: env.action_space(c) for c in (ca, cb)}
+        sides = _resolve_colour(job.a_colour, env.possible_agents)
+        obs_spaces = {c: env.observation_space(c) for c in sides}
+        act_spaces = {c: env.action_space(c) for c in sides}
     finally:
         env.close()
     policies, broken = {}, []
-    for side, (colour, entrant) in enumerate(((ca, job.a), (cb, job.b))):
+    for side, (colour, entrant) in enumerate(zip(sides, (job.a, job.b), strict=True)):
         try:
             policies[colour] = load_policy(
-                entrant, obs_spaces[colour], act_spaces[colour], seed=seed_for(job.seed, side)
+                entrant, obs_spaces[colour], act_spaces[colour], seed=game_seed(job.seed, side)
             )
         except Exception as exc:
             log.warning("could not load %s: %s", entrant.name, exc)
-            broken.append(f"{colour} forfeits: could not load {entrant.ref!r} ({exc})")
-    if broken:
-        return _forfeit_before_start(job, ca, cb, broken)
+            broken.append(Forfeit(colour, f"could not load {entrant.ref!r} ({exc})"))
+    names = (job.a.name, job.b.name)
+    if broken:  # forfeited before the first step
+        played = _Played(0, dict.fromkeys(sides, 0.0), {}, "forfeit", broken)
+        return _result(
+            sides, names, played, _FightTally(sides), seed=job.seed, index=job.index, meta=job.meta
+        )
 
     return play_match(
         job.env,
-        policies[ca],
-        policies[cb],
+        policies[sides[0]],
+        policies[sides[1]],
         seed=job.seed,
-        a_colour=ca,
+        a_colour=sides[0],
         max_steps=job.max_steps,
         recorder=job.record_path,
         keep_episodes=job.keep_episodes,
-        names=(job.a.name, job.b.name),
+        names=names,
         index=job.index,
         meta=job.meta,
-    )
-
-
-def _forfeit_before_start(job: MatchJob, ca: str, cb: str, reasons: list[str]) -> MatchResult:
-    losers = {r.split(" ", 1)[0] for r in reasons}
-    winner_colour = None if len(losers) == 2 else (cb if ca in losers else ca)
-    names = {ca: job.a.name, cb: job.b.name}
-    return MatchResult(
-        a=job.a.name,
-        b=job.b.name,
-        a_colour=ca,
-        b_colour=cb,
-        winner=names.get(winner_colour) if winner_colour else None,
-        winner_colour=winner_colour,
-        score={ca: 0, cb: 0},
-        hits={ca: 0, cb: 0},
-        blocks={ca: 0, cb: 0},
-        hits_by_part={ca: {}, cb: {}},
-        steps=0,
-        end_reason="forfeit",
-        forfeit="; ".join(reasons),
-        returns={ca: 0.0, cb: 0.0},
-        seed=job.seed,
-        index=job.index,
-        meta=dict(job.meta),
     )
 
 
@@ -499,23 +569,22 @@ def pairing_jobs(
     max_steps: int | None = None,
     meta: Mapping[str, Any] | None = None,
 ) -> list[MatchJob]:
-    """The games of one pairing: colours alternate and each colour-swapped pair shares a seed,
-    so both sides see the same start and side advantage cancels."""
-    jobs = []
-    for g in range(games):
-        jobs.append(
-            MatchJob(
-                index=first_index + g,
-                a=a,
-                b=b,
-                seed=seed_for(seed, g // 2),
-                env=env,
-                a_colour=COLOURS[g % 2],
-                max_steps=max_steps,
-                meta={**dict(meta or {}), "game": g},
-            )
+    """The games of one pairing as jobs, by the series rules of `matches.series`: colours
+    alternate and each colour-swapped pair shares a seed, so both sides see the same start and
+    side advantage cancels."""
+    return [
+        MatchJob(
+            index=first_index + g,
+            a=a,
+            b=b,
+            seed=s,
+            env=env,
+            a_colour=colours(g)[0],
+            max_steps=max_steps,
+            meta={**dict(meta or {}), "game": g},
         )
-    return jobs
+        for g, s in enumerate(series_seeds(seed, games))
+    ]
 
 
 def play_pairing(
@@ -528,18 +597,8 @@ def play_pairing(
     max_steps: int | None = None,
     names: tuple[str, str] = ("a", "b"),
 ) -> list[MatchResult]:
-    """Play `games` games between two live policies, `policy_a` taking red in even games and
-    blue in odd ones (each swapped pair shares a seed)."""
-    return [
-        play_match(
-            env_fn_or_spec,
-            policy_a,
-            policy_b,
-            seed=seed_for(seed, g // 2),
-            a_colour=COLOURS[g % 2],
-            max_steps=max_steps,
-            names=names,
-            index=g,
-        )
-        for g in range(games)
-    ]
+    """`matches.series.play_series` under its older name: `games` games between two live
+    policies, `policy_a` red in even games and blue in odd ones (each swapped pair on one seed)."""
+    return play_series(
+        env_fn_or_spec, policy_a, policy_b, games, seed=seed, max_steps=max_steps, names=names
+    )

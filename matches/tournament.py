@@ -37,6 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents.errors import ArenaError
+from leaderboard.brackets import Bracket, DoubleElimination, RoundRobin, SingleElimination, Swiss
 from matches.match import (
     Entrant,
     EnvSpec,
@@ -44,8 +46,8 @@ from matches.match import (
     MatchResult,
     pairing_jobs,
     run_job,
-    seed_for,
 )
+from matches.series import game_seed
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +129,7 @@ class MatchRunner:
 RECORD_MODES = ("none", "finals", "all")
 
 
-class TournamentError(ValueError):
+class TournamentError(ArenaError, ValueError):
     """The tournament cannot start; ``problems`` lists every reason (one line each)."""
 
     def __init__(self, problems: list[str]):
@@ -216,12 +218,12 @@ def _check_writable_dir(folder: Path, what: str) -> str | None:
 
 
 # -- configuration ------------------------------------------------------------------------------
-#: CLI format names -> `leaderboard.brackets` format names
-BRACKET_FORMATS = {
-    "round-robin": "round_robin",
-    "single-elim": "single_elimination",
-    "double-elim": "double_elimination",
-    "swiss": "swiss",
+#: CLI format names -> `leaderboard.brackets` formats (the store keeps the class's ``format``)
+BRACKET_FORMATS: dict[str, type[Bracket]] = {
+    "round-robin": RoundRobin,
+    "single-elim": SingleElimination,
+    "double-elim": DoubleElimination,
+    "swiss": Swiss,
 }
 
 
@@ -329,30 +331,6 @@ def preflight(config: TournamentConfig) -> list[Entrant]:
 
 
 # -- running ------------------------------------------------------------------------------------
-def _is_final(bracket: Any, pairing: Any) -> bool:
-    """Whether a pairing belongs to the deciding round (what ``record="finals"`` keeps)."""
-    if pairing.stage == "grand_final":
-        return True
-    if bracket.format == "single_elimination":
-        return pairing.stage_round == bracket.levels
-    if bracket.format == "round_robin":
-        return pairing.round == len(bracket.schedule)
-    if bracket.format == "swiss":
-        return pairing.round == bracket.rounds
-    return False
-
-
-def _expected_games(bracket: Any, n: int, games: int) -> int:
-    """Games the tournament will play (double elimination: without the possible reset)."""
-    pairings = {
-        "round_robin": lambda: sum(len(r) for r in getattr(bracket, "schedule", [])),
-        "single_elimination": lambda: n - 1,
-        "double_elimination": lambda: 2 * n - 2,
-        "swiss": lambda: getattr(bracket, "rounds", 1) * (n // 2),
-    }[bracket.format]()
-    return pairings * games
-
-
 @dataclass(frozen=True)
 class _Game:
     """One played game as both a fresh `MatchResult` and a stored row reduce to."""
@@ -364,15 +342,19 @@ class _Game:
     score_blue: float
 
 
+def _red_blue(a: Any, b: Any, a_colour: str) -> tuple[Any, Any]:
+    """``(red, blue)`` of a game in which `a` played ``a_colour``."""
+    return (a, b) if a_colour == "red" else (b, a)
+
+
 def _game_of_result(r: MatchResult) -> _Game:
-    red = r.a if r.a_colour == "red" else r.b
-    blue = r.b if red == r.a else r.a
+    red, blue = _red_blue(r.a, r.b, r.a_colour)
     return _Game(red, blue, r.winner, float(r.score["red"]), float(r.score["blue"]))
 
 
-def _pairing_winner(bracket: Any, pairing: Any, games: list[_Game]) -> str | None:
-    """The pairing's winner over its games: more game points; knockouts break a tie on total
-    score (hits), then seed (`Bracket.resolve_draw`)."""
+def _pairing_winner(bracket: Bracket, pairing: Any, games: list[_Game]) -> str | None:
+    """The pairing's winner over its games (`Bracket.decide`: game points, then, where the
+    format needs a winner, total score (hits), then seed)."""
     points = {pairing.red: 0.0, pairing.blue: 0.0}
     hits = {pairing.red: 0.0, pairing.blue: 0.0}
     for g in games:
@@ -383,11 +365,9 @@ def _pairing_winner(bracket: Any, pairing: Any, games: list[_Game]) -> str | Non
             points[g.winner] += 1.0
         hits[g.red] += g.score_red
         hits[g.blue] += g.score_blue
-    if points[pairing.red] != points[pairing.blue]:
-        return pairing.red if points[pairing.red] > points[pairing.blue] else pairing.blue
-    if bracket.allows_draws:
-        return None
-    return bracket.resolve_draw(pairing, hits[pairing.red], hits[pairing.blue])
+    return bracket.decide(
+        pairing, points[pairing.red], points[pairing.blue], hits[pairing.red], hits[pairing.blue]
+    )
 
 
 def _slug(text: str) -> str:
@@ -419,7 +399,7 @@ def run_tournament(
 
 def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], bool]:
     """(tournament row, seeding, resumed): the one to resume, or a new one."""
-    bracket_format = BRACKET_FORMATS[config.format]
+    bracket_format = BRACKET_FORMATS[config.format].format
 
     def same_settings(t) -> bool:
         seeding = t.config.get("seeding", [])
@@ -450,7 +430,7 @@ def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], b
                 return t, list(t.config["seeding"]), True
         log.info("no unfinished tournament with these settings in %s: starting one", config.db)
     ratings = None
-    if bracket_format != "round_robin":  # seed knockouts and Swiss by current Elo
+    if BRACKET_FORMATS[config.format].rated_seeding:  # knockouts and Swiss: by current Elo
         known = {p.name: p.id for p in store.players()}
         elo = store.elo_ratings()
         ratings = {e.name: elo.get(known.get(e.name), store.initial_rating) for e in entrants}
@@ -469,13 +449,10 @@ def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], b
     return t, seeding, False
 
 
-def _bracket(config: TournamentConfig, players: Sequence[str], ratings=None):
-    from leaderboard.brackets import make_bracket
-
-    options = {"rounds": config.rounds} if config.format == "swiss" else {}
-    return make_bracket(
-        BRACKET_FORMATS[config.format], players, seed=config.seed, ratings=ratings, **options
-    )
+def _bracket(config: TournamentConfig, players: Sequence[str], ratings=None) -> Bracket:
+    cls = BRACKET_FORMATS[config.format]
+    options = {k: v for k, v in {"rounds": config.rounds}.items() if k in cls.options}
+    return cls(players, seed=config.seed, ratings=ratings, **options)
 
 
 def _register_players(store: Any, entrants: Sequence[Entrant]) -> dict[str, int]:
@@ -504,7 +481,7 @@ def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archi
         for job in pairing_jobs(
             by_name[p.red],
             by_name[p.blue],
-            seed=seed_for(config.seed, p.index),
+            seed=game_seed(config.seed, p.index),
             env=config.env,
             games=config.games,
             first_index=p.index * config.games,
@@ -514,8 +491,8 @@ def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archi
             if job.index in done_rows:
                 stored[p.index].append(done_rows[job.index])
                 continue
-            if config.record == "all" or (config.record == "finals" and _is_final(bracket, p)):
-                red, blue = (job.a, job.b) if job.a_colour == "red" else (job.b, job.a)
+            if config.record == "all" or (config.record == "finals" and bracket.is_final(p)):
+                red, blue = _red_blue(job.a, job.b, job.a_colour)
                 name = f"{job.index:05d}_{_slug(red.name)}_vs_{_slug(blue.name)}.rrd"
                 job = dataclasses.replace(job, record_path=str(record_dir / name))
             if archive is not None:
@@ -528,8 +505,7 @@ def _record(store, t, players, p, job, result) -> None:
     """One game into the store: the match row and both Elo updates, one transaction."""
     from leaderboard.store import DuplicateMatchError
 
-    red = result.a if result.a_colour == "red" else result.b
-    blue = result.b if red == result.a else result.a
+    red, blue = _red_blue(result.a, result.b, result.a_colour)
     side = {result.a: result.a_colour, result.b: result.b_colour}
     try:
         store.record_match(
@@ -558,7 +534,7 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
     t, seeding, resumed = _open_tournament(config, entrants, store, resume)
     done_rows = {m.schedule_index: m for m in store.matches(t.id)}
     bracket = _bracket(config, seeding)
-    total = max(_expected_games(bracket, len(entrants), config.games), len(done_rows))
+    total = max(bracket.expected_games() * config.games, len(done_rows))
     record_dir = Path(config.record_dir) / _slug(t.name)
     archive = None
     if config.archive is not None:

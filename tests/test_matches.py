@@ -18,6 +18,7 @@ from matches.match import (
     play_pairing,
     run_job,
 )
+from matches.series import SeriesSummary, colours, game_seed, play_series, series_seeds
 
 SPEC = EnvSpec("toy_tag", {"max_steps": 60})
 
@@ -101,6 +102,44 @@ def test_pairing_plays_both_colours_on_the_same_start():
     assert [(r.a_colour, r.b_colour) for r in results] == [("red", "blue"), ("blue", "red")]
     assert [r.winner for r in results] == ["chaser", "chaser"]
     assert [r.winner_colour for r in results] == ["red", "blue"]
+
+
+def test_the_seeding_rule_is_pinned():
+    # Stored tournaments resume by recomputing the seeds of the games still to play: changing
+    # this rule would give an interrupted tournament other games than it started with.
+    assert game_seed(0, 0) == 2968811710 and game_seed(3, 1) == 457190280
+    assert game_seed(game_seed(11, 4), 1) == 4129472439  # tournament seed 11, pairing 4, game 2
+    assert series_seeds(3, 4) == [game_seed(3, 0)] * 2 + [game_seed(3, 1)] * 2
+    assert [colours(g) for g in range(3)] == [("red", "blue"), ("blue", "red"), ("red", "blue")]
+
+
+def test_series_summary_is_the_series_from_a_side():
+    recorded = []
+    results = play_series(
+        env_fn(),
+        Chaser(),
+        Still(),
+        4,
+        seed=3,
+        names=("chaser", "still"),
+        recorder=lambda g: recorded.append(g),  # None: nothing recorded
+        max_steps=40,
+    )
+    assert recorded == [0, 1, 2, 3] and [r.index for r in results] == [0, 1, 2, 3]
+    assert [r.a_colour for r in results] == ["red", "blue", "red", "blue"]
+    assert [r.seed for r in results] == series_seeds(3, 4)
+    s = SeriesSummary.of(results)
+    assert (s.games, s.wins, s.draws, s.losses) == (4, 4, 0, 0) and s.score == 1.0
+    hits = [r.hits[r.a_colour] for r in results]
+    assert s.hits_per_game == np.mean(hits) > 0 and s.hits_taken_per_game == 0.0
+    assert s.mean_return == np.mean([r.returns[r.a_colour] for r in results])
+    assert s.steps_per_game == np.mean([r.steps for r in results])
+    assert s.end_reasons == {"hits_to_win": 4}
+    assert s.to_dict()["win_rate"] == 1.0
+    even = SeriesSummary.of(play_series(env_fn(), Still(), Still(), 2, seed=0, max_steps=5))
+    assert (even.draws, even.points, even.score) == (2, 1.0, 0.5)
+    with pytest.raises(ValueError):
+        play_series(env_fn(), Still(), Still(), 0, seed=0)
 
 
 @pytest.mark.parametrize(

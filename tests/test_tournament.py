@@ -204,6 +204,9 @@ def test_validation_lists_every_bad_entrant_before_any_match(tmp_path):
     assert "wrong: checkpoint" in text and "action space" in text
     assert "random: duplicate entrant name" in text
     assert not Path(cfg.db).exists()
+    from agents.errors import ArenaError
+
+    assert isinstance(info.value, ArenaError) and isinstance(info.value, ValueError)
 
 
 def test_unwritable_db_and_record_dir_fail_before_any_match(tmp_path):
