@@ -553,6 +553,12 @@ class _Knockout(Bracket):
         self._nodes: list[_Node] = []
         self._eliminated: dict[Player, int] = {}  # player -> depth of the node that put it out
         self._champion: Player | None = None
+        self._build()
+        self._resolve_byes()
+
+    @abc.abstractmethod
+    def _build(self) -> None:
+        """Add the format's nodes (`_add`), first round from `_first_round_sides`."""
 
     def _first_round_sides(self) -> list[tuple[str, Any]]:
         """Seed sources in bracket order; seeds beyond the field are byes (top seeds get them)."""
@@ -656,14 +662,7 @@ class SingleElimination(_Knockout):
 
     format = "single_elimination"
 
-    def __init__(
-        self,
-        players: Sequence[Player],
-        *,
-        ratings: Mapping[Player, float] | None = None,
-        seed: int = 0,
-    ) -> None:
-        super().__init__(players, ratings=ratings, seed=seed)
+    def _build(self) -> None:
         sides = self._first_round_sides()
         ids = [self._add("main", 1, 1, sides[i], sides[i + 1]) for i in range(0, len(sides), 2)]
         for r in range(2, self.levels + 1):
@@ -672,7 +671,6 @@ class SingleElimination(_Knockout):
                 for i in range(0, len(ids), 2)
             ]
         self._final = ids[0]
-        self._resolve_byes()
 
     def _after_result(self, node: _Node) -> None:
         if node.id == self._final:
@@ -698,14 +696,7 @@ class DoubleElimination(_Knockout):
 
     format = "double_elimination"
 
-    def __init__(
-        self,
-        players: Sequence[Player],
-        *,
-        ratings: Mapping[Player, float] | None = None,
-        seed: int = 0,
-    ) -> None:
-        super().__init__(players, ratings=ratings, seed=seed)
+    def _build(self) -> None:
         sides = self._first_round_sides()
         k = self.levels
         winners = [
@@ -757,7 +748,6 @@ class DoubleElimination(_Knockout):
             "grand_final", 1, gf_depth, ("winner", winners[-1][0]), losers_champion, False
         )
         self._reset: int | None = None
-        self._resolve_byes()
 
     def _after_result(self, node: _Node) -> None:
         if node.id == self._grand_final:

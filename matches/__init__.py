@@ -3,6 +3,8 @@ and run tournaments.
 
 - `matches.match`: `play_match`, `play_pairing`, and the pure job pair `MatchJob` -> `run_job`
   -> `MatchResult` (picklable; what worker processes run).
+- `matches.series`: the one seeding rule (`game_seed`) and colour rule (`colours`), `play_series`
+  (colour-alternated games between two live policies) and `SeriesSummary` (a series from A's side).
 - `matches.recorder`: `MatchRecorder`, a match as a Rerun .rrd (bodies, cameras, score, events).
 - `matches.archive`: `MatchArchive`, both fighters' trajectories into an `agents.datasets` dataset.
 - `matches.tournament`: `TournamentConfig` -> `run_tournament` (brackets and the SQLite store from
@@ -22,6 +24,7 @@ from matches.match import (
     play_pairing,
     run_job,
 )
+from matches.series import SeriesSummary, colours, game_seed, play_series, series_seeds
 from matches.tournament import (
     MatchRunner,
     TournamentConfig,
@@ -36,12 +39,17 @@ __all__ = [
     "MatchJob",
     "MatchResult",
     "MatchRunner",
+    "SeriesSummary",
     "TournamentConfig",
     "TournamentError",
     "TournamentSummary",
+    "colours",
+    "game_seed",
     "pairing_jobs",
     "play_match",
     "play_pairing",
+    "play_series",
     "run_job",
     "run_tournament",
+    "series_seeds",
 ]

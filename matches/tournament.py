@@ -39,6 +39,7 @@ from typing import Any
 
 from agents.errors import ArenaError
 from leaderboard.brackets import Bracket, DoubleElimination, RoundRobin, SingleElimination, Swiss
+from leaderboard.errors import ConflictError
 from matches.match import (
     Entrant,
     EnvSpec,
@@ -468,7 +469,7 @@ def _register_players(store: Any, entrants: Sequence[Entrant]) -> dict[str, int]
                 checkpoint_sha256=sha,
                 exist_ok=True,
             )
-        except ValueError as exc:  # the name is taken by another agent or checkpoint
+        except ConflictError as exc:  # the name is taken by another agent or checkpoint
             raise TournamentError([str(exc)]) from exc
         ids[e.name] = row.id
     return ids
