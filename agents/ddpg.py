@@ -4,7 +4,8 @@ Lillicrap et al., "Continuous control with deep reinforcement learning" (2016), 
 cleanrl-style defaults that make it work (Gaussian instead of OU exploration noise, a warm-up of
 uniform random actions, Polyak target updates every gradient step).
 
-Read top to bottom: config -> networks -> off-policy plumbing (shared with `agents.sac`) -> agent.
+Read top to bottom: config -> networks -> agent. The replay buffer, warm-up, update schedule and
+Q critic are shared with `agents.sac` and live in `agents.off_policy`.
 
 Observations. The actor and the critic each own an `ObsEncoder` (vector, image or dict
 observations), so the critic loss shapes only the critic's features and the actor loss only the
@@ -16,7 +17,7 @@ Bootstrapping. The critic target is ``r + gamma * (1 - terminated) * Q'(s', mu'(
 transition cut by a time limit (``("next", "truncated")``, hence ``("next", "done")``) still
 bootstraps; only a true termination does not. torchrl's TD(0) estimator reads
 ``("next", "terminated")`` for this and falls back to ``("next", "done")`` when the key is
-missing, so the replay buffer always stores ``terminated`` (see `REPLAY_KEYS`).
+missing, so the replay buffer always stores ``terminated`` (see `agents.off_policy.REPLAY_KEYS`).
 """
 
 from __future__ import annotations
@@ -25,17 +26,24 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
+from torchrl.data import Bounded
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from agents.base import Agent, Observation, Policy, register
-from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch, resolve_device
+from agents.base import register
+from agents.nets import ObsEncoder, mlp
+from agents.off_policy import (
+    OffPolicyAgent,
+    QNetwork,
+    action_dim_of,
+    behaviour,
+    clip_and_step,
+    trainable,
+)
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -95,154 +103,17 @@ class DeterministicActor(nn.Module):
         return torch.tanh(self.head(self.encoder(obs)))  # (*B, A)
 
 
-class QNetwork(nn.Module):
-    """``Q(s, a)``: encoder(s) concatenated with a -> MLP -> scalar."""
-
-    def __init__(self, observation_space: gym.Space, action_dim: int, config: Any):
-        # `config` is a DDPGConfig or SACConfig: ``hidden``, ``encoder_dim``, ``normalize_obs``.
-        super().__init__()
-        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
-        self.head = mlp(self.encoder.out_dim + action_dim, 1, config.hidden)
-
-    def forward(self, obs, action: torch.Tensor) -> torch.Tensor:
-        return self.head(torch.cat([self.encoder(obs), action], dim=-1))  # (*B, 1)
-
-
-# ----------------------------------------------------------------------------------------------
-# Off-policy plumbing (shared with agents.sac)
-# ----------------------------------------------------------------------------------------------
-
-#: What the replay buffer keeps of a collected batch. ``("next", "observation")`` is s' of the
-#: same row (torchrl's collector writes it there before stepping to the next state), and
-#: ``("next", "terminated")`` is what the value estimator uses to stop bootstrapping.
-REPLAY_KEYS = (
-    "observation",
-    "action",
-    ("next", "observation"),
-    ("next", "reward"),
-    ("next", "done"),
-    ("next", "terminated"),
-)
-#: Kept when present (diagnostics; the losses do not read it).
-OPTIONAL_REPLAY_KEYS = (("next", "truncated"),)
-
-
-def action_dim_of(action_space: gym.Space) -> int:
-    """Flat size of a [-1, 1] `Box` action space (raises for anything else)."""
-    if not isinstance(action_space, gym.spaces.Box):
-        raise TypeError(f"continuous Box actions required, got {action_space}")
-    if not (np.allclose(action_space.low, -1.0) and np.allclose(action_space.high, 1.0)):
-        raise ValueError("actions must be bounded in [-1, 1]; rescale in the env")
-    return int(np.prod(action_space.shape))
-
-
-def make_replay_buffer(
-    capacity: int, batch_size: int, device: torch.device, seed: int
-) -> tuple[ReplayBuffer, torch.Generator]:
-    """Uniform replay (torchrl's prioritized buffer needs the C++ extension, absent here) and the
-    generator its sampler draws from (on the storage's device, as `torch.randint` requires)."""
-    rng = torch.Generator(device=device).manual_seed(seed)
-    storage = LazyTensorStorage(capacity, device=device)
-    return ReplayBuffer(storage=storage, batch_size=batch_size, generator=rng), rng
-
-
-def to_replay(batch: TensorDictBase, device: torch.device) -> TensorDictBase:
-    """A collected batch (any batch shape) -> flat transitions with `REPLAY_KEYS` only."""
-    flat = batch.reshape(-1).select(*REPLAY_KEYS, *OPTIONAL_REPLAY_KEYS, strict=False)
-    missing = [key for key in REPLAY_KEYS if key not in flat.keys(True)]
-    if missing:
-        # Without "terminated", torchrl would fall back to "done" and stop bootstrapping at
-        # truncations too; without ("next", "observation") there is no s'.
-        raise KeyError(f"collected batch lacks {missing}")
-    return flat.to(device)
-
-
-@torch.no_grad()
-def sync_obs_stats(source: ObsEncoder, *params: TensorDictBase) -> None:
-    """Copy `source`'s normaliser statistics into every encoder copy held in `params`.
-
-    The losses keep functional copies of the networks (stacked twin critics, target networks),
-    so updating one encoder module is not enough. Entries are matched by their key suffix
-    ``("norms", <obs key>, "mean"|"var"|"count")``; stacked copies get the stats broadcast.
-    (`ObsEncoder.norms` is a ModuleDict keyed by observation entry, so keys have no dots.)
-    """
-    stats = {tuple(k.split(".")): v for k, v in source.norms.state_dict().items()}
-    for td in params:
-        for key, value in td.items(include_nested=True, leaves_only=True):
-            key = (key,) if isinstance(key, str) else key
-            if len(key) >= 3 and key[-3] == "norms" and key[-2:] in stats:
-                value.copy_(stats[key[-2:]].expand_as(value))
-
-
-class Warmup(TensorDictModuleBase):
-    """Replaces ``"action"`` by uniform random actions for the first `frames` env steps it sees.
-
-    The countdown lives in the module, so a copy sent to a rollout worker counts its own steps.
-    """
-
-    def __init__(self, frames: int):
-        super().__init__()
-        self.in_keys, self.out_keys = ["action"], ["action"]
-        self.frames_left = int(frames)
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        if self.frames_left > 0:
-            action = td.get("action")
-            td.set("action", torch.rand_like(action) * 2 - 1)
-            self.frames_left -= td.batch_size.numel()
-        return td
-
-
-def behaviour(*modules: TensorDictModuleBase, explore: bool) -> TensorDictModuleBase:
-    """`modules` in sequence under a fixed exploration type (sample/noise vs greedy), so
-    ``collector_policy(explore=...)`` means the same whatever context a collector sets."""
-    return FixedExploration(TensorDictSequential(*modules), explore=explore)
-
-
-class ModulePolicy(Policy):
-    """Numpy-facing `Policy` over an agent's collector modules (shares the agent's weights)."""
-
-    def __init__(self, agent: Agent):
-        self.agent = agent
-        self.observation_space = agent.observation_space
-        self.action_space = agent.action_space
-        self.modules = {explore: agent.behaviour(explore) for explore in (False, True)}
-
-    @torch.no_grad()
-    def act(self, obs: Observation, state=None, *, reward=None, explore=False):
-        obs_t = obs_to_torch(obs, self.agent.device)
-        batch = obs_t.batch_size if isinstance(obs_t, TensorDictBase) else obs_t.shape[:1]
-        td = TensorDict({"observation": obs_t}, batch_size=batch, device=self.agent.device)
-        td = self.modules[bool(explore)](td)
-        action = td.get("action").reshape(len(td), *self.action_space.shape)
-        return action.cpu().numpy().astype(np.float32), state
-
-
-def clip_and_step(optim: torch.optim.Optimizer, max_grad_norm: float | None) -> None:
-    """Optional gradient-norm clipping, then an optimiser step."""
-    if max_grad_norm is not None:
-        params = [p for group in optim.param_groups for p in group["params"]]
-        nn.utils.clip_grad_norm_(params, max_grad_norm)
-    optim.step()
-
-
-def trainable(params: TensorDictBase) -> list[torch.Tensor]:
-    """The leaves of a loss module's parameter TensorDict that require grad (not buffers)."""
-    return [p for p in params.values(True, True) if p.requires_grad]
-
-
 # ----------------------------------------------------------------------------------------------
 # Agent
 # ----------------------------------------------------------------------------------------------
 
 
 @register("ddpg", "DDPG: deterministic actor-critic with target networks and replay (off-policy).")
-class DDPGAgent(Agent):
-    """DDPG on torchrl's `DDPGLoss` + `SoftUpdate` + a uniform `ReplayBuffer`."""
+class DDPGAgent(OffPolicyAgent):
+    """DDPG on torchrl's `DDPGLoss` + `SoftUpdate`; replay and scheduling from `OffPolicyAgent`."""
 
     name = "ddpg"
     description = "DDPG: deterministic actor-critic with target networks and replay (off-policy)."
-    kind = "off-policy"
     config_class = DDPGConfig
 
     def __init__(
@@ -254,10 +125,10 @@ class DDPGAgent(Agent):
         device: str = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = cfg = config or DDPGConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(
+            observation_space, action_space, config or DDPGConfig(), device=device, seed=seed
+        )
+        cfg = self.config
         act_dim = action_dim_of(action_space)
 
         with torch.random.fork_rng(devices=[]):
@@ -285,13 +156,6 @@ class DDPGAgent(Agent):
             sigma_end=float(cfg.exploration_noise),
             device=self.device,
         )
-        self.replay, self._replay_rng = make_replay_buffer(
-            cfg.buffer_size, cfg.batch_size, self.device, seed
-        )
-        self.steps = 0  # env steps learned from (the training loop counts them)
-        self.frames_stored = 0  # transitions ever added to the replay buffer
-        self.updates = 0  # gradient steps taken
-        self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)
 
     # -- acting --------------------------------------------------------------------------------
 
@@ -299,16 +163,6 @@ class DDPGAgent(Agent):
         """Actor (+ Gaussian noise when exploring), reading "observation", writing "action"."""
         modules = (self.actor, self.noise) if explore else (self.actor,)
         return behaviour(*modules, explore=explore)
-
-    def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
-        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
-        if not explore:
-            return self.behaviour(False)
-        warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
-        return behaviour(self.actor, self.noise, warmup, explore=True)
-
-    def policy(self) -> Policy:
-        return ModulePolicy(self)
 
     # -- learning ------------------------------------------------------------------------------
 
@@ -318,28 +172,13 @@ class DDPGAgent(Agent):
             _, meta = self.loss_module.loss_value(batch.clone(False))
         return meta["target_value"]
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """Store the collected transitions, then take ``utd_ratio`` gradient steps per env step."""
-        data = to_replay(batch, self.device)
-        self.actor_encoder.update_normalizer(data["observation"])
-        sync_obs_stats(
-            self.actor_encoder,
-            self.loss_module.value_network_params,
-            self.loss_module.target_actor_network_params,
-            self.loss_module.target_value_network_params,
+    def _encoder_copies(self) -> tuple[TensorDictBase, ...]:
+        lm = self.loss_module
+        return (
+            lm.value_network_params,
+            lm.target_actor_network_params,
+            lm.target_value_network_params,
         )
-        self.replay.extend(data)
-        self.frames_stored += data.numel()
-        if self.frames_stored < self.config.warmup_steps:
-            return {}
-        self._owed_updates += data.numel() * self.config.utd_ratio
-        n_updates = int(self._owed_updates)
-        self._owed_updates -= n_updates
-        sums: dict[str, float] = {}
-        for _ in range(n_updates):
-            for k, v in self._gradient_step(self.replay.sample()).items():
-                sums[k] = sums.get(k, 0.0) + v
-        return {k: v / n_updates for k, v in sums.items()} if n_updates else {}
 
     def _gradient_step(self, sample: TensorDictBase) -> dict[str, float]:
         cfg = self.config
@@ -354,7 +193,6 @@ class DDPGAgent(Agent):
         loss_actor.backward()
         clip_and_step(self.actor_optim, cfg.max_grad_norm)
         self.target_updater.step()
-        self.updates += 1
         return {
             "loss/critic": loss_critic.item(),
             "loss/actor": loss_actor.item(),
@@ -363,24 +201,10 @@ class DDPGAgent(Agent):
 
     # -- checkpoints ---------------------------------------------------------------------------
 
-    def state_dict(self) -> dict[str, Any]:
-        """Weights (online and target), optimiser states, counters; not the replay contents."""
+    def _saved_parts(self) -> dict[str, Any]:
+        # Online and target weights live in the loss module.
         return {
-            "loss_module": self.loss_module.state_dict(),
-            "actor_optim": self.actor_optim.state_dict(),
-            "critic_optim": self.critic_optim.state_dict(),
-            "replay_rng": self._replay_rng.get_state(),
-            "steps": self.steps,
-            "frames_stored": self.frames_stored,
-            "updates": self.updates,
-            "owed_updates": self._owed_updates,
+            "loss_module": self.loss_module,
+            "actor_optim": self.actor_optim,
+            "critic_optim": self.critic_optim,
         }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.loss_module.load_state_dict(state["loss_module"])
-        self.actor_optim.load_state_dict(state["actor_optim"])
-        self.critic_optim.load_state_dict(state["critic_optim"])
-        self._replay_rng.set_state(state["replay_rng"])
-        self.steps, self.updates = int(state["steps"]), int(state["updates"])
-        self.frames_stored = int(state["frames_stored"])
-        self._owed_updates = float(state["owed_updates"])

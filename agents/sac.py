@@ -4,14 +4,15 @@ Haarnoja et al., "Soft Actor-Critic Algorithms and Applications" (2018): the v2 
 separate state-value network, clipped double-Q targets, and a temperature alpha tuned so that the
 policy entropy tracks ``target_entropy = -|A|`` (Sec. 5, Eq. 18).
 
-Read top to bottom: config -> networks -> agent. The replay buffer, warm-up, exploration wrapper
-and numpy-facing policy are the same as DDPG's and come from `agents.ddpg`.
+Read top to bottom: config -> networks -> agent. The replay buffer, warm-up, update schedule and
+Q critic are the same as DDPG's and come from `agents.off_policy`.
 
 Observations. The actor and each of the two critics own an `ObsEncoder`. torchrl's `SACLoss`
 stacks the critics' parameters (``qvalue_network_params`` has a leading dim of 2) and runs them
 with `vmap`; the critic encoders are trained by the critic loss only, the actor's by the actor
 loss only. The running normaliser lives in the actor's encoder and is copied into the stacked
-critic encoders and their targets after each collected batch (`agents.ddpg.sync_obs_stats`).
+critic encoders and their targets after each collected batch
+(`agents.off_policy.sync_obs_stats`).
 
 Bootstrapping. The soft target is
 ``r + gamma * (1 - terminated) * (min_i Q'_i(s', a') - alpha * log pi(a'|s'))``, ``a' ~ pi(s')``.
@@ -29,23 +30,20 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from agents.base import Agent, Policy, register
-from agents.ddpg import (
-    ModulePolicy,
+from agents.base import register
+from agents.nets import ObsEncoder, mlp
+from agents.off_policy import (
+    OffPolicyAgent,
     QNetwork,
-    Warmup,
     action_dim_of,
     behaviour,
     clip_and_step,
-    make_replay_buffer,
-    sync_obs_stats,
-    to_replay,
     trainable,
 )
-from agents.nets import ObsEncoder, mlp, resolve_device
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -129,12 +127,12 @@ def make_actor(net: GaussianActorNet) -> ProbabilisticActor:
 
 
 @register("sac", "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy).")
-class SACAgent(Agent):
-    """SAC on torchrl's `SACLoss` (v2, two Q nets) + `SoftUpdate` + a uniform `ReplayBuffer`."""
+class SACAgent(OffPolicyAgent):
+    """SAC on torchrl's `SACLoss` (v2, two Q nets) + `SoftUpdate`; replay and scheduling from
+    `OffPolicyAgent`."""
 
     name = "sac"
     description = "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy)."
-    kind = "off-policy"
     config_class = SACConfig
 
     def __init__(
@@ -146,10 +144,10 @@ class SACAgent(Agent):
         device: str = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = cfg = config or SACConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(
+            observation_space, action_space, config or SACConfig(), device=device, seed=seed
+        )
+        cfg = self.config
         act_dim = action_dim_of(action_space)
         target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
 
@@ -182,13 +180,6 @@ class SACAgent(Agent):
             trainable(self.loss_module.qvalue_network_params), lr=cfg.critic_lr
         )
         self.alpha_optim = torch.optim.Adam([self.loss_module.log_alpha], lr=cfg.alpha_lr)
-        self.replay, self._replay_rng = make_replay_buffer(
-            cfg.buffer_size, cfg.batch_size, self.device, seed
-        )
-        self.steps = 0  # env steps learned from (the training loop counts them)
-        self.frames_stored = 0  # transitions ever added to the replay buffer
-        self.updates = 0  # gradient steps taken
-        self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)
 
     # -- acting --------------------------------------------------------------------------------
 
@@ -196,44 +187,32 @@ class SACAgent(Agent):
         """The actor: samples ``tanh(u)`` when exploring, returns ``tanh(loc)`` otherwise."""
         return behaviour(self.actor, explore=explore)
 
-    def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
-        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
-        if not explore:
-            return self.behaviour(False)
-        warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
-        return behaviour(self.actor, warmup, explore=True)
-
-    def policy(self) -> Policy:
-        return ModulePolicy(self)
-
     # -- learning ------------------------------------------------------------------------------
 
+    @torch.no_grad()
     def critic_target(self, batch: TensorDictBase) -> torch.Tensor:
-        """The soft TD(0) target of each transition (samples ``a' ~ pi(s')``)."""
-        # SACLoss has no public accessor for its target; this is the one private call.
-        return self.loss_module._compute_target_v2(batch.clone(False))
+        """The soft TD(0) target of each transition, as `SACLoss` computes it for its critic
+        loss: ``r + gamma * (1 - terminated) * min_i (Q'_i(s', a') - alpha * log pi(a'|s'))``,
+        ``a' ~ pi(s')`` (one draw from torch's global RNG, shared by both critics)."""
+        lm = self.loss_module
+        td = batch.clone(False)
+        s_next = td.get("next").copy()
+        with set_exploration_type(ExplorationType.RANDOM):
+            # One draw scored on its pre-tanh value (what the loss does; inverting tanh is not).
+            a_next, log_pi = self.actor.get_dist(s_next).rsample_and_log_prob()  # (B, A), (B,)
+        s_next.set("action", a_next)
+        q_next = []
+        for params in lm.target_qvalue_network_params.unbind(0):  # the two target critics
+            with params.to_module(lm.qvalue_network):
+                q_next.append(lm.qvalue_network(s_next.copy())["state_action_value"])
+        alpha = lm.log_alpha.exp()
+        v_next = (torch.stack(q_next) - alpha * log_pi.unsqueeze(-1)).min(0).values  # (B, 1)
+        # The loss's own TD(0) estimator: it stops bootstrapping on ("next", "terminated") only.
+        td.set(("next", lm.value_estimator.tensor_keys.value), v_next)
+        return lm.value_estimator.value_estimate(td).squeeze(-1)  # (B,)
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """Store the collected transitions, then take ``utd_ratio`` gradient steps per env step."""
-        data = to_replay(batch, self.device)
-        self.actor_encoder.update_normalizer(data["observation"])
-        sync_obs_stats(
-            self.actor_encoder,
-            self.loss_module.qvalue_network_params,
-            self.loss_module.target_qvalue_network_params,
-        )
-        self.replay.extend(data)
-        self.frames_stored += data.numel()
-        if self.frames_stored < self.config.warmup_steps:
-            return {}
-        self._owed_updates += data.numel() * self.config.utd_ratio
-        n_updates = int(self._owed_updates)
-        self._owed_updates -= n_updates
-        sums: dict[str, float] = {}
-        for _ in range(n_updates):
-            for k, v in self._gradient_step(self.replay.sample()).items():
-                sums[k] = sums.get(k, 0.0) + v
-        return {k: v / n_updates for k, v in sums.items()} if n_updates else {}
+    def _encoder_copies(self) -> tuple[TensorDictBase, ...]:
+        return self.loss_module.qvalue_network_params, self.loss_module.target_qvalue_network_params
 
     def _gradient_step(self, sample: TensorDictBase) -> dict[str, float]:
         cfg = self.config
@@ -249,7 +228,6 @@ class SACAgent(Agent):
         clip_and_step(self.actor_optim, cfg.max_grad_norm)
         self.alpha_optim.step()
         self.target_updater.step()
-        self.updates += 1
         return {
             "loss/critic": out["loss_qvalue"].item(),
             "loss/actor": out["loss_actor"].item(),
@@ -260,26 +238,11 @@ class SACAgent(Agent):
 
     # -- checkpoints ---------------------------------------------------------------------------
 
-    def state_dict(self) -> dict[str, Any]:
-        """Weights (online and target), log(alpha), optimiser states, counters; not the replay."""
+    def _saved_parts(self) -> dict[str, Any]:
+        # Online and target weights and log(alpha) live in the loss module.
         return {
-            "loss_module": self.loss_module.state_dict(),
-            "actor_optim": self.actor_optim.state_dict(),
-            "critic_optim": self.critic_optim.state_dict(),
-            "alpha_optim": self.alpha_optim.state_dict(),
-            "replay_rng": self._replay_rng.get_state(),
-            "steps": self.steps,
-            "frames_stored": self.frames_stored,
-            "updates": self.updates,
-            "owed_updates": self._owed_updates,
+            "loss_module": self.loss_module,
+            "actor_optim": self.actor_optim,
+            "critic_optim": self.critic_optim,
+            "alpha_optim": self.alpha_optim,
         }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.loss_module.load_state_dict(state["loss_module"])
-        self.actor_optim.load_state_dict(state["actor_optim"])
-        self.critic_optim.load_state_dict(state["critic_optim"])
-        self.alpha_optim.load_state_dict(state["alpha_optim"])
-        self._replay_rng.set_state(state["replay_rng"])
-        self.steps, self.updates = int(state["steps"]), int(state["updates"])
-        self.frames_stored = int(state["frames_stored"])
-        self._owed_updates = float(state["owed_updates"])

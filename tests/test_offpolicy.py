@@ -8,7 +8,8 @@ import torch
 from tensordict import TensorDict
 
 import agents
-from agents.ddpg import DDPGAgent, DDPGConfig, to_replay
+from agents.ddpg import DDPGAgent, DDPGConfig
+from agents.off_policy import to_replay
 from agents.sac import SACAgent, SACConfig
 from agents.toy import COMPETENT_RETURN, RANDOM_RETURN, SPEED, ReachEnv
 from agents.training import evaluate, train
@@ -179,6 +180,26 @@ def test_truncation_bootstraps_termination_does_not(algo):
         with torch.no_grad():
             q_next = agent.critic(agent.actor(td))["state_action_value"].squeeze(-1)
         torch.testing.assert_close(truncated, reward + gamma * q_next)
+
+
+@pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
+def test_sac_critic_target_is_the_one_its_critic_loss_regresses_on(image):
+    # critic_target rebuilds SACLoss's soft target from its public parts; the loss's own
+    # (private) computation must agree: loss_qvalue = mean_b sum_i (Q_i(s, a) - y)^2.
+    env = ReachEnv(num_envs=4, image=image)
+    agent = make_agent("sac", env)
+    agent.update(collect(agent, env))  # the targets have moved off the online critics
+    sample, lm = agent.replay.sample(), agent.loss_module
+    torch.manual_seed(0)
+    y = agent.critic_target(sample)  # (B,)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        loss, _ = lm.qvalue_v2_loss(sample.clone())
+        q = []
+        for params in lm.qvalue_network_params.unbind(0):
+            with params.to_module(lm.qvalue_network):
+                q.append(lm.qvalue_network(sample.clone())["state_action_value"].squeeze(-1))
+    torch.testing.assert_close(loss, (torch.stack(q) - y).square().sum(0).mean())
 
 
 def test_replay_needs_terminated():

@@ -1,0 +1,285 @@
+"""What DDPG and SAC share: replay, warm-up, the updates-to-data schedule, the Q critic.
+
+`OffPolicyAgent` owns the parts that do not depend on the algorithm (as Stable-Baselines3's
+``OffPolicyAlgorithm``): the replay buffer and the generator its sampler draws from, the warm-up
+of uniform random actions, the schedule of ``utd_ratio`` gradient steps per collected env step,
+the normaliser sync, and the counters a checkpoint resumes from. An algorithm (`agents.ddpg`,
+`agents.sac`) subclasses it and adds its config, networks, torchrl loss and one gradient step:
+
+- `behaviour(explore)`: its acting module (reads ``"observation"``, writes ``"action"``);
+- `_gradient_step(sample)`: one optimisation step on a replay sample, returning its metrics;
+- `_encoder_copies()`: the loss module's parameter TensorDicts that hold copies of encoders (the
+  critics, the target networks), which receive the actor encoder's normaliser statistics;
+- `_saved_parts()`: its stateful parts (loss module, optimisers) by checkpoint key.
+
+Replay. A collected batch in torchrl's layout is flattened to transitions and cut down to
+`REPLAY_KEYS` (`to_replay`). ``("next", "terminated")`` must be there: the TD(0) estimators of
+torchrl's losses stop bootstrapping on it and fall back to ``("next", "done")`` when it is
+missing, which would also stop them at time limits.
+
+Observations. The actor's `ObsEncoder` owns the running normaliser. Each `update` folds the new
+observations into it *before* they are stored, then copies the statistics into every encoder
+copy of the loss module, so all networks see one normalisation during the gradient steps.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+from agents.base import Agent, Policy
+from agents.nets import FixedExploration, ObsEncoder, mlp, resolve_device
+from agents.policy import ModulePolicy
+
+# ----------------------------------------------------------------------------------------------
+# Replay
+# ----------------------------------------------------------------------------------------------
+
+#: What the replay buffer keeps of a collected batch. ``("next", "observation")`` is s' of the
+#: same row (torchrl's collector writes it there before stepping to the next state), and
+#: ``("next", "terminated")`` is what the value estimator uses to stop bootstrapping.
+REPLAY_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
+#: Kept when present (diagnostics; the losses do not read it).
+OPTIONAL_REPLAY_KEYS = (("next", "truncated"),)
+
+
+def make_replay_buffer(
+    capacity: int, batch_size: int, device: torch.device, seed: int
+) -> tuple[ReplayBuffer, torch.Generator]:
+    """Uniform replay (torchrl's prioritized buffer needs the C++ extension, absent here) and the
+    generator its sampler draws from (on the storage's device, as `torch.randint` requires)."""
+    rng = torch.Generator(device=device).manual_seed(seed)
+    storage = LazyTensorStorage(capacity, device=device)
+    return ReplayBuffer(storage=storage, batch_size=batch_size, generator=rng), rng
+
+
+def to_replay(batch: TensorDictBase, device: torch.device) -> TensorDictBase:
+    """A collected batch (any batch shape) -> flat transitions with `REPLAY_KEYS` only."""
+    flat = batch.reshape(-1).select(*REPLAY_KEYS, *OPTIONAL_REPLAY_KEYS, strict=False)
+    missing = [key for key in REPLAY_KEYS if key not in flat.keys(True)]
+    if missing:
+        # Without "terminated", torchrl would fall back to "done" and stop bootstrapping at
+        # truncations too; without ("next", "observation") there is no s'.
+        raise KeyError(f"collected batch lacks {missing}")
+    return flat.to(device)
+
+
+@torch.no_grad()
+def sync_obs_stats(source: ObsEncoder, *params: TensorDictBase) -> None:
+    """Copy `source`'s normaliser statistics into every encoder copy held in `params`.
+
+    The losses keep functional copies of the networks (stacked twin critics, target networks),
+    so updating one encoder module is not enough. Entries are matched by their key suffix
+    ``("norms", <obs key>, "mean"|"var"|"count")``; stacked copies get the stats broadcast.
+    (`ObsEncoder.norms` is a ModuleDict keyed by observation entry, so keys have no dots.)
+    """
+    stats = {tuple(k.split(".")): v for k, v in source.norms.state_dict().items()}
+    for td in params:
+        for key, value in td.items(include_nested=True, leaves_only=True):
+            key = (key,) if isinstance(key, str) else key
+            if len(key) >= 3 and key[-3] == "norms" and key[-2:] in stats:
+                value.copy_(stats[key[-2:]].expand_as(value))
+
+
+# ----------------------------------------------------------------------------------------------
+# Acting
+# ----------------------------------------------------------------------------------------------
+
+
+def action_dim_of(action_space: gym.Space) -> int:
+    """Flat size of a [-1, 1] `Box` action space (raises for anything else)."""
+    if not isinstance(action_space, gym.spaces.Box):
+        raise TypeError(f"continuous Box actions required, got {action_space}")
+    if not (np.allclose(action_space.low, -1.0) and np.allclose(action_space.high, 1.0)):
+        raise ValueError("actions must be bounded in [-1, 1]; rescale in the env")
+    return int(np.prod(action_space.shape))
+
+
+class Warmup(TensorDictModuleBase):
+    """Replaces ``"action"`` by uniform random actions for the first `frames` env steps it sees.
+
+    The countdown lives in the module, so a copy sent to a rollout worker counts its own steps.
+    """
+
+    def __init__(self, frames: int):
+        super().__init__()
+        self.in_keys, self.out_keys = ["action"], ["action"]
+        self.frames_left = int(frames)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if self.frames_left > 0:
+            action = td.get("action")
+            td.set("action", torch.rand_like(action) * 2 - 1)
+            self.frames_left -= td.batch_size.numel()
+        return td
+
+
+def behaviour(*modules: TensorDictModuleBase, explore: bool) -> TensorDictModuleBase:
+    """`modules` in sequence under a fixed exploration type (sample/noise vs greedy), so
+    ``collector_policy(explore=...)`` means the same whatever context a collector sets."""
+    return FixedExploration(TensorDictSequential(*modules), explore=explore)
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks and optimisation
+# ----------------------------------------------------------------------------------------------
+
+
+class QNetwork(nn.Module):
+    """``Q(s, a)``: encoder(s) concatenated with a -> MLP -> scalar."""
+
+    def __init__(self, observation_space: gym.Space, action_dim: int, config: Any):
+        # `config` is a DDPGConfig or SACConfig: ``hidden``, ``encoder_dim``, ``normalize_obs``.
+        super().__init__()
+        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
+        self.head = mlp(self.encoder.out_dim + action_dim, 1, config.hidden)
+
+    def forward(self, obs, action: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([self.encoder(obs), action], dim=-1))  # (*B, 1)
+
+
+def clip_and_step(optim: torch.optim.Optimizer, max_grad_norm: float | None) -> None:
+    """Optional gradient-norm clipping, then an optimiser step."""
+    if max_grad_norm is not None:
+        params = [p for group in optim.param_groups for p in group["params"]]
+        nn.utils.clip_grad_norm_(params, max_grad_norm)
+    optim.step()
+
+
+def trainable(params: TensorDictBase) -> list[torch.Tensor]:
+    """The leaves of a loss module's parameter TensorDict that require grad (not buffers)."""
+    return [p for p in params.values(True, True) if p.requires_grad]
+
+
+# ----------------------------------------------------------------------------------------------
+# Agent
+# ----------------------------------------------------------------------------------------------
+
+
+class OffPolicyAgent(Agent):
+    """Replay, warm-up and the updates-to-data schedule; a subclass adds the learning.
+
+    `config` needs ``buffer_size``, ``batch_size``, ``warmup_steps`` and ``utd_ratio``. The
+    subclass builds its networks after calling ``super().__init__`` and sets `actor_encoder`.
+    """
+
+    kind = "off-policy"
+
+    #: The actor's encoder; it owns the running normaliser statistics.
+    actor_encoder: ObsEncoder
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        config: Any,
+        *,
+        device: str = "auto",
+        seed: int = 0,
+    ):
+        self.observation_space, self.action_space = observation_space, action_space
+        self.config = config
+        self.device = resolve_device(device)
+        self.seed = seed
+        self.replay, self._replay_rng = make_replay_buffer(
+            config.buffer_size, config.batch_size, self.device, seed
+        )
+        self.steps = 0  # env steps learned from (the training loop counts them)
+        self.frames_stored = 0  # transitions ever added to the replay buffer
+        self.updates = 0  # gradient steps taken
+        self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)
+
+    # -- what the algorithm adds -----------------------------------------------------------------
+
+    @abc.abstractmethod
+    def behaviour(self, explore: bool) -> TensorDictModuleBase:
+        """The acting module (reads "observation", writes "action"), exploring or greedy."""
+
+    @abc.abstractmethod
+    def _gradient_step(self, sample: TensorDictBase) -> dict[str, float]:
+        """One optimisation step on a replay sample; returns its metrics."""
+
+    @abc.abstractmethod
+    def _encoder_copies(self) -> tuple[TensorDictBase, ...]:
+        """The loss module's parameter TensorDicts holding copies of an encoder."""
+
+    @abc.abstractmethod
+    def _saved_parts(self) -> dict[str, Any]:
+        """Checkpoint key -> a part with ``state_dict``/``load_state_dict`` (loss, optimisers)."""
+
+    # -- acting ----------------------------------------------------------------------------------
+
+    def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
+        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
+        if not explore:
+            return self.behaviour(False)
+        warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
+        return behaviour(self.behaviour(True), warmup, explore=True)
+
+    def policy(self) -> Policy:
+        return ModulePolicy(
+            self.observation_space,
+            self.action_space,
+            self.behaviour(False),
+            self.behaviour(True),
+            self.device,
+        )
+
+    # -- learning --------------------------------------------------------------------------------
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Store the collected transitions, then take ``utd_ratio`` gradient steps per env step
+        (none until `warmup_steps` transitions are stored); returns the steps' mean metrics."""
+        data = to_replay(batch, self.device)
+        self.actor_encoder.update_normalizer(data["observation"])
+        sync_obs_stats(self.actor_encoder, *self._encoder_copies())
+        self.replay.extend(data)
+        self.frames_stored += data.numel()
+        if self.frames_stored < self.config.warmup_steps:
+            return {}
+        self._owed_updates += data.numel() * self.config.utd_ratio
+        n_updates = int(self._owed_updates)
+        self._owed_updates -= n_updates
+        sums: dict[str, float] = {}
+        for _ in range(n_updates):
+            for k, v in self._gradient_step(self.replay.sample()).items():
+                sums[k] = sums.get(k, 0.0) + v
+            self.updates += 1
+        return {k: v / n_updates for k, v in sums.items()} if n_updates else {}
+
+    # -- checkpoints -----------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """`_saved_parts` (weights, targets, optimiser states), the replay sampler's generator
+        and the counters; not the replay contents."""
+        return {
+            **{key: part.state_dict() for key, part in self._saved_parts().items()},
+            "replay_rng": self._replay_rng.get_state(),
+            "steps": self.steps,
+            "frames_stored": self.frames_stored,
+            "updates": self.updates,
+            "owed_updates": self._owed_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for key, part in self._saved_parts().items():
+            part.load_state_dict(state[key])
+        self._replay_rng.set_state(state["replay_rng"])
+        self.steps, self.updates = int(state["steps"]), int(state["updates"])
+        self.frames_stored = int(state["frames_stored"])
+        self._owed_updates = float(state["owed_updates"])
