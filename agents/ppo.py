@@ -31,15 +31,16 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from agents.base import Agent, Observation, Policy, register
-from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch, resolve_device
+from agents.base import Agent, Policy, register
+from agents.nets import FixedExploration, ObsEncoder, mlp, resolve_device
+from agents.policy import ModulePolicy
 
 # --------------------------------------------------------------------------------------------
 # Config
@@ -175,25 +176,6 @@ def make_loss(actor, critic, config: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
 # Agent
 
 
-class PPOPolicy(Policy):
-    """Numpy face of a PPO actor (shares the agent's modules, hence its weights)."""
-
-    def __init__(self, actor, observation_space: gym.Space, action_space: gym.spaces.Box, device):
-        self.actor, self.device = actor, device
-        self.observation_space, self.action_space = observation_space, action_space
-        self._greedy = FixedExploration(actor, explore=False)
-        self._sample = FixedExploration(actor, explore=True)
-
-    @torch.no_grad()
-    def act(
-        self, obs: Observation, state: Any = None, *, reward=None, explore: bool = False
-    ) -> tuple[np.ndarray, Any]:
-        x = obs_to_torch(obs, self.device)
-        td = TensorDict(observation=x, batch_size=x.shape[:1], device=self.device)
-        td = (self._sample if explore else self._greedy)(td)
-        return td["action"].clamp(-1.0, 1.0).cpu().numpy().astype(np.float32), state
-
-
 @register("ppo", "Proximal Policy Optimisation (clipped surrogate, GAE, tanh-Gaussian actions).")
 class PPOAgent(Agent):
     """On-policy PPO; `update` runs `epochs` passes of minibatch steps on each rollout."""
@@ -238,7 +220,8 @@ class PPOAgent(Agent):
     # -- acting ---------------------------------------------------------------------------------
 
     def policy(self) -> Policy:
-        return PPOPolicy(self.actor, self.observation_space, self.action_space, self.device)
+        greedy, sample = (FixedExploration(self.actor, explore=e) for e in (False, True))
+        return ModulePolicy(self.observation_space, self.action_space, greedy, sample, self.device)
 
     def collector_policy(self, explore: bool = True):
         # The actor itself when exploring: the collector sets ExplorationType.RANDOM around it.

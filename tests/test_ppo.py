@@ -103,7 +103,8 @@ def test_collector_policy_and_numpy_policy_share_weights():
     ids = {id(p) for p in agent.actor.parameters()}
     assert {id(p) for p in agent.collector_policy().parameters()} == ids
     assert {id(p) for p in agent.collector_policy(explore=False).parameters()} == ids
-    assert {id(p) for p in agent.policy().actor.parameters()} == ids
+    for module in agent.policy().modules.values():  # greedy and exploring
+        assert {id(p) for p in module.parameters()} == ids
 
 
 def test_train_reports_metrics_and_counts_steps():
