@@ -1,33 +1,79 @@
-"""The contracts every agent meets: `Policy` (acts), `Agent` (learns), and the registry.
+"""The contract every agent meets: `Policy` (acts), `Agent` (learns), `OfflineAgent` and
+`FineTunable` (learn from datasets). `agents.registry` finds agents by name;
+`agents.testing.check_agent` checks an agent against this page.
 
-A `Policy` acts on a *batch* of observations given as numpy arrays, the way a match runner or a
-tournament holds them. Observations are either a plain vector batch ``(B, D)`` or a dict of named
-entries, each batched (``{"vision": (B, H, W, 3) uint8, "proprio": (B, D) float32}``). Actions are
-``(B, A)`` float32 in ``[-1, 1]``.
+Policy
+    Acts on a *batch* of observations given as numpy arrays, the way a match runner or a
+    tournament holds them. Observations are a plain vector batch ``(B, D)`` or a dict of named
+    entries, each batched (``{"vision": (B, H, W, 3) uint8, "proprio": (B, D) float32}``).
+    Actions are ``(B, A)`` float32 in ``[-1, 1]``. Per-episode memory (a Decision Transformer's
+    context, anything recurrent) lives in the ``state`` value `Policy.act` returns and is handed
+    back on the next call, never in the policy object, so one policy plays many matches at once.
 
-Per-episode memory (a Decision Transformer's context, anything recurrent) lives in the ``state``
-value the policy returns and is handed back on the next call, never in the policy object, so one
-policy can play many matches at once.
+Agent
+    Owns networks and optimisers. Class fields: ``name`` (the registry name, stored in
+    checkpoints), ``description`` (one line for ``arena train --help``), ``kind`` (below),
+    ``config_class`` (a frozen dataclass of primitives and tuples, or None) and
+    ``selfplay_defaults`` (config fields that differ from the defaults for self-play on the
+    swordfight env). Every agent is built as
+    ``Agent(observation_space, action_space, config=None, *, device="auto", seed=0)`` from the
+    spaces of ONE env; `Agent.__init__` stores them, ``config`` (``config_class()`` when None),
+    ``seed``, ``device`` (resolved) and ``steps = 0``. Then, for each ``kind``, the trainer calls:
 
-An `Agent` owns networks and optimisers. It is built from gymnasium spaces, gives a `Policy`, and
-learns from batches in torchrl's layout (see `Agent.update`). This package never imports `arena`.
+    - ``"on-policy"`` and ``"off-policy"``: ``collector_policy(explore=True)`` once, a
+      tensordict module that a torchrl collector runs (reads ``"observation"``, writes
+      ``"action"`` and whatever `update` needs); then for every collected batch it adds the
+      batch's frames to ``steps`` and calls ``update(batch)``, a TensorDict ``[N_envs, T]`` in
+      torchrl's layout (``"observation"``, ``"action"``, ``("next", "reward" | "done" |
+      "terminated" | "truncated" | "observation")`` plus what `collector_policy` wrote). An
+      on-policy agent runs its epochs on that rollout; an off-policy agent adds it to its replay
+      buffer and takes its gradient steps (and handles its own warm-up).
+    - ``"offline"`` (an `OfflineAgent`): ``prepare(dataset)`` once with the
+      `agents.datasets.TrajectoryDataset`, then ``update(dataset.sample(batch_size,
+      agent.context_len))`` for every gradient step. A `FineTunable` agent may then play
+      self-play games with ``policy().act(..., explore=True)`` and learn from them:
+      ``finetune_round(episodes, writer, offline_dataset, updates, batch_size)`` per round.
+    - ``"none"`` (baselines): nothing; the agent only gives a policy.
+
+    For every kind: ``policy()`` for evaluation games, opponent snapshots and tournaments (it
+    shares the agent's weights), and ``state_dict()`` / ``load_state_dict()`` for checkpoints
+    (`agents.checkpoint`: tensors and primitives only, read back with ``weights_only=True``;
+    ``steps`` is saved beside them). `update` returns named float metrics (``loss/critic``).
+
+This package never imports `arena`.
 """
 
 from __future__ import annotations
 
 import abc
-import logging
-from collections.abc import Callable
-from importlib.metadata import entry_points
-from typing import Any, ClassVar, Literal
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
 
-log = logging.getLogger(__name__)
+from agents.errors import ConfigError
+
+if TYPE_CHECKING:
+    import torch
+
+    from agents.datasets import TrajectoryDataset, TrajectoryWriter
 
 Observation = np.ndarray | dict[str, np.ndarray]
-ENTRY_POINT_GROUP = "arena.agents"
+Kind = Literal["on-policy", "off-policy", "offline", "none"]
+KINDS: tuple[str, ...] = ("on-policy", "off-policy", "offline", "none")
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    """``"auto"`` -> CUDA when available, else CPU; anything else -> ``torch.device(device)``."""
+    import torch  # here, so that the Policy protocol can be imported without torch
+
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
 
 
 class Policy(abc.ABC):
@@ -60,31 +106,55 @@ class Policy(abc.ABC):
 
 
 class Agent(abc.ABC):
-    """A learning algorithm: networks, optimisers, `policy()` and `update(batch)`.
+    """A learning algorithm: networks, optimisers, `policy()` and `update(batch)`; see the module
+    docstring for what the trainer calls for each ``kind``."""
 
-    ``kind`` tells the training loop how to feed it:
-
-    - ``"on-policy"``: `update` receives a fresh rollout TensorDict shaped ``[N_envs, T]`` in
-      torchrl's layout (``"observation"``, ``"action"``, ``("next", "reward"|"done"|"terminated"|
-      "truncated"|"observation")`` plus whatever `collector_policy` wrote, e.g. log-probs) and
-      runs its epochs on it.
-    - ``"off-policy"``: `update` receives freshly collected transitions in the same layout, adds
-      them to its replay buffer and takes its gradient steps.
-    - ``"offline"``: `update` receives a batch sampled from a trajectory dataset.
-    """
-
+    #: Registry name; checkpoints store it and `agents.registry.factory` finds the class by it.
     name: ClassVar[str]
+    #: One line shown by ``arena train --help`` and `agents.describe`.
     description: ClassVar[str]
-    kind: ClassVar[Literal["on-policy", "off-policy", "offline", "none"]]
+    #: How the trainer feeds it (see the module docstring).
+    kind: ClassVar[Kind]
+    #: The frozen dataclass type of ``config`` (None for agents without one); checkpoints store
+    #: ``dataclasses.asdict(config)`` and rebuild it with ``config_class(**fields)``.
+    config_class: ClassVar[type | None] = None
+    #: Agent config fields for self-play on the swordfight env that differ from the config's
+    #: defaults (the trainer applies them; ``--set agent.KEY=...`` overrides them).
+    selfplay_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType({})
 
     observation_space: gym.Space
     action_space: gym.spaces.Box
-    #: A frozen dataclass; ``make(name, obs_space, act_space, config=...)`` rebuilds the agent.
+    #: An instance of ``config_class`` (None for agents without one).
     config: Any = None
-    #: The dataclass type of ``config`` (None for agents without one); checkpoints rebuild it.
-    config_class: ClassVar[type | None] = None
-    #: Env steps this agent has learned from (saved in checkpoints).
+    #: Seeds the agent's initialisation and its own generators.
+    seed: int = 0
+    #: Env steps this agent has learned from (the training loop counts them; saved in
+    #: checkpoints). Offline agents count dataset steps.
     steps: int = 0
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.spaces.Box,
+        config: Any = None,
+        *,
+        device: str | torch.device = "auto",
+        seed: int = 0,
+    ):
+        if config is None and self.config_class is not None:
+            config = self.config_class()
+        elif config is not None and (
+            self.config_class is None or not isinstance(config, self.config_class)
+        ):
+            expected = "no config" if self.config_class is None else self.config_class.__name__
+            raise ConfigError(
+                f"agent {self.name!r} takes {expected}, got a {type(config).__name__}"
+            )
+        self.observation_space, self.action_space = observation_space, action_space
+        self.config = config
+        self.device = resolve_device(device)
+        self.seed = seed
+        self.steps = 0
 
     @abc.abstractmethod
     def policy(self) -> Policy:
@@ -92,7 +162,8 @@ class Agent(abc.ABC):
 
     def collector_policy(self, explore: bool = True) -> Any:
         """A tensordict module for torchrl collectors: reads ``"observation"``, writes
-        ``"action"`` (and whatever `update` needs, e.g. ``"sample_log_prob"``)."""
+        ``"action"`` (and whatever `update` needs, e.g. ``"sample_log_prob"``); ``explore=False``
+        acts greedily whatever the collector's exploration type."""
         raise NotImplementedError(f"agent {self.name!r} does not collect experience")
 
     def update(self, batch: Any) -> dict[str, float]:
@@ -107,61 +178,49 @@ class Agent(abc.ABC):
         """Inverse of `state_dict`."""
 
 
-AgentFactory = Callable[..., Agent]
-_REGISTRY: dict[str, tuple[AgentFactory, str]] = {}
+class OfflineAgent(Agent):
+    """An agent that learns from a trajectory dataset (kind ``"offline"``)."""
+
+    kind: ClassVar[Kind] = "offline"
+
+    @property
+    @abc.abstractmethod
+    def context_len(self) -> int:
+        """Steps per window in the batches `update` takes (``dataset.sample(B, context_len)``)."""
+
+    @abc.abstractmethod
+    def prepare(self, dataset: TrajectoryDataset) -> None:
+        """Fit what depends on the data (normalisers, return scales) before the first `update`."""
 
 
-def register(name: str, description: str) -> Callable[[AgentFactory], AgentFactory]:
-    """Class decorator: make an agent constructible as ``agents.make(name, ...)``."""
+class FineTunable(OfflineAgent):
+    """An offline agent that can also fine-tune on the games it plays."""
 
-    def deco(factory: AgentFactory) -> AgentFactory:
-        if name in _REGISTRY and _REGISTRY[name][0] is not factory:
-            raise ValueError(f"agent name {name!r} is already registered")
-        _REGISTRY[name] = (factory, description)
-        return factory
+    @abc.abstractmethod
+    def finetune_round(
+        self,
+        episodes: Any,
+        writer: TrajectoryWriter,
+        offline_dataset: TrajectoryDataset | None,
+        updates: int,
+        batch_size: int | None = None,
+    ) -> dict[str, float]:
+        """One round: append `episodes` (played by ``policy()`` with ``explore=True``; objects
+        with ``observations``, ``actions``, ``rewards``, ``terminated``, ``truncated`` and
+        ``meta``, as `matches.archive.Episode`) to `writer`'s dataset, then take `updates`
+        gradient steps on batches from `offline_dataset` (may be None) and the played episodes.
+        Returns metrics, ``online/...`` among them."""
 
-    return deco
-
-
-def _load_builtin_and_plugins() -> None:
-    # Importing the built-in modules runs their @register decorators.
-    from agents import _builtin  # noqa: F401
-
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name in _REGISTRY:
-            continue
-        try:
-            obj = ep.load()
-        except Exception as exc:  # a broken plugin must not break the built-in agents
-            log.warning("agent plugin %r (%s) failed to load: %s", ep.name, ep.value, exc)
-            continue
-        description = getattr(obj, "description", "") or (obj.__doc__ or "").strip().split("\n")[0]
-        _REGISTRY[ep.name] = (obj, description)
+    @abc.abstractmethod
+    def observe_returns(self, returns: np.ndarray) -> None:
+        """Episode returns reached by the agent's games (a return-conditioned agent raises its
+        target return to the best)."""
 
 
-def available() -> list[str]:
-    """Names of every registered agent: built-ins and ``arena.agents`` entry-point plugins."""
-    _load_builtin_and_plugins()
-    return sorted(_REGISTRY)
+def __getattr__(name: str) -> Any:
+    # The registry lived here before `agents.registry`; old imports keep working.
+    if name in {"available", "describe", "factory", "make", "register", "ENTRY_POINT_GROUP"}:
+        from agents import registry
 
-
-def describe() -> dict[str, str]:
-    """``{name: one-line description}`` for every registered agent."""
-    _load_builtin_and_plugins()
-    return {name: _REGISTRY[name][1] for name in sorted(_REGISTRY)}
-
-
-def factory(name: str) -> AgentFactory:
-    """The class (or factory) registered as `name`."""
-    _load_builtin_and_plugins()
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown agent {name!r}; available: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name][0]
-
-
-def make(name: str, observation_space: gym.Space, action_space: gym.spaces.Box, **kwargs) -> Agent:
-    """Build the agent registered as `name` for the given (unbatched) spaces."""
-    _load_builtin_and_plugins()
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown agent {name!r}; available: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name][0](observation_space, action_space, **kwargs)
+        return getattr(registry, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.base import Agent, Observation, Policy, register
+from agents.base import Agent, Observation, Policy
 
 
 def _batch_size(obs: Observation) -> int:
@@ -41,7 +41,6 @@ class StillPolicy(Policy):
         return np.zeros(shape, dtype=np.float32), state
 
 
-@register("random", "Uniform random actions in [-1, 1]; a rating anchor.")
 class RandomAgent(Agent):
     """Does not learn; acts uniformly at random."""
 
@@ -49,23 +48,16 @@ class RandomAgent(Agent):
     description = "Uniform random actions in [-1, 1]; a rating anchor."
     kind = "none"
 
-    def __init__(self, observation_space, action_space, *, seed: int = 0, **_: Any):
-        self.observation_space, self.action_space, self.seed = observation_space, action_space, seed
-
     def policy(self) -> Policy:
         return RandomPolicy(self.observation_space, self.action_space, self.seed)
 
 
-@register("still", "Zero action every step; a rating anchor.")
 class StillAgent(Agent):
     """Does not learn; holds the zero action."""
 
     name = "still"
     description = "Zero action every step; a rating anchor."
     kind = "none"
-
-    def __init__(self, observation_space, action_space, **_: Any):
-        self.observation_space, self.action_space = observation_space, action_space
 
     def policy(self) -> Policy:
         return StillPolicy(self.observation_space, self.action_space)

@@ -36,8 +36,9 @@ from typing import Any
 import gymnasium as gym
 import torch
 
-from agents.base import Agent, factory, make
+from agents.base import Agent
 from agents.errors import CheckpointError
+from agents.registry import factory, make
 from agents.spaces import space_from_dict, space_to_dict
 
 log = logging.getLogger(__name__)

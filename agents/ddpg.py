@@ -34,8 +34,8 @@ from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from agents.base import Agent, Observation, Policy, register
-from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch, resolve_device
+from agents.base import Agent, Observation, Policy
+from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -236,7 +236,6 @@ def trainable(params: TensorDictBase) -> list[torch.Tensor]:
 # ----------------------------------------------------------------------------------------------
 
 
-@register("ddpg", "DDPG: deterministic actor-critic with target networks and replay (off-policy).")
 class DDPGAgent(Agent):
     """DDPG on torchrl's `DDPGLoss` + `SoftUpdate` + a uniform `ReplayBuffer`."""
 
@@ -254,10 +253,8 @@ class DDPGAgent(Agent):
         device: str = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = cfg = config or DDPGConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
+        cfg = self.config
         act_dim = action_dim_of(action_space)
 
         with torch.random.fork_rng(devices=[]):
@@ -288,7 +285,6 @@ class DDPGAgent(Agent):
         self.replay, self._replay_rng = make_replay_buffer(
             cfg.buffer_size, cfg.batch_size, self.device, seed
         )
-        self.steps = 0  # env steps learned from (the training loop counts them)
         self.frames_stored = 0  # transitions ever added to the replay buffer
         self.updates = 0  # gradient steps taken
         self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)

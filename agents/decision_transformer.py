@@ -24,11 +24,12 @@ Read top to bottom: config -> network -> agent -> numpy policy.
   return of the first dataset trained on).
 - Acting is deterministic; ``explore=True`` adds Gaussian noise (``explore_std``) to the
   predicted action, and the noisy action is what the context remembers.
-- Online fine-tuning (`online_round`, after Zheng et al., "Online Decision Transformer", 2022):
-  episodes played with exploration are appended to an online dataset, where their returns-to-go
-  are the returns they actually got (hindsight relabelling: the writer computes them), and the
-  agent keeps training on batches that mix offline and online windows. The target return
-  follows the best episode return seen so far, so the policy asks for what it has achieved.
+- Online fine-tuning (`DecisionTransformerAgent.finetune_round`, after Zheng et al., "Online
+  Decision Transformer", 2022): episodes played with exploration are appended to an online
+  dataset, where their returns-to-go are the returns they actually got (hindsight relabelling:
+  the writer computes them), and the agent keeps training on batches that mix offline and
+  online windows. The target return follows the best episode return seen so far, so the policy
+  asks for what it has achieved.
   The Online DT's entropy-regularised stochastic actor (torchrl's `OnlineDTLoss`) is not used:
   its exploration here is fixed Gaussian noise on a deterministic actor.
 """
@@ -48,9 +49,9 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import DTLoss
 
-from agents.base import Agent, Observation, Policy, register
+from agents.base import FineTunable, Observation, Policy
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
-from agents.nets import ObsEncoder, obs_to_torch, resolve_device
+from agents.nets import ObsEncoder, obs_to_torch
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -172,8 +173,7 @@ class DecisionTransformerNet(nn.Module):
 _IN_KEYS = ["observation", "action", "return_to_go", "timestep"]
 
 
-@register("dt", "Decision Transformer (Chen et al. 2021): return-conditioned, trained offline.")
-class DecisionTransformerAgent(Agent):
+class DecisionTransformerAgent(FineTunable):
     """Decision Transformer trained from a `TrajectoryDataset`; see the module docstring."""
 
     name = "dt"
@@ -190,10 +190,8 @@ class DecisionTransformerAgent(Agent):
         device: str | torch.device = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = cfg = config or DTConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
+        cfg = self.config
         self.action_dim = int(np.prod(action_space.shape))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -213,13 +211,17 @@ class DecisionTransformerAgent(Agent):
             self.optimizer, lambda step: min(1.0, (step + 1) / warmup)
         )
         self._sample_gen = torch.Generator().manual_seed(seed)
-        self.steps = 0
         self.updates = 0
         self.prepared = False
         #: Best episode return of the training data; the default target return.
         self.best_return: float | None = None
 
     # -- data ----------------------------------------------------------------------------------
+
+    @property
+    def context_len(self) -> int:
+        """K: the window length of the batches `update` takes."""
+        return self.config.context_len
 
     @torch.no_grad()
     def prepare(self, dataset: TrajectoryDataset, chunk: int = 65_536) -> None:
@@ -290,6 +292,37 @@ class DecisionTransformerAgent(Agent):
             history.append(self.update(batch))
         tail = history[-max(1, math.ceil(steps / 10)) :]
         return {k: float(np.mean([m[k] for m in tail])) for k in tail[0]} if tail else {}
+
+    # -- online fine-tuning --------------------------------------------------------------------
+
+    def finetune_round(
+        self,
+        episodes: Iterable[EpisodeLike],
+        writer: TrajectoryWriter,
+        offline_dataset: TrajectoryDataset | None,
+        updates: int,
+        batch_size: int | None = None,
+    ) -> dict[str, float]:
+        """One round of online fine-tuning: append `episodes` (played by ``self.policy()`` with
+        ``explore=True``) to `writer`'s dataset, raise the target return to the best one reached,
+        and take `updates` gradient steps on batches mixing `offline_dataset` and all online
+        windows."""
+        episodes = list(episodes)
+        writer.add_episodes(episodes)
+        returns = [float(np.sum(ep.rewards, dtype=np.float64)) for ep in episodes]
+        steps = sum(len(ep.rewards) for ep in episodes)
+        online = TrajectoryDataset(writer.path)  # a snapshot that includes this round's episodes
+        self.observe_returns(online.episode_returns())
+        metrics = {}
+        if updates > 0:
+            metrics = self.fit(offline_dataset, updates, batch_size, online=online)
+        return {
+            **metrics,
+            "online/episodes": float(len(returns)),
+            "online/stored_steps": float(steps),  # both sides' where the learner met itself
+            "online/episode_return": float(np.mean(returns)) if returns else math.nan,
+            "online/target_return": float(self.best_return or math.nan),
+        }
 
     # -- acting --------------------------------------------------------------------------------
 
@@ -470,23 +503,8 @@ def online_round(
     updates: int,
     batch_size: int | None = None,
 ) -> dict[str, float]:
-    """One round of online fine-tuning: append `episodes` (played by ``agent.policy()`` with
-    ``explore=True``) to `writer`'s dataset, raise the target return to the best one reached,
-    and take `updates` gradient steps on batches mixing `offline` and all online windows."""
-    episodes = list(episodes)
-    writer.add_episodes(episodes)
-    returns = [float(np.sum(ep.rewards, dtype=np.float64)) for ep in episodes]
-    steps = sum(len(ep.rewards) for ep in episodes)
-    online = TrajectoryDataset(writer.path)  # a snapshot that includes this round's episodes
-    agent.observe_returns(online.episode_returns())
-    metrics = agent.fit(offline, updates, batch_size, online=online) if updates > 0 else {}
-    return {
-        **metrics,
-        "online/episodes": float(len(returns)),
-        "online/stored_steps": float(steps),  # both sides' where the learner met itself
-        "online/episode_return": float(np.mean(returns)) if returns else math.nan,
-        "online/target_return": float(agent.best_return or math.nan),
-    }
+    """``agent.finetune_round(...)``, under its former name."""
+    return agent.finetune_round(episodes, writer, offline, updates, batch_size)
 
 
 __all__ = [

@@ -51,7 +51,6 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from agents import ppo
-from agents.base import register
 from agents.nets import ObsEncoder, mlp
 from agents.ppo import PPOAgent, PPOConfig
 
@@ -222,7 +221,6 @@ def distill_loss(rollout_policy: nn.Module, f: torch.Tensor, actor_loc: torch.Te
 # Agent
 
 
-@register("i2a-ppo", "Imagination-Augmented Agent on PPO (learned model, K imagined rollouts).")
 class I2AAgent(PPOAgent):
     """PPO whose actor also reads K imagined rollouts; `update` is PPO's, then the model's."""
 
@@ -240,9 +238,7 @@ class I2AAgent(PPOAgent):
         device: str = "auto",
         seed: int = 0,
     ):
-        super().__init__(
-            observation_space, action_space, config or I2AConfig(), device=device, seed=seed
-        )
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
         core = self.core
         self.model_params = [*core.env_model.parameters(), *core.rollout_policy.parameters()]
         self.model_optimizer = torch.optim.Adam(self.model_params, lr=self.config.model_lr)

@@ -1,4 +1,5 @@
-"""Network parts every agent shares: device choice, MLPs, and the observation encoder.
+"""Network parts every agent shares: MLPs and the observation encoder (and `resolve_device`,
+which lives in `agents.base`).
 
 `ObsEncoder` turns one observation (a vector `Box`, an image `Box`, or a `Dict` of both) into a
 flat feature vector. Images (uint8 ``(H, W, C)`` boxes) go through a small CNN; vectors go through
@@ -23,17 +24,10 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from agents.base import resolve_device
+
 #: Normalised vector features are clipped to this many standard deviations (as SB3's VecNormalize).
 NORM_CLIP = 10.0
-
-
-def resolve_device(device: str | torch.device = "auto") -> torch.device:
-    """``"auto"`` -> CUDA when available, else CPU; anything else -> ``torch.device(device)``."""
-    if isinstance(device, torch.device):
-        return device
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 def mlp(

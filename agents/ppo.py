@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -38,8 +39,8 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from agents.base import Agent, Observation, Policy, register
-from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch, resolve_device
+from agents.base import Agent, Observation, Policy
+from agents.nets import FixedExploration, ObsEncoder, mlp, obs_to_torch
 
 # --------------------------------------------------------------------------------------------
 # Config
@@ -194,7 +195,6 @@ class PPOPolicy(Policy):
         return td["action"].clamp(-1.0, 1.0).cpu().numpy().astype(np.float32), state
 
 
-@register("ppo", "Proximal Policy Optimisation (clipped surrogate, GAE, tanh-Gaussian actions).")
 class PPOAgent(Agent):
     """On-policy PPO; `update` runs `epochs` passes of minibatch steps on each rollout."""
 
@@ -202,6 +202,10 @@ class PPOAgent(Agent):
     description = "Proximal Policy Optimisation (clipped surrogate, GAE, tanh-Gaussian actions)."
     kind = "on-policy"
     config_class = PPOConfig
+    # Exploration noise on position servos knocks a fighter over: with per-step Gaussian noise
+    # of std 0.2 on its targets it falls within about 30 steps, with 0.05 within about 95; with
+    # PPO's default initial std (0.6), about 25. exp(-3) ~ 0.05 lets it stand while it learns.
+    selfplay_defaults = MappingProxyType({"init_log_std": -3.0})
 
     def __init__(
         self,
@@ -212,10 +216,8 @@ class PPOAgent(Agent):
         device: str = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = config = config or PPOConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
+        config = self.config
         action_dim = int(np.prod(action_space.shape))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -225,7 +227,6 @@ class PPOAgent(Agent):
         self.params = self._ppo_parameters()
         self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
         self.updates = 0
-        self.steps = 0
 
     def _make_networks(self, observation_space, action_dim: int, config: PPOConfig):
         return make_networks(observation_space, action_dim, config)

@@ -32,7 +32,7 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from agents.base import Agent, Policy, register
+from agents.base import Agent, Policy
 from agents.ddpg import (
     ModulePolicy,
     QNetwork,
@@ -45,7 +45,7 @@ from agents.ddpg import (
     to_replay,
     trainable,
 )
-from agents.nets import ObsEncoder, mlp, resolve_device
+from agents.nets import ObsEncoder, mlp
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -128,7 +128,6 @@ def make_actor(net: GaussianActorNet) -> ProbabilisticActor:
 # ----------------------------------------------------------------------------------------------
 
 
-@register("sac", "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy).")
 class SACAgent(Agent):
     """SAC on torchrl's `SACLoss` (v2, two Q nets) + `SoftUpdate` + a uniform `ReplayBuffer`."""
 
@@ -146,10 +145,8 @@ class SACAgent(Agent):
         device: str = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = cfg = config or SACConfig()
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
+        cfg = self.config
         act_dim = action_dim_of(action_space)
         target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
 
@@ -185,7 +182,6 @@ class SACAgent(Agent):
         self.replay, self._replay_rng = make_replay_buffer(
             cfg.buffer_size, cfg.batch_size, self.device, seed
         )
-        self.steps = 0  # env steps learned from (the training loop counts them)
         self.frames_stored = 0  # transitions ever added to the replay buffer
         self.updates = 0  # gradient steps taken
         self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)

@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 import agents
-from agents import base
+from agents import base, registry
 from agents.checkpoint import CheckpointError, load, save
 from agents.nets import ObsEncoder, obs_to_torch
 from agents.ppo import PPOConfig
@@ -57,32 +57,88 @@ class _FakeEntryPoint:
         return self._obj
 
 
-def test_entry_point_plugins_are_discovered(monkeypatch, caplog):
+@pytest.fixture
+def fresh_registry():
+    """Entry points read again at the start and at the end (they are cached per process)."""
+    registry.reload()
+    yield registry
+    registry.reload()
+
+
+def test_entry_point_plugins_are_discovered(monkeypatch, caplog, fresh_registry):
     class PluginAgent(base.Agent):
         """A plugin agent from another package."""
 
         name, kind = "plugin", "none"
 
-        def __init__(self, observation_space, action_space, **_):
-            self.observation_space, self.action_space = observation_space, action_space
-
         def policy(self):
             raise NotImplementedError
 
+    calls = []
+
     def fake_entry_points(group):
-        assert group == base.ENTRY_POINT_GROUP
+        assert group == registry.ENTRY_POINT_GROUP
+        calls.append(group)
         return [
             _FakeEntryPoint("plugin", PluginAgent),
             _FakeEntryPoint("broken", error=ImportError("missing dependency")),
+            _FakeEntryPoint("ppo", PluginAgent),  # a built-in's name: ignored
         ]
 
-    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
-    monkeypatch.setattr(base, "entry_points", fake_entry_points)
+    monkeypatch.setattr(registry, "entry_points", fake_entry_points)
     names = agents.available()
     assert "plugin" in names and "ppo" in names and "broken" not in names
     assert "broken" in caplog.text  # a broken plugin is logged, not fatal
     assert agents.describe()["plugin"] == "A plugin agent from another package."
     assert isinstance(agents.make("plugin", BOX, ACT), PluginAgent)
+    assert registry.factory("ppo").__name__ == "PPOAgent"
+    assert calls == [registry.ENTRY_POINT_GROUP]  # read once, however often it is asked
+
+
+def test_register_reads_the_class_fields_and_refuses_taken_names():
+    @agents.register
+    class Mine(base.Agent):
+        name, description, kind = "test-mine", "Mine.", "none"
+
+        def policy(self):
+            raise NotImplementedError
+
+    try:
+        assert "test-mine" in agents.available() and agents.describe()["test-mine"] == "Mine."
+        assert agents.register(Mine) is Mine  # registering the same class again is harmless
+        other = type("Other", (Mine,), {})
+        with pytest.raises(ValueError, match="already registered"):
+            agents.register(other)
+        with pytest.raises(ValueError, match="built-in"):
+            agents.register(type("P", (Mine,), {"name": "ppo"}))
+    finally:
+        registry.unregister("test-mine")
+    assert "test-mine" not in agents.available()
+
+
+def test_unknown_agent_is_a_key_error_and_an_arena_error_listing_names():
+    from agents.errors import ArenaError
+
+    with pytest.raises(registry.UnknownAgentError) as info:
+        registry.factory("no-such-agent")
+    assert isinstance(info.value, KeyError) and isinstance(info.value, ArenaError)
+    assert str(info.value).startswith("unknown agent 'no-such-agent'; available: ddpg, dt")
+    assert base.factory is registry.factory  # the old import path still works
+
+
+def test_importing_agents_imports_no_algorithm():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, agents; agents.available(); "
+        "print(sorted(m for m in sys.modules if m.startswith('agents.')))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    for module in ("agents.ppo", "agents.sac", "agents.ddpg", "agents.decision_transformer"):
+        assert module not in out, out
 
 
 # -- ObsEncoder -------------------------------------------------------------------------------
