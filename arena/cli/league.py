@@ -30,7 +30,7 @@ DEFAULT_ENTRANTS = ("random", "still")
 
 def default_entrants() -> tuple[str, ...]:
     import agents
-    from agents.base import factory
+    from agents.registry import factory
 
     extra = [
         n
