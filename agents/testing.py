@@ -18,7 +18,8 @@ Each failure raises `AgentCheckError` (an `AssertionError`) naming the agent and
   ``steps == 0`` (offline agents are then `prepare`\\ d on a tiny random dataset);
 - ``act``: ``policy().act`` on batches of 1 and 3, greedy and exploring, first and second step:
   float32 ``(B, A)``, finite, within ``[-1, 1]``;
-- ``seed``: two agents built with the same seed act the same, greedily;
+- ``seed``: two agents built with the same seed act the same, greedily (and a learning agent's
+  policy acts the same greedily when asked twice);
 - ``state_dict``: tensors and primitives only;
 - ``checkpoint``: `agents.checkpoint.save` then `load` (``weights_only``) gives the same type,
   config, ``steps`` and greedy actions, before and after an update;
@@ -126,6 +127,8 @@ def check_agent(
                     if isinstance(twin, OfflineAgent):
                         twin.prepare(_dataset(data))
                     _same_greedy_actions(agent, twin, space, seed, "two agents built with seed")
+                    if cls.kind != "none":  # baselines may act at random; learners act greedily
+                        _repeatable(agent.policy(), space, seed)
                 with _check(label, f"state_dict ({what} observations)"):
                     _check_plain_state(agent)
                 with _check(label, f"checkpoint ({what} observations)"):
@@ -286,6 +289,13 @@ def _same_greedy_actions(a: Agent, b: Agent, space, seed: int, what: str) -> Non
     obs = sample_observation(space, 3, np.random.default_rng(seed + 1))
     for step, (x, y) in enumerate(zip(_greedy(a, obs, 3), _greedy(b, obs, 3), strict=True)):
         assert np.array_equal(x, y), f"{what} act differently at step {step}:\n{x}\n{y}"
+
+
+def _repeatable(policy: Policy, space, seed: int) -> None:
+    obs = sample_observation(space, 3, np.random.default_rng(seed + 2))
+    first, _ = policy.act(obs, policy.initial_state(3))
+    again, _ = policy.act(obs, policy.initial_state(3))
+    assert np.array_equal(first, again), "one policy's greedy actions differ on the same input"
 
 
 def _check_plain_state(agent: Agent) -> None:

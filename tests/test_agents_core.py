@@ -277,15 +277,6 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, space):
     np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("name", ["random", "still"])
-def test_baselines_without_config_save_and_load(tmp_path, name):
-    path = save(agents.make(name, BOX, ACT), tmp_path / f"{name}.pt")
-    loaded = load(path)
-    assert loaded.name == name and loaded.config is None
-    a, _ = loaded.policy().act(_obs(BOX))
-    assert a.shape == (5, 2)
-
-
 @pytest.fixture
 def valid_file(tmp_path) -> Path:
     return save(agents.make("ppo", BOX, ACT, config=SMALL_PPO, device="cpu"), tmp_path / "ok.pt")

@@ -14,7 +14,6 @@ from agents.decision_transformer import (
     DecisionTransformerAgent,
     DecisionTransformerNet,
     DTConfig,
-    online_round,
 )
 from agents.toy import RANDOM_RETURN, SPEED, ReachEnv
 from matches.archive import Episode
@@ -100,6 +99,7 @@ def test_registered_as_offline():
     env = ReachEnv(2)
     agent = agents.make("dt", env.observation_space, env.action_space, config=SMALL, device="cpu")
     assert isinstance(agent, DecisionTransformerAgent) and agent.kind == "offline"
+    assert isinstance(agent, agents.FineTunable) and agent.context_len == SMALL.context_len
 
 
 def test_causality():
@@ -167,8 +167,7 @@ def test_image_observations_and_policy_state(tmp_path):
     policy = agent.policy(target_return=10.0)
     obs = {k: v[:4] for k, v in ds.episode(1)["observation"].numpy().items()}
     state0 = policy.initial_state(4)
-    a0, state = policy.act(obs, state0)
-    assert a0.shape == (4, 2) and a0.dtype == np.float32 and np.all(np.abs(a0) <= 1)
+    a0, state = policy.act(obs, state0)  # shapes and bounds: tests/test_agent_contract.py
     rewards = [0.5, 1.0, 2.0, 0.25, 1.0, 1.0, 3.0]
     for r in rewards:  # more steps than K: the window rolls
         action, state = policy.act(obs, state, reward=np.full(4, r))
@@ -301,7 +300,7 @@ def test_fit_mixes_offline_and_online_windows(tmp_path):
 @pytest.mark.slow
 def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
     """With no offline data at all, a DT that plays ReachEnv with exploration noise and trains
-    on its own episodes (`online_round`: hindsight returns-to-go, a target return that follows
+    on its own episodes (`finetune_round`: hindsight returns-to-go, a target return that follows
     the best one reached) learns to go to the target. Mean return ("progress" reward): uniform
     random about 0.01, the best target-blind policy 0.30, optimal 0.97; this run about 0.46.
     If the online episodes were not trained on, or the target stayed put, it stays near -0.1."""
@@ -313,7 +312,7 @@ def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
     with TrajectoryWriter(tmp_path, env.observation_space, env.action_space) as writer:
         for r in range(6):
             episodes, _ = play_reach(agent.policy(), 100, seed=1000 + r, explore=True)
-            metrics = online_round(agent, episodes, writer, None, updates=200)
+            metrics = agent.finetune_round(episodes, writer, None, updates=200)
     assert metrics["online/episodes"] == 100 and len(TrajectoryDataset(tmp_path)) > 100
     assert agent.best_return > 0.5  # the target rose with the returns reached
     trained = play_reach(agent.policy(), 200, seed=123, explore=False)[1]

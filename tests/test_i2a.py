@@ -161,15 +161,14 @@ def test_same_seed_gives_same_training():
     np.testing.assert_array_equal(run(), run())
 
 
-def test_save_load_after_training_gives_identical_actions_and_counters(tmp_path):
+def test_save_load_after_training_restores_counters_and_optimisers(tmp_path):
+    # The same actions after a round trip: tests/test_agent_contract.py.
     agent = _trained(image=True)
     env = ReachEnv(num_envs=4, image=True, seed=3)
     path = agents.save(agent, tmp_path / "i2a.pt")
     loaded = agents.load(path, observation_space=env.observation_space, device="cpu")
     assert isinstance(loaded, I2AAgent) and loaded.config == agent.config
     assert loaded.steps == agent.steps == 128 and loaded.updates == agent.updates == 2
-    obs = {k: v.numpy() for k, v in env.reset()["observation"].items()}
-    np.testing.assert_array_equal(agent.policy().act(obs)[0], loaded.policy().act(obs)[0])
     for name in ("optimizer", "model_optimizer"):
         torch.testing.assert_close(
             getattr(loaded, name).state_dict()["state"], getattr(agent, name).state_dict()["state"]

@@ -60,17 +60,13 @@ def test_registered_and_off_policy(algo):
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_same_seed_same_actions_and_explore_differs(algo):
+def test_other_seed_and_explore_give_other_actions(algo):
+    # Shapes, bounds and same seed -> same actions: tests/test_agent_contract.py.
     env = ReachEnv(num_envs=8)
     obs = env.reset()["observation"].numpy()
     a = make_agent(algo, env, seed=3).policy()
-    b = make_agent(algo, env, seed=3).policy()
     c = make_agent(algo, env, seed=4).policy()
     greedy_a, _ = a.act(obs)
-    assert greedy_a.shape == (8, 2) and greedy_a.dtype == np.float32
-    assert np.abs(greedy_a).max() <= 1.0
-    np.testing.assert_array_equal(greedy_a, b.act(obs)[0])
-    np.testing.assert_array_equal(greedy_a, a.act(obs)[0])  # greedy is deterministic
     assert not np.array_equal(greedy_a, c.act(obs)[0])
     assert not np.array_equal(greedy_a, a.act(obs, explore=True)[0])
 

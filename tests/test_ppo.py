@@ -116,16 +116,14 @@ def test_train_reports_metrics_and_counts_steps():
     assert metrics[-1]["train/episode_length"] == 10
 
 
-def test_policy_is_deterministic_and_in_bounds_and_explores_on_request():
+def test_policy_explores_on_request():
+    # Greedy determinism, shapes and bounds: tests/test_agent_contract.py.
     env = ReachEnv(num_envs=2, image=True)
     agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
     obs = {k: v.numpy() for k, v in env.reset()["observation"].items()}
     policy = agent.policy()
     a1, _ = policy.act(obs)
-    a2, _ = policy.act(obs)
-    np.testing.assert_array_equal(a1, a2)
     s, _ = policy.act(obs, explore=True)
-    assert s.shape == (2, 2) and s.dtype == np.float32 and np.abs(s).max() <= 1.0
     assert not np.allclose(s, a1)
 
 
@@ -139,15 +137,14 @@ def test_same_seed_gives_same_training():
     np.testing.assert_array_equal(run(), run())
 
 
-def test_save_load_after_training_gives_identical_actions_and_counters(tmp_path):
+def test_save_load_after_training_restores_counters_and_optimiser(tmp_path):
+    # The same actions after a round trip: tests/test_agent_contract.py.
     env = ReachEnv(num_envs=4, image=True)
     agent = agents.make("ppo", env.observation_space, env.action_space, config=SMALL, device="cpu")
     train(agent, env, total_frames=128, frames_per_batch=64)
     path = agents.save(agent, tmp_path / "ppo.pt")
     loaded = agents.load(path, observation_space=env.observation_space, device="cpu")
     assert loaded.steps == agent.steps == 128 and loaded.updates == agent.updates == 2
-    obs = {k: v.numpy() for k, v in env.reset()["observation"].items()}
-    np.testing.assert_array_equal(agent.policy().act(obs)[0], loaded.policy().act(obs)[0])
     torch.testing.assert_close(
         loaded.optimizer.state_dict()["state"], agent.optimizer.state_dict()["state"]
     )
