@@ -34,7 +34,6 @@ from torchrl.data import Bounded
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from agents.base import register
 from agents.nets import ObsEncoder, mlp
 from agents.off_policy import (
     OffPolicyAgent,
@@ -108,7 +107,6 @@ class DeterministicActor(nn.Module):
 # ----------------------------------------------------------------------------------------------
 
 
-@register("ddpg", "DDPG: deterministic actor-critic with target networks and replay (off-policy).")
 class DDPGAgent(OffPolicyAgent):
     """DDPG on torchrl's `DDPGLoss` + `SoftUpdate`; replay and scheduling from `OffPolicyAgent`."""
 
@@ -125,9 +123,7 @@ class DDPGAgent(OffPolicyAgent):
         device: str = "auto",
         seed: int = 0,
     ):
-        super().__init__(
-            observation_space, action_space, config or DDPGConfig(), device=device, seed=seed
-        )
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
         cfg = self.config
         act_dim = action_dim_of(action_space)
 

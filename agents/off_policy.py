@@ -36,7 +36,7 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from agents.base import Agent, Policy
-from agents.nets import FixedExploration, ObsEncoder, mlp, resolve_device
+from agents.nets import FixedExploration, ObsEncoder, mlp
 from agents.policy import ModulePolicy
 
 # ----------------------------------------------------------------------------------------------
@@ -187,19 +187,15 @@ class OffPolicyAgent(Agent):
         self,
         observation_space: gym.Space,
         action_space: gym.spaces.Box,
-        config: Any,
+        config: Any = None,
         *,
         device: str = "auto",
         seed: int = 0,
     ):
-        self.observation_space, self.action_space = observation_space, action_space
-        self.config = config
-        self.device = resolve_device(device)
-        self.seed = seed
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
         self.replay, self._replay_rng = make_replay_buffer(
-            config.buffer_size, config.batch_size, self.device, seed
+            self.config.buffer_size, self.config.batch_size, self.device, seed
         )
-        self.steps = 0  # env steps learned from (the training loop counts them)
         self.frames_stored = 0  # transitions ever added to the replay buffer
         self.updates = 0  # gradient steps taken
         self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)

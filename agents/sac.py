@@ -34,7 +34,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from agents.base import register
 from agents.nets import ObsEncoder, mlp
 from agents.off_policy import (
     OffPolicyAgent,
@@ -126,7 +125,6 @@ def make_actor(net: GaussianActorNet) -> ProbabilisticActor:
 # ----------------------------------------------------------------------------------------------
 
 
-@register("sac", "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy).")
 class SACAgent(OffPolicyAgent):
     """SAC on torchrl's `SACLoss` (v2, two Q nets) + `SoftUpdate`; replay and scheduling from
     `OffPolicyAgent`."""
@@ -144,9 +142,7 @@ class SACAgent(OffPolicyAgent):
         device: str = "auto",
         seed: int = 0,
     ):
-        super().__init__(
-            observation_space, action_space, config or SACConfig(), device=device, seed=seed
-        )
+        super().__init__(observation_space, action_space, config, device=device, seed=seed)
         cfg = self.config
         act_dim = action_dim_of(action_space)
         target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
