@@ -182,6 +182,8 @@ class OfflineAgent(Agent):
     """An agent that learns from a trajectory dataset (kind ``"offline"``)."""
 
     kind: ClassVar[Kind] = "offline"
+    #: Gradient steps taken (``steps`` counts the env steps of the data learned from).
+    updates: int = 0
 
     @property
     @abc.abstractmethod
@@ -215,12 +217,3 @@ class FineTunable(OfflineAgent):
     def observe_returns(self, returns: np.ndarray) -> None:
         """Episode returns reached by the agent's games (a return-conditioned agent raises its
         target return to the best)."""
-
-
-def __getattr__(name: str) -> Any:
-    # The registry lived here before `agents.registry`; old imports keep working.
-    if name in {"available", "describe", "factory", "make", "register", "ENTRY_POINT_GROUP"}:
-        from agents import registry
-
-        return getattr(registry, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -17,9 +17,9 @@ A checkpoint is ``torch.save`` of a plain dict (tensors and primitives only)::
 any global that is not a tensor/primitive, so a crafted file cannot run code. Every failure to read
 a file becomes a `CheckpointError` naming it, never a bare torch traceback.
 
-The agent is rebuilt as ``agents.make(algorithm, obs_space, act_space, config=Config(**config))``
-where ``Config`` is the agent class's ``config_class``; configs must therefore be flat dataclasses
-of primitives/tuples (nested dataclasses come back as dicts).
+The agent is rebuilt as ``agents.make(algorithm, obs_space, act_space, config=...)`` with its
+config decoded by `agents.codec.from_dict` into the agent class's ``config_class`` (lists become
+tuples, unknown keys and values of the wrong type a `CheckpointError` naming the file).
 """
 
 from __future__ import annotations
@@ -36,8 +36,9 @@ from typing import Any
 import gymnasium as gym
 import torch
 
+from agents import codec
 from agents.base import Agent
-from agents.errors import CheckpointError
+from agents.errors import CheckpointError, ConfigError
 from agents.registry import factory, make
 from agents.spaces import space_from_dict, space_to_dict
 
@@ -182,10 +183,12 @@ def load(
         ) from None
     kwargs: dict[str, Any] = {"device": device}
     if payload["config"] is not None:
-        config_class = getattr(cls, "config_class", None)
-        if config_class is None:
+        if cls.config_class is None:
             raise CheckpointError(f"{path}: agent {name!r} has a config but no config_class")
-        kwargs["config"] = config_class(**payload["config"])
+        try:
+            kwargs["config"] = codec.from_dict(cls.config_class, payload["config"])
+        except ConfigError as exc:
+            raise CheckpointError(f"{path}: its {name} config does not fit: {exc}") from None
     stored_versions, here = payload.get("versions", {}), _versions()
     if stored_versions.get("torchrl") != here["torchrl"]:
         log.warning("%s was saved with torchrl %s, running %s", path, stored_versions, here)

@@ -80,10 +80,6 @@ class DDPGConfig:
     max_grad_norm: float | None = None
     """Clip gradient norms to this value (None: no clipping)."""
 
-    def __post_init__(self):
-        # TOML/JSON round trips turn tuples into lists.
-        object.__setattr__(self, "hidden", tuple(self.hidden))
-
 
 # ----------------------------------------------------------------------------------------------
 # Networks

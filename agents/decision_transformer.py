@@ -495,23 +495,10 @@ class EpisodeLike(Protocol):
     meta: dict[str, Any]
 
 
-def online_round(
-    agent: DecisionTransformerAgent,
-    episodes: Iterable[EpisodeLike],
-    writer: TrajectoryWriter,
-    offline: TrajectoryDataset | None,
-    updates: int,
-    batch_size: int | None = None,
-) -> dict[str, float]:
-    """``agent.finetune_round(...)``, under its former name."""
-    return agent.finetune_round(episodes, writer, offline, updates, batch_size)
-
-
 __all__ = [
     "DTConfig",
     "DTPolicy",
     "DTState",
     "DecisionTransformerAgent",
     "DecisionTransformerNet",
-    "online_round",
 ]

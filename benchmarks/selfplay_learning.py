@@ -36,8 +36,10 @@ import numpy as np
 import torch
 
 import agents
+from arena.env import ENTRY_POINT
+from arena.training.config import load_config, resume_config
 from arena.training.evaluation import evaluate_checkpoint
-from arena.training.trainer import Trainer, load_config, resume_config
+from arena.training.trainer import Trainer
 
 
 def _first_last(rows: list[dict], key: str) -> tuple[float, float]:
@@ -74,7 +76,7 @@ def _evaluate(run_dir: Path, games: int, seed: int) -> dict[str, dict]:
 def _still_vs_random(games: int, seed: int, env: dict) -> dict:
     from matches.match import Entrant, EnvSpec, load_policy, play_match
 
-    spec = EnvSpec("arena.swordfight_v0", env)
+    spec = EnvSpec(ENTRY_POINT, env)
     probe = spec.make()
     spaces = probe.observation_space("red"), probe.action_space("red")
     probe.close()

@@ -24,8 +24,9 @@ import time
 import torch
 
 import agents
+from arena.training.config import load_config
 from arena.training.selfplay import OpponentPool, SelfPlayEnv
-from arena.training.trainer import Trainer, load_config
+from arena.training.trainer import Trainer
 
 AGENT_SETTINGS = {
     "ppo": ["frames_per_batch=2048"],

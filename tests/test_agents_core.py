@@ -123,7 +123,6 @@ def test_unknown_agent_is_a_key_error_and_an_arena_error_listing_names():
         registry.factory("no-such-agent")
     assert isinstance(info.value, KeyError) and isinstance(info.value, ArenaError)
     assert str(info.value).startswith("unknown agent 'no-such-agent'; available: ddpg, dt")
-    assert base.factory is registry.factory  # the old import path still works
 
 
 def test_importing_agents_imports_no_algorithm():

@@ -74,6 +74,8 @@ def test_arena_trains_the_plugin_and_plays_it_in_a_tournament(installed, tmp_pat
     latest = out / "checkpoints" / "latest.pt"
     meta = agents.checkpoint.metadata_of(latest)
     assert meta["algorithm"] == "reinforce" and meta["steps"] == 128
+    # The trainer applies the plugin's own self-play defaults, as for a built-in.
+    assert meta["config"]["init_log_std"] == -3.0
     tournament = [
         *("tournament", "-e", str(latest), "-e", "random", "--games", "2"),
         *("--max-steps", "50", "--workers", "1", "--db", str(tmp_path / "x.db")),

@@ -14,12 +14,16 @@ from typer.testing import CliRunner
 
 import agents
 from agents.checkpoint import load, read
+from agents.codec import parse_overrides
 from agents.datasets import TrajectoryDataset
+from agents.errors import ConfigError
 from arena.cli import app
 from arena.env.core import SwordfightConfig
 from arena.env.rewards import RewardConfig
 from arena.env.swordfight_v0 import observation_space
+from arena.training.config import TrainConfig, load_config
 from arena.training.evaluation import evaluate_checkpoint
+from arena.training.rundir import TrainError
 from arena.training.selfplay import (
     LATEST,
     CurriculumConfig,
@@ -28,7 +32,7 @@ from arena.training.selfplay import (
     SelfPlayEnv,
     batch_stats,
 )
-from arena.training.trainer import TrainConfig, Trainer, TrainError, load_config, parse_overrides
+from arena.training.trainer import Trainer
 
 runner = CliRunner()
 
@@ -485,7 +489,7 @@ def test_overrides_parse_as_toml():
         "algo": "sac",
         "opponent": "random",
     }
-    with pytest.raises(TrainError, match="pool.windw"):
+    with pytest.raises(ConfigError, match="pool.windw"):
         TrainConfig.from_dict({"pool": {"windw": 3}})
 
 

@@ -1,4 +1,4 @@
-"""The `arena` typer app; each command is registered here, explicitly."""
+"""The `arena` typer app; each command is registered here, explicitly, behind `user_errors`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from arena.cli import league, train
-from arena.cli.common import console
+from arena.cli.common import console, user_errors
 
 app = typer.Typer(
     name="arena",
@@ -35,9 +35,9 @@ def main(
     """Self-play sword fighting: train agents, run Elo-rated tournaments, replay matches."""
 
 
-app.command("agents")(train.agents_cmd)
-app.command("train")(train.train_cmd)
-app.command("eval")(train.eval_cmd)
-app.command("tournament")(league.tournament_cmd)
-app.command("leaderboard")(league.leaderboard_cmd)
-app.command("replay")(league.replay_cmd)
+app.command("agents")(user_errors(train.agents_cmd))
+app.command("train")(user_errors(train.train_cmd))
+app.command("eval")(user_errors(train.eval_cmd))
+app.command("tournament")(user_errors(league.tournament_cmd))
+app.command("leaderboard")(user_errors(league.leaderboard_cmd))
+app.command("replay")(user_errors(league.replay_cmd))

@@ -21,7 +21,8 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from arena.cli.common import console
+from arena.cli.common import console, decode_options
+from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: these, plus any other registered agent
 #: that does not learn (kind "none": cheap baselines)
@@ -40,9 +41,6 @@ def default_entrants() -> tuple[str, ...]:
     return (*DEFAULT_ENTRANTS, *extra)
 
 
-SWORDFIGHT = "arena.swordfight_v0"
-
-
 def tournament_cmd(
     entrant: Annotated[
         list[str] | None,
@@ -54,54 +52,86 @@ def tournament_cmd(
         ),
     ] = None,
     format: Annotated[
-        str, typer.Option("--format", "-f", help="round-robin | single-elim | double-elim | swiss")
-    ] = "round-robin",
-    games: Annotated[int, typer.Option("--games", "-g", help="Games per pairing.")] = 2,
-    db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
+        str | None,
+        typer.Option(
+            "--format", "-f", help="round-robin | single-elim | double-elim | swiss [round-robin]"
+        ),
+    ] = None,
+    games: Annotated[
+        int | None, typer.Option("--games", "-g", help="Games per pairing [2].")
+    ] = None,
+    db: Annotated[
+        Path | None, typer.Option("--db", help="League database (SQLite) [arena.db].")
+    ] = None,
     name: Annotated[
         str | None, typer.Option("--name", help="Tournament name (default: format and time).")
     ] = None,
-    record: Annotated[str, typer.Option("--record", help="none | finals | all")] = "none",
+    record: Annotated[
+        str | None, typer.Option("--record", help="none | finals | all [none]")
+    ] = None,
     record_dir: Annotated[
-        Path, typer.Option("--record-dir", help="Where .rrd recordings go.")
-    ] = Path("recordings"),
+        Path | None, typer.Option("--record-dir", help="Where .rrd recordings go [recordings].")
+    ] = None,
     workers: Annotated[
         int | None, typer.Option("--workers", "-w", help="Worker processes (default: all cores).")
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seeds the bracket and every game.")] = 0,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Seeds the bracket and every game [0].")
+    ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue an interrupted tournament.")
     ] = False,
     max_steps: Annotated[
-        int, typer.Option("--max-steps", help="Env steps per game (40 steps = 1 s).")
-    ] = 200,
-    hits_to_win: Annotated[int, typer.Option("--hits-to-win", help="Hits that win a game.")] = 3,
+        int | None, typer.Option("--max-steps", help="Env steps per game (40 steps = 1 s) [200].")
+    ] = None,
+    hits_to_win: Annotated[
+        int | None, typer.Option("--hits-to-win", help="Hits that win a game [3].")
+    ] = None,
     rounds: Annotated[int | None, typer.Option("--rounds", help="Swiss rounds.")] = None,
     archive: Annotated[
         Path | None, typer.Option("--archive", help="Also save trajectories to this dataset.")
+    ] = None,
+    config_file: Annotated[
+        str | None,
+        typer.Option(
+            "--config", help="TOML file of tournament options; swordfight options in [env]."
+        ),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override an option: key=value, e.g. env.start_distance=2.5."),
     ] = None,
 ) -> None:
     """Run an Elo-rated tournament between agents on the swordfight env.
 
     With no options: a short round robin between the built-in baselines, to see it work.
     """
-    from matches.match import EnvSpec
     from matches.tournament import TournamentConfig, TournamentError, run_tournament
 
-    config = TournamentConfig(
-        entrants=tuple(entrant or default_entrants()),
-        env=EnvSpec(SWORDFIGHT, {"max_steps": max_steps, "hits_to_win": hits_to_win}),
-        format=format,
-        games=games,
-        seed=seed,
-        db=str(db),
-        name=name,
-        record=record,
-        record_dir=str(record_dir),
-        workers=workers or os.cpu_count() or 1,
-        rounds=rounds,
-        archive=None if archive is None else str(archive),
-    )
+    flags = {
+        "entrants": tuple(entrant) if entrant else None,
+        "format": format,
+        "games": games,
+        "seed": seed,
+        "db": db and str(db),
+        "name": name,
+        "record": record,
+        "record_dir": record_dir and str(record_dir),
+        "workers": workers,
+        "rounds": rounds,
+        "archive": archive and str(archive),
+        "env": {"max_steps": max_steps, "hits_to_win": hits_to_win},
+    }
+    defaults = {
+        "entrants": default_entrants(),
+        "workers": os.cpu_count() or 1,
+        "env": {"max_steps": 200, "hits_to_win": 3},
+    }
+
+    def env_spec(data: dict) -> dict:  # the [env] table holds swordfight options
+        return {**data, "env": {"entry": ENTRY_POINT, "config": data.get("env", {})}}
+
+    config = decode_options(TournamentConfig, defaults, config_file, set_, flags, finish=env_spec)
     columns = (
         TextColumn("[bold]games"),
         BarColumn(),
@@ -133,7 +163,7 @@ def tournament_cmd(
     verb = "resumed" if summary.resumed else "played"
     console.print(
         f"tournament [bold]{summary.name}[/] {verb}: {summary.played} games played"
-        + (f", {summary.skipped} already in {db}" if summary.skipped else "")
+        + (f", {summary.skipped} already in {config.db}" if summary.skipped else "")
     )
     table = Table("place", "player", "points", "W", "L", "D", "Elo", "BT", title="standings")
     rows = {r.name: r for r in summary.standings}

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from arena.cli.common import console
+from arena.cli.common import console, decode_options
 
 
 def agents_cmd() -> None:
@@ -54,7 +54,10 @@ def train_cmd(
     """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from arena.training.trainer import Trainer, TrainError, load_config, resume_config
+    from agents.errors import ArenaError
+    from arena.training.config import load_config, resume_config
+    from arena.training.rundir import TrainError
+    from arena.training.trainer import Trainer
 
     overrides = list(set_ or [])
     try:
@@ -91,7 +94,7 @@ def train_cmd(
             )
             run_dir = out or f"runs/{cfg.algo}"
         trainer = Trainer(cfg, run_dir, resume=bool(resume))
-    except (TrainError, ValueError, TypeError) as exc:
+    except ArenaError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
 
@@ -134,7 +137,7 @@ def train_cmd(
         except KeyboardInterrupt:
             console.print(f"\ninterrupted: checkpoint saved to {trainer.run.latest}")
             raise typer.Exit(130) from None
-        except TrainError as exc:
+        except ArenaError as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(1) from None
     done = f"{summary['steps']:,} steps"
@@ -151,34 +154,45 @@ def eval_cmd(
         str | None, typer.Option(help="gym:ENV_ID: mean return on a Gymnasium task.")
     ] = None,
     opponent: Annotated[
-        str, typer.Option(help="Swordfight opponent: agent name or checkpoint.")
-    ] = "random",
-    episodes: Annotated[int, typer.Option(help="Episodes (games) to play.")] = 10,
-    max_steps: Annotated[int, typer.Option(help="Swordfight: env steps per game.")] = 1000,
-    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+        str | None, typer.Option(help="Swordfight opponent: agent name or checkpoint [random].")
+    ] = None,
+    episodes: Annotated[int | None, typer.Option(help="Episodes (games) to play [10].")] = None,
+    max_steps: Annotated[
+        int | None, typer.Option(help="Swordfight: env steps per game [1000].")
+    ] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed [0].")] = None,
     explore: Annotated[
-        bool, typer.Option(help="Swordfight: sample actions as in training (default: greedy).")
-    ] = False,
+        bool | None,
+        typer.Option(help="Swordfight: sample actions as in training (default: greedy)."),
+    ] = None,
+    config_file: Annotated[
+        str | None,
+        typer.Option(
+            "--config", help="TOML file of eval options; swordfight ones in [env_config]."
+        ),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override an option: key=value, e.g. env_config.start_distance=2.5."),
+    ] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Evaluate a checkpoint: mean return on a Gymnasium task, or games against an opponent."""
+    import dataclasses
     import json
 
-    from arena.training.evaluation import EvalError, evaluate_checkpoint
+    from arena.training.evaluation import EvalOptions, evaluate_checkpoint
 
-    try:
-        report = evaluate_checkpoint(
-            checkpoint,
-            env=env,
-            opponent=opponent,
-            episodes=episodes,
-            max_steps=max_steps,
-            seed=seed,
-            explore=explore,
-        )
-    except EvalError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+    flags = {
+        "env": env,
+        "opponent": opponent,
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "seed": seed,
+        "explore": explore,
+    }
+    options = decode_options(EvalOptions, {}, config_file, set_, flags)
+    report = evaluate_checkpoint(checkpoint, **dataclasses.asdict(options))
     if json_:
         print(json.dumps(report))
         return

@@ -7,3 +7,6 @@ pettingzoo, its torchrl face torch and torchrl) and nothing else of arena's.
 - `arena.env.core`: the batched simulation core both faces share, with `physics`, `cameras`,
   `rewards`, and `drawing` (the shapes the match recorder draws).
 """
+
+#: The env's import path, as `matches.match.EnvSpec` and stored tournaments name it.
+ENTRY_POINT = "arena.swordfight_v0"

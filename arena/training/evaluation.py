@@ -1,17 +1,34 @@
-"""`arena eval`: a checkpoint's mean return on a Gymnasium task, or its record against an
-opponent."""
+"""Evaluation games: a checkpoint's record against an opponent or its mean return on a Gymnasium
+task (`arena eval`), and the learner's games against baselines and pool snapshots during
+training, rated with Elo (`TrainingElo`, `evaluate_learner`)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-import numpy as np
+from agents.base import Policy
+from agents.errors import ArenaError
+from arena.env import ENTRY_POINT
 
-SWORDFIGHT_ENTRY = "arena.swordfight_v0"
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """The options of `evaluate_checkpoint` (what `arena eval` decodes ``--config/--set`` into)."""
+
+    env: str | None = None  #: "gym:ENV_ID": mean return on a Gymnasium task instead
+    opponent: str = "random"  #: swordfight opponent: agent name or checkpoint
+    episodes: int = 10  #: episodes (games) to play
+    max_steps: int = 1000  #: swordfight: env steps per game
+    seed: int = 0
+    explore: bool = False  #: sample actions as in training (default: greedy)
+    env_config: dict[str, Any] = field(default_factory=dict)  #: swordfight options
 
 
-class EvalError(ValueError):
+class EvalError(ArenaError, ValueError):
     """The checkpoint or the opponent cannot be evaluated (named in the message)."""
 
 
@@ -55,9 +72,10 @@ def evaluate_checkpoint(
             raise EvalError(str(exc)) from None
         return {"mean_return": evaluate(agent, gym_env, episodes, seed=seed), "episodes": episodes}
 
-    from matches.match import Entrant, EnvSpec, load_policy, play_match
+    from matches.match import Entrant, EnvSpec, load_policy
+    from matches.series import SeriesSummary, play_series
 
-    spec = EnvSpec(SWORDFIGHT_ENTRY, {**(env_config or {}), "max_steps": max_steps})
+    spec = EnvSpec(ENTRY_POINT, {**(env_config or {}), "max_steps": max_steps})
     probe = spec.make()
     obs_space, act_space = probe.observation_space("red"), probe.action_space("red")
     probe.close()
@@ -66,39 +84,73 @@ def evaluate_checkpoint(
         opp = load_policy(Entrant.parse(opponent), obs_space, act_space, seed=seed)
     except (CheckpointError, FileNotFoundError, KeyError) as exc:
         raise EvalError(str(exc)) from None
-    wins = draws = losses = 0
-    hits, taken, returns, lengths = [], [], [], []
-    reasons: dict[str, int] = {}
-    for g in range(episodes):
-        colour = ("red", "blue")[g % 2]
-        other = ("blue", "red")[g % 2]
-        r = play_match(
+    results = play_series(
+        spec, learner, opp, episodes, seed=seed, names=("learner", "opponent"), explore=explore
+    )
+    return {"opponent": opponent, **SeriesSummary.of(results).to_dict()}
+
+
+# ---------------------------------------------------------------------- during training
+class TrainingElo:
+    """The learner's Elo against pool snapshots and baselines, kept in RUN_DIR/elo.json."""
+
+    LEARNER = "learner"
+
+    def __init__(self, path: Path, k: float):
+        from leaderboard.elo import EloTable
+
+        self.path, self.table = path, EloTable(k=k)
+        self.games: list[dict[str, Any]] = []
+        if path.exists():
+            state = json.loads(path.read_text())
+            self.table.ratings.update(state["ratings"])
+            self.games = state["games"]
+
+    @property
+    def rating(self) -> float:
+        return self.table.rating(self.LEARNER)
+
+    def record(self, opponent: str, score: float, step: int) -> None:
+        from leaderboard.elo import Game
+
+        self.table.apply(Game(self.LEARNER, opponent, score))
+        self.games.append({"step": step, "opponent": opponent, "score": score, "elo": self.rating})
+
+    def state(self) -> dict[str, Any]:
+        return {"ratings": dict(self.table.ratings), "games": self.games}
+
+
+def evaluate_learner(
+    learner: Policy,
+    opponents: Sequence[tuple[str, Policy]],
+    elo: TrainingElo,
+    *,
+    env_config: Mapping[str, Any],
+    games: int,
+    max_steps: int,
+    seed: int,
+    step: int,
+    record: str | None = None,
+) -> dict[str, list[float]]:
+    """A series of `games` games of `learner` against each named opponent (`play_series`: colours
+    alternate), each game applied to `elo` at `step`; the very first game is recorded to
+    `record` if given. Returns the learner's scores per opponent name."""
+    from matches.match import EnvSpec
+    from matches.series import game_seed, play_series
+
+    spec = EnvSpec(ENTRY_POINT, {**env_config, "max_steps": max_steps})
+    scores: dict[str, list[float]] = {}
+    for o_i, (name, opp) in enumerate(opponents):
+        results = play_series(
             spec,
             learner,
             opp,
-            seed=seed + g,
-            a_colour=colour,
-            names=("learner", "opponent"),
-            explore=explore,
+            games,
+            seed=game_seed(seed, step, o_i),
+            names=("learner", name),
+            recorder=(lambda g: record if g == 0 else None) if o_i == 0 else None,
         )
-        wins += r.winner == "learner"
-        losses += r.winner == "opponent"
-        draws += r.winner is None
-        hits.append(r.hits[colour])
-        taken.append(r.hits[other])
-        returns.append(r.returns[colour])
-        lengths.append(r.steps)
-        reasons[r.end_reason] = reasons.get(r.end_reason, 0) + 1
-    return {
-        "opponent": opponent,
-        "games": episodes,
-        "wins": wins,
-        "draws": draws,
-        "losses": losses,
-        "win_rate": (wins + 0.5 * draws) / episodes,
-        "hits_per_game": float(np.mean(hits)),
-        "hits_taken_per_game": float(np.mean(taken)),
-        "mean_return": float(np.mean(returns)),
-        "steps_per_game": float(np.mean(lengths)),
-        "end_reasons": reasons,
-    }
+        for result in results:
+            elo.record(name, result.score_a, step)
+            scores.setdefault(name, []).append(result.score_a)
+    return scores

@@ -105,6 +105,11 @@ class OpponentPool:
             return LATEST
         return str(candidates[int(rng.integers(len(candidates)))])
 
+    @staticmethod
+    def name_of(ref: str) -> str:
+        """An opponent reference as a player name: a snapshot's file stem, else the reference."""
+        return Path(ref).stem if ref.endswith(".pt") else ref
+
     def policy(
         self, ref: str, latest: Policy, obs_space: gym.Space, act_space: gym.Space
     ) -> Policy:

@@ -88,7 +88,7 @@ def main() -> None:
     expected = {}
     obs = observation(5, seed=123)
     for name, overrides in CONFIGS.items():
-        config_class = agents.base.factory(name).config_class
+        config_class = agents.registry.factory(name).config_class
         agent = agents.make(
             name, OBS_SPACE, ACT_SPACE, config=config_class(**overrides), device="cpu", seed=7
         )

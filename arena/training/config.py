@@ -1,0 +1,106 @@
+"""The train config: every option of a run, read from defaults <- TOML <- flags <- ``--set``.
+
+Saved to RUN_DIR/config.toml (and inside every checkpoint); `resume_config` reads it back. All
+parsing, type coercion and unknown-key errors go through `agents.codec`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.registry import factory
+
+from agents import codec
+from agents.errors import ConfigError
+from arena.training.selfplay import CurriculumConfig, PoolConfig
+
+CONFIG_FILE = "config.toml"
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation games against pool snapshots and the baselines, rated with Elo."""
+
+    every: int = 50_000  #: env steps between evaluations (0: never)
+    games: int = 2  #: games per opponent (colours alternate)
+    max_steps: int = 400  #: env steps per evaluation game
+    snapshots: int = 2  #: the most recent snapshots played at each evaluation
+    baselines: tuple[str, ...] = ("random", "still")
+    record: bool = True  #: record the first evaluation game of each evaluation to .rrd
+    keep_recordings: int = 10  #: evaluation recordings kept (older ones are deleted)
+    k: float = 32.0  #: Elo K factor
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run needs; saved to RUN_DIR/config.toml."""
+
+    algo: str = "ppo"
+    steps: int = 100_000  #: total env steps to train for (offline agents: gradient updates)
+    num_envs: int = 8  #: matches stepped together
+    #: collector processes stepping the matches while the learner updates (0: step them in the
+    #: learner's process; -1: one on a machine with 2 or more cores, else 0)
+    workers: int = -1
+    frames_per_batch: int = 1024  #: env steps collected between updates
+    seed: int = 0
+    device: str = "auto"
+    checkpoint_every: int = 20_000  #: env steps between checkpoints
+    opponent: str | None = None  #: a fixed opponent (agent name or checkpoint) instead of the pool
+    gym_env: str | None = None  #: train on this Gymnasium task instead (e.g. "Pendulum-v1")
+    dataset: str | None = None  #: offline agents (dt): the trajectory dataset to fit
+    batch_size: int = 64  #: offline agents: dataset batch size
+    slice_len: int | None = None  #: offline agents: context length (default: the agent's)
+    #: offline agents: env steps of self-play fine-tuning after the offline updates (0: none);
+    #: games are played `num_envs` at a time, then the agent trains on offline + online windows
+    online_steps: int = 0
+    online_utd: float = 0.25  #: offline agents: gradient updates per env step played online
+    env: dict[str, Any] = field(default_factory=dict)  #: SwordfightConfig fields
+    agent: dict[str, Any] = field(default_factory=dict)  #: the agent's config fields
+    pool: PoolConfig = field(default_factory=PoolConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Build from nested plain data (TOML); `ConfigError` names unknown keys and bad values."""
+        return codec.from_dict(cls, d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return codec.to_dict(self)
+
+    def to_toml(self) -> str:
+        return codec.to_toml(self.to_dict())
+
+
+def load_config(
+    algo: str | None, config_file: str | None, overrides: list[str], **options: Any
+) -> TrainConfig:
+    """Config from defaults <- TOML file <- command-line options <- ``--set`` overrides.
+
+    On the swordfight env the agent's `selfplay_defaults` come first in its ``agent`` table."""
+    data: dict[str, Any] = codec.read_toml(config_file) if config_file else {}
+    if algo:
+        data["algo"] = algo
+    data = codec.merge(data, {k: v for k, v in options.items() if v is not None})
+    data = codec.merge(data, codec.parse_overrides(overrides))
+    if not (data.get("gym_env") or data.get("dataset")):
+        name = data.get("algo", TrainConfig.algo)
+        try:
+            preset = dict(factory(name).selfplay_defaults)
+        except KeyError as exc:
+            raise ConfigError(str(exc.args[0] if exc.args else exc)) from None
+        agent = data.get("agent", {})
+        data["agent"] = {**preset, **agent} if isinstance(agent, dict) else agent
+    return TrainConfig.from_dict(data)
+
+
+def resume_config(run_dir: str | Path, overrides: list[str]) -> TrainConfig:
+    """The config a run was started with (RUN_DIR/config.toml), with ``--set`` overrides."""
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.exists():
+        raise ConfigError(f"nothing to resume: {path} does not exist")
+    return TrainConfig.from_dict(
+        codec.merge(codec.read_toml(path), codec.parse_overrides(overrides))
+    )

@@ -1,0 +1,52 @@
+"""Where a run's metrics go: one JSON line per batch (RUN_DIR/metrics.jsonl) and Rerun time
+series (RUN_DIR/metrics.rrd; metrics.N.rrd after the N-th resume, since Rerun files are not
+appended to). If Rerun cannot write, the JSON lines still do."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+class MetricsLog:
+    """Appends metric dicts to ``metrics.jsonl`` and logs them as Rerun scalars."""
+
+    def __init__(self, root: Path, *, resumes: int = 0):
+        self.jsonl = root / "metrics.jsonl"
+        self.rrd = root / (f"metrics.{resumes}.rrd" if resumes else "metrics.rrd")
+        self.recording_id = str(root)
+        self._stream: Any = None  # None: not opened yet; False: Rerun unavailable
+
+    def write(self, metrics: dict[str, Any]) -> None:
+        """One line of `metrics` (NaN written as null); numbers also go to Rerun at ``steps``."""
+        line = {
+            k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics.items()
+        }
+        with self.jsonl.open("a") as f:
+            f.write(json.dumps(line) + "\n")
+        stream = self._rerun()
+        if stream is None:
+            return
+        import rerun as rr
+
+        stream.set_time("step", sequence=int(metrics.get("steps", 0)))
+        for k, v in metrics.items():
+            if isinstance(v, int | float) and math.isfinite(v) and k not in ("steps", "frames"):
+                stream.log(k, rr.Scalars(float(v)))
+
+    def _rerun(self):
+        if self._stream is None:
+            try:
+                import rerun as rr
+
+                self._stream = rr.RecordingStream("arena-train", recording_id=self.recording_id)
+                self._stream.save(str(self.rrd))
+            except Exception as exc:  # metrics still go to metrics.jsonl
+                log.warning("no Rerun metrics: %s", exc)
+                self._stream = False
+        return self._stream or None

@@ -1,0 +1,68 @@
+"""A run directory: its paths, its checks, and the small JSON files in it.
+
+RUN_DIR/config.toml          the full config used (re-read by --resume)
+RUN_DIR/checkpoints/latest.pt  agent weights, optimiser state, counters, trainer state
+RUN_DIR/pool/snap_*.pt       the opponent pool (the last `window` snapshots)
+RUN_DIR/metrics.jsonl        one JSON line of metrics per collected batch
+RUN_DIR/metrics.rrd          the same metrics (and Elo) as Rerun time series
+RUN_DIR/elo.json             the learner's Elo and its evaluation games (survives resume)
+RUN_DIR/recordings/          evaluation matches now and then (.rrd)
+RUN_DIR/online/              offline agents fine-tuned by self-play: the games they played
+                             (an `agents.datasets` trajectory dataset)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from agents.errors import ArenaError
+from arena.training.config import CONFIG_FILE
+
+MIN_FREE_BYTES = 64 * 2**20  #: refuse to start a run with less free disk than this
+
+
+class TrainError(ArenaError, RuntimeError):
+    """A run cannot start or continue (unwritable directory, full disk, nothing to resume, ...)."""
+
+
+class RunDir:
+    """Paths and small JSON state of a run directory."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.checkpoints = self.root / "checkpoints"
+        self.latest = self.checkpoints / "latest.pt"
+        self.pool = self.root / "pool"
+        self.metrics = self.root / "metrics.jsonl"
+        self.elo = self.root / "elo.json"
+        self.config = self.root / CONFIG_FILE
+        self.recordings = self.root / "recordings"
+        self.online = self.root / "online"
+
+    def prepare(self) -> None:
+        """Create the folders; a clear `TrainError` if they can't be written or the disk is full."""
+        try:
+            for folder in (self.root, self.checkpoints, self.pool, self.recordings):
+                folder.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=self.root)  # unique name
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise TrainError(f"run directory {self.root} is not writable: {exc}") from None
+        free = shutil.disk_usage(self.root).free
+        if free < MIN_FREE_BYTES:
+            raise TrainError(
+                f"only {free / 2**20:.0f} MiB free under {self.root}; "
+                f"need {MIN_FREE_BYTES // 2**20} MiB"
+            )
+
+    def write_json(self, path: Path, data: Any) -> None:
+        """Write `data` as JSON to `path` atomically (temp file, then rename)."""
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(data, indent=1))
+        os.replace(tmp, path)
