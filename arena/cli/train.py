@@ -173,7 +173,7 @@ def eval_cmd(
     ] = None,
     set_: Annotated[
         list[str] | None,
-        typer.Option("--set", help="Override an option: key=value, e.g. env_config.start_distance=2.5."),
+        typer.Option("--set", help="Override: key=value, e.g. env_config.start_distance=2.5."),
     ] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
