@@ -82,6 +82,10 @@ class PPOConfig:
     helps on images, where it halves the CNN cost too)."""
     init_log_std: float = -0.5
     """Initial log std of the pre-tanh Gaussian."""
+    target_kl: float | None = None
+    """Stop a rollout's epochs early once an epoch's mean approximate KL to the behaviour
+    policy exceeds ``1.5 * target_kl`` (SB3's rule; None: always run every epoch). Keeps updates
+    inside the trust region when a small std makes every step of the mean a large ratio."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,8 +251,10 @@ class PPOAgent(Agent):
         flat = batch.reshape(-1)  # (N*T,)
         n = flat.shape[0]
         sums: dict[str, float] = {}
-        count = 0
+        count = epochs = 0
         for _ in range(cfg.epochs):
+            epochs += 1
+            epoch_kl, epoch_steps = 0.0, 0
             perm = torch.randperm(n, device=self.device)
             for start in range(0, n, cfg.minibatch_size):
                 mb = flat[perm[start : start + cfg.minibatch_size]]
@@ -269,11 +275,16 @@ class PPOAgent(Agent):
                 ):
                     sums[key] = sums.get(key, 0.0) + float(value.detach())
                 count += 1
+                epoch_kl += float(terms["kl_approx"].detach())
+                epoch_steps += 1
+            if cfg.target_kl is not None and epoch_kl / epoch_steps > 1.5 * cfg.target_kl:
+                break
         self.updates += 1
         for encoder in self._encoders():
             encoder.update_normalizer(batch["observation"])
         metrics = {k: v / count for k, v in sums.items()}
         metrics["ppo/std"] = float(self.actor_net.log_std.detach().exp().mean())
+        metrics["ppo/epochs"] = float(epochs)
         return metrics
 
     # -- checkpoints ----------------------------------------------------------------------------

@@ -128,6 +128,16 @@ def test_policy_explores_on_request():
     assert not np.allclose(s, a1)
 
 
+def test_target_kl_stops_the_epochs_early():
+    env = ReachEnv(num_envs=4, seed=0)
+    loose = PPOAgent(env.observation_space, env.action_space, PPOConfig(epochs=4))
+    tight = PPOAgent(env.observation_space, env.action_space, PPOConfig(epochs=4, target_kl=1e-12))
+    m_loose = train(loose, ReachEnv(num_envs=4, seed=0), total_frames=256, frames_per_batch=256)
+    m_tight = train(tight, ReachEnv(num_envs=4, seed=0), total_frames=256, frames_per_batch=256)
+    assert m_loose[-1]["ppo/epochs"] == 4
+    assert m_tight[-1]["ppo/epochs"] == 1  # the first epoch already left the (tiny) region
+
+
 def test_same_seed_gives_same_training():
     def run():
         env = ReachEnv(num_envs=4, seed=1)

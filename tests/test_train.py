@@ -446,6 +446,29 @@ def test_curriculum_reaches_the_env_through_the_learner_step_count():
     assert w[0] == 1.0 and w[1] == 3.0 and (w[2:] == 0).all()
 
 
+def test_start_distance_curriculum_moves_the_start_out_to_the_env_default():
+    cur = CurriculumConfig(stand_steps=10, start_distance_from=1.5, distance_steps=100)
+    assert cur.start_distance(0, 2.5) == 1.5 and cur.start_distance(10, 2.5) == 1.5
+    assert cur.start_distance(60, 2.5) == pytest.approx(2.0)
+    assert cur.start_distance(10**6, 2.5) == 2.5
+    assert CurriculumConfig().start_distance(0, 2.5) == 2.5  # off by default
+    pool = OpponentPool("/nonexistent-pool", fixed="still")
+    steps = {"n": 0}
+    env = SelfPlayEnv(
+        1, pool, latest=lambda: None, curriculum=cur, learner_steps=lambda: steps["n"]
+    )
+
+    def gap() -> float:
+        torso = env.core.datas[0].xpos[env.core.layout.torso]
+        return float(np.linalg.norm(torso[0, :2] - torso[1, :2]))
+
+    env.reset()
+    assert gap() == pytest.approx(1.5, abs=0.2)
+    steps["n"] = 10**6
+    env.reset()
+    assert gap() == pytest.approx(2.5, abs=0.2)
+
+
 def test_standing_stage_plays_its_own_opponent_then_the_pool(tmp_path):
     pool = OpponentPool(tmp_path)  # empty: the pool's draw is the latest learner
     steps = {"n": 0}

@@ -67,8 +67,10 @@ class SwordfightConfig:
     #: a fighter whose head drops below this height (metres; about 1.48 standing) is knocked down:
     #: the episode ends and the fighter loses. 0 turns the rule off.
     knockdown_height: float = 0.8
-    #: torso-to-torso distance at reset, metres (1.5: within reach of a lunge, "en garde")
-    start_distance: float = 1.5
+    #: torso-to-torso distance at reset, metres: out of reach, so a fighter must step in before
+    #: its blade can touch the other (fighters holding the zero action land 0.10 hits per
+    #: episode at 2.5 m, 0.9 at 1.5 m: `benchmarks/reach.py`)
+    start_distance: float = 2.5
     start_noise: float = 0.03  #: std of the seeded reset noise (rad for joints and yaw, m for xy)
     camera: str = "raycast"  #: "raycast" (no OpenGL) or "opengl" (mujoco.Renderer)
     camera_height: int = 10  #: head camera image height, pixels
@@ -191,8 +193,12 @@ class SwordfightCore:
         self._proprio_dim = self.config.proprio_dim
 
     # ------------------------------------------------------------------ reset
-    def reset(self, index: int, seed: int | None = None) -> None:
-        """Start a new episode in match `index` (reseeding its generator when `seed` is given)."""
+    def reset(
+        self, index: int, seed: int | None = None, start_distance: float | None = None
+    ) -> None:
+        """Start a new episode in match `index` (reseeding its generator when `seed` is given),
+        the fighters `start_distance` apart (default: the config's; a training curriculum may
+        start them closer)."""
         if seed is not None:
             self.rngs[index] = np.random.default_rng(seed)
         rng, cfg, L = self.rngs[index], self.config, self.layout
@@ -203,9 +209,10 @@ class SwordfightCore:
         joint_noise = rng.normal(0.0, cfg.start_noise, NU)
         xy_noise = rng.normal(0.0, cfg.start_noise, 2)
         yaw_noise = rng.normal(0.0, cfg.start_noise)
+        distance = cfg.start_distance if start_distance is None else start_distance
         for f, sign in ((0, -1.0), (1, 1.0)):
             adr = L.root_qpos[f]
-            x, y = sign * (cfg.start_distance / 2 + xy_noise[0]), sign * xy_noise[1]
+            x, y = sign * (distance / 2 + xy_noise[0]), sign * xy_noise[1]
             yaw = yaw_noise + (0.0 if f == 0 else math.pi)
             d.qpos[adr : adr + 3] = (x, y, START_HEIGHT)
             d.qpos[adr + 3 : adr + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))

@@ -63,8 +63,10 @@ no reward.
 through OpenGL).
 
 **Version history**: v0 (initial release). Defaults changed before the first tagged release:
-the knockdown rule (``knockdown_height=0.8``) and ``start_distance`` 2.0 -> 1.5 m (from 2 m apart
-a fighter must walk before its blade reaches; self-play PPO learned to stand but never to hit).
+the knockdown rule (``knockdown_height=0.8``); ``start_distance`` 2.0 -> 1.5 m, then 1.5 -> 2.5 m:
+at 1.5 m and 2.0 m the blades reach without a step (fighters holding the zero action land 0.9
+and 1.1 hits per episode, 40 seeded 200-step episodes each), at 2.5 m 0.10
+(`benchmarks/reach.py`), so a fight starts out of reach and a fighter must close in to score.
 """
 
 from __future__ import annotations

@@ -10,10 +10,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.registry import factory
-
 from agents import codec
 from agents.errors import ConfigError
+from agents.registry import factory
+from arena.env.core import SwordfightConfig
 from arena.training.selfplay import CurriculumConfig, PoolConfig
 
 CONFIG_FILE = "config.toml"
@@ -56,7 +56,9 @@ class TrainConfig:
     #: games are played `num_envs` at a time, then the agent trains on offline + online windows
     online_steps: int = 0
     online_utd: float = 0.25  #: offline agents: gradient updates per env step played online
-    env: dict[str, Any] = field(default_factory=dict)  #: SwordfightConfig fields
+    #: SwordfightConfig fields; `load_config` writes all of them, so a run keeps its env when a
+    #: default changes later
+    env: dict[str, Any] = field(default_factory=dict)
     agent: dict[str, Any] = field(default_factory=dict)  #: the agent's config fields
     pool: PoolConfig = field(default_factory=PoolConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -93,6 +95,11 @@ def load_config(
             raise ConfigError(str(exc.args[0] if exc.args else exc)) from None
         agent = data.get("agent", {})
         data["agent"] = {**preset, **agent} if isinstance(agent, dict) else agent
+    if isinstance(data.get("env", {}), dict):
+        try:
+            data["env"] = codec.to_dict(SwordfightConfig.from_kwargs(**data.get("env", {})))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"env: {exc}") from None
     return TrainConfig.from_dict(data)
 
 

@@ -56,6 +56,9 @@ def fit_online(trainer: Trainer, progress: Progress | None) -> None:
             rewards = cfg.curriculum.rewards(steps, base_rewards)
             m["curriculum/shaping"] = rewards.shaping
             m["curriculum/hit"] = rewards.hit
+            m["curriculum/start_distance"] = cfg.curriculum.start_distance(
+                steps, trainer.env_config.start_distance
+            )
             if cfg.opponent is None and steps - st["last_snapshot"] >= cfg.pool.snapshot_every:
                 trainer.pool.add(agent)
                 st["last_snapshot"] = steps

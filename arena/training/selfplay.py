@@ -142,6 +142,18 @@ class CurriculumConfig:
     shaping_start: float = 1.0  #: shaping scale when the anneal begins
     shaping_end: float = 0.1  #: shaping scale after the anneal
     anneal_steps: int = 2_000_000  #: env steps over which shaping goes linearly start -> end
+    #: start distance (metres) of the first fights; after the standing stage it moves linearly
+    #: to the env's own ``start_distance`` over `distance_steps` env steps (None: always the
+    #: env's). Champions are judged from the env's start, whatever this was.
+    start_distance_from: float | None = None
+    distance_steps: int = 1_000_000  #: env steps over which the start moves out
+
+    def start_distance(self, step: int, target: float) -> float:
+        """The start distance in force at env step `step`, moving towards `target`."""
+        if self.start_distance_from is None:
+            return target
+        frac = min(1.0, max(0.0, (step - self.stand_steps) / max(self.distance_steps, 1)))
+        return self.start_distance_from + frac * (target - self.start_distance_from)
 
     def opponent(self, step: int) -> str | None:
         """The fixed opponent in force at env step `step`, or None for the pool's choice."""
@@ -189,6 +201,7 @@ class SelfPlayEnv(EnvBase):
         # checkpoint a worker follows), so every worker process uses the same reward weights.
         self.curriculum, self.learner_steps = curriculum, learner_steps
         self._curriculum_at: int | None = None
+        self.start_distance = self.config.start_distance  #: of the next episodes (curriculum)
         self.num_envs = n = num_envs
         self.observation_space = swordfight_observation_space(self.config)
         self.action_space = self.ACTION_SPACE
@@ -231,6 +244,7 @@ class SelfPlayEnv(EnvBase):
             self._curriculum_at = steps
             rewards = self.curriculum.rewards(steps, self.config.rewards)
             self.core.reward_weights = rewards.weights()
+            self.start_distance = self.curriculum.start_distance(steps, self.config.start_distance)
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng = np.random.default_rng(seed)
@@ -273,6 +287,7 @@ class SelfPlayEnv(EnvBase):
     # -- torchrl
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         n = self.num_envs
+        self._apply_curriculum()
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(n).numpy()
@@ -281,7 +296,7 @@ class SelfPlayEnv(EnvBase):
         if self.curriculum is not None and self.learner_steps is not None:
             stage_opponent = self.curriculum.opponent(self.learner_steps())
         for i in np.arange(n) if mask is None else np.flatnonzero(mask):
-            self.core.reset(int(i), int(self.rng.integers(2**31)))
+            self.core.reset(int(i), int(self.rng.integers(2**31)), self.start_distance)
             self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
             self.episodes[i] += 1
             ref = self.pool.sample(self.rng)
