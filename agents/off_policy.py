@@ -25,6 +25,7 @@ copy of the loss module, so all networks see one normalisation during the gradie
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -169,6 +170,37 @@ def trainable(params: TensorDictBase) -> list[torch.Tensor]:
 # ----------------------------------------------------------------------------------------------
 # Agent
 # ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OffPolicyConfig:
+    """What every off-policy agent's config holds: discounting, targets, replay and schedule,
+    network sizes. DDPG and SAC add their own fields (defaults: cleanrl's)."""
+
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak factor of the target networks: ``target <- (1 - tau) * target + tau * online``."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critic(s)."""
+    batch_size: int = 256
+    """Transitions per gradient step."""
+    buffer_size: int = 300_000
+    """Replay capacity in transitions (allocated in full at the first `update`)."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the actor and critic heads (after the encoders)."""
+    encoder_dim: int = 256
+    """Feature size of each `ObsEncoder`."""
+    normalize_obs: bool = True
+    """Normalise vector observations with running statistics."""
+    warmup_steps: int = 5_000
+    """Env steps of uniform random actions, with no gradient step, before learning starts."""
+    utd_ratio: float = 1.0
+    """Gradient steps per collected env step (updates-to-data ratio)."""
+    max_grad_norm: float | None = None
+    """Clip gradient norms to this value (None: no clipping)."""
 
 
 class OffPolicyAgent(Agent):

@@ -37,6 +37,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from agents.nets import ObsEncoder, mlp
 from agents.off_policy import (
     OffPolicyAgent,
+    OffPolicyConfig,
     QNetwork,
     action_dim_of,
     behaviour,
@@ -50,15 +51,10 @@ from agents.off_policy import (
 
 
 @dataclass(frozen=True)
-class SACConfig:
-    """Hyper-parameters of `SACAgent` (defaults: cleanrl's sac_continuous_action)."""
+class SACConfig(OffPolicyConfig):
+    """Hyper-parameters of `SACAgent` (defaults: cleanrl's sac_continuous_action); the shared
+    off-policy fields are `agents.off_policy.OffPolicyConfig`'s."""
 
-    gamma: float = 0.99
-    """Discount factor."""
-    tau: float = 0.005
-    """Polyak factor of the target critics: ``target <- (1 - tau) * target + tau * online``."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
     critic_lr: float = 1e-3
     """Adam learning rate of the twin critics."""
     alpha_lr: float = 1e-3
@@ -67,22 +63,6 @@ class SACConfig:
     """Initial entropy temperature alpha."""
     target_entropy: float | None = None
     """Entropy alpha is tuned toward; None means ``-|A|`` (the paper's heuristic)."""
-    batch_size: int = 256
-    """Transitions per gradient step."""
-    buffer_size: int = 300_000
-    """Replay capacity in transitions (allocated in full at the first `update`)."""
-    hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of the actor and critic heads (after the encoders)."""
-    encoder_dim: int = 256
-    """Feature size of each `ObsEncoder`."""
-    normalize_obs: bool = True
-    """Normalise vector observations with running statistics."""
-    warmup_steps: int = 5_000
-    """Env steps of uniform random actions, with no gradient step, before learning starts."""
-    utd_ratio: float = 1.0
-    """Gradient steps per collected env step (updates-to-data ratio)."""
-    max_grad_norm: float | None = None
-    """Clip gradient norms to this value (None: no clipping)."""
 
 
 # ----------------------------------------------------------------------------------------------
