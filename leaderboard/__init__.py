@@ -6,7 +6,7 @@
 - `leaderboard.brackets`: round robin, single and double elimination, Swiss, behind one
   `next_round` / `report` / `standings` interface (`make_bracket`).
 - `leaderboard.store`: the SQLite league store (`Store`): players, tournaments, matches, Elo
-  history, standings; safe for several writing processes.
+  history, standings, fight statistics and head-to-head scores; safe for several writing processes.
 - `leaderboard.errors`: `LeaderboardError`, the root of every error raised here on purpose
   (`StoreError`, `DuplicateMatchError`, `ConflictError`, `BracketError`).
 
@@ -48,6 +48,8 @@ from .errors import (
 )
 from .store import (
     EloPoint,
+    FightStats,
+    HeadToHead,
     MatchRow,
     PlayerRow,
     RecordedMatch,
@@ -73,7 +75,9 @@ __all__ = [
     "EloPoint",
     "EloTable",
     "EloUpdate",
+    "FightStats",
     "Game",
+    "HeadToHead",
     "MatchRow",
     "Pairing",
     "PlayerRow",

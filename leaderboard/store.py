@@ -1,4 +1,4 @@
-"""SQLite store for players, tournaments, matches and Elo history.
+"""SQLite store for players, tournaments, matches, fight statistics and Elo history.
 
 One file holds the whole league. Open it with ``Store(path)`` in every process that uses it (a
 `Store` is one connection: never share it between processes or threads; pass the *path* to
@@ -12,9 +12,26 @@ Tables::
     tournaments    id, name UNIQUE, format, seed, config (JSON), status, created
     matches        id, tournament_id, round, schedule_index, red_id, blue_id, seed,
                    result ('red' | 'blue' | 'draw'), score_red, score_blue, steps, end_reason,
-                   forfeit_reason, recording_path, created;
+                   forfeit_reason, recording_path, created,
+                   hits_red, hits_blue, blocks_red, blocks_blue, fell_red, fell_blue;
                    UNIQUE(tournament_id, schedule_index)
     rating_history id, player_id, match_id, elo_before, elo_after
+    fighter_games  (a view) each match twice, once from each fighter's side: match_id,
+                   tournament_id, colour, player_id, opponent_id, score (1 / 0.5 / 0),
+                   hits, hits_taken, blocks, fell, steps, end_reason
+
+Fight statistics: ``hits_*`` are hits landed, ``blocks_*`` blocks made (as the one attacked),
+``fell_*`` 1 where that fighter went down (a knockdown), 0 where it did not; ``steps`` is the
+game's length and ``end_reason`` how it ended ("hits_to_win", "knockdown", "time_limit",
+"max_steps", "forfeit", "diverged", ...). NULL means unknown: matches recorded before schema
+version 2, or by a caller that did not pass them. `Store.fight_stats` and `Store.head_to_head`
+aggregate them in SQL.
+
+Schema versions (``PRAGMA user_version``) and migrations: a new database is created at version 1
+and then migrated like an old one, so both end with the same schema; each migration runs inside
+the opening transaction. Version 1: the tables above without the fight statistics. Version 2:
+``matches`` gains the six fight-statistic columns (NULL for the matches already stored) and the
+``fighter_games`` view.
 
 `Store.record_match` writes a match row *and* both players' Elo updates in one transaction, so
 the store never holds a result without its rating change or the reverse. It reads each player's
@@ -51,7 +68,7 @@ from .errors import ConflictError, DuplicateMatchError, StoreError
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 Result = Literal["red", "blue", "draw"]
 TournamentStatus = Literal["running", "finished", "aborted"]
 
@@ -104,6 +121,38 @@ CREATE INDEX IF NOT EXISTS rating_history_player ON rating_history (player_id, i
 CREATE INDEX IF NOT EXISTS matches_tournament ON matches (tournament_id, schedule_index);
 """
 
+#: ``{version: SQL}``: the statements that take a database from ``version - 1`` to ``version``
+_MIGRATIONS = {
+    2: """
+ALTER TABLE matches ADD COLUMN hits_red    INTEGER CHECK (hits_red >= 0);
+ALTER TABLE matches ADD COLUMN hits_blue   INTEGER CHECK (hits_blue >= 0);
+ALTER TABLE matches ADD COLUMN blocks_red  INTEGER CHECK (blocks_red >= 0);
+ALTER TABLE matches ADD COLUMN blocks_blue INTEGER CHECK (blocks_blue >= 0);
+ALTER TABLE matches ADD COLUMN fell_red    INTEGER CHECK (fell_red IN (0, 1));
+ALTER TABLE matches ADD COLUMN fell_blue   INTEGER CHECK (fell_blue IN (0, 1));
+CREATE VIEW fighter_games AS
+    SELECT id AS match_id, tournament_id, 'red' AS colour, red_id AS player_id,
+           blue_id AS opponent_id,
+           CASE result WHEN 'red' THEN 1.0 WHEN 'draw' THEN 0.5 ELSE 0.0 END AS score,
+           hits_red AS hits, hits_blue AS hits_taken, blocks_red AS blocks, fell_red AS fell,
+           steps, end_reason
+    FROM matches
+    UNION ALL
+    SELECT id, tournament_id, 'blue', blue_id, red_id,
+           CASE result WHEN 'blue' THEN 1.0 WHEN 'draw' THEN 0.5 ELSE 0.0 END,
+           hits_blue, hits_red, blocks_blue, fell_blue, steps, end_reason
+    FROM matches;
+""",
+}
+
+
+def _execute_script(c: sqlite3.Connection, script: str) -> None:
+    """Run ``;``-separated statements inside the current transaction (`executescript` would
+    commit it first)."""
+    for statement in script.split(";"):
+        if statement.strip():
+            c.execute(statement)
+
 
 @dataclass(frozen=True)
 class PlayerRow:
@@ -149,6 +198,12 @@ class MatchRow:
     forfeit_reason: str | None
     recording_path: str | None
     created: str
+    hits_red: int | None = None  #: hits landed (None: not recorded)
+    hits_blue: int | None = None
+    blocks_red: int | None = None  #: blocks made
+    blocks_blue: int | None = None
+    fell_red: int | None = None  #: 1 if that fighter went down, 0 if not (None: not recorded)
+    fell_blue: int | None = None
 
     @property
     def winner_id(self) -> int | None:
@@ -202,6 +257,62 @@ class StandingRow:
         return self.wins + self.losses + self.draws
 
 
+@dataclass(frozen=True)
+class FightStats:
+    """One player's fight statistics over its games (`Store.fight_stats`).
+
+    Totals count the games where the statistic is known (``fight_games`` for hits and blocks,
+    ``fall_games`` for falls); the per-game properties are None where no game is.
+    """
+
+    player_id: int
+    name: str
+    games: int  #: games played (in the scope asked for)
+    fight_games: int  #: of which hits and blocks are known
+    hits: int  #: hits landed, over ``fight_games``
+    hits_taken: int
+    blocks: int  #: blocks made
+    fall_games: int  #: games in which whether it fell is known
+    falls: int  #: games in which it went down
+    lost_by_fall: int  #: games it went down in and lost
+    mean_steps: float | None  #: mean game length in env steps (None: no lengths)
+    end_reasons: dict[str, int]  #: ``{end_reason: games}`` ("unknown" where not stored)
+
+    @property
+    def hits_per_game(self) -> float | None:
+        return self.hits / self.fight_games if self.fight_games else None
+
+    @property
+    def hits_taken_per_game(self) -> float | None:
+        return self.hits_taken / self.fight_games if self.fight_games else None
+
+    @property
+    def blocks_per_game(self) -> float | None:
+        return self.blocks / self.fight_games if self.fight_games else None
+
+    @property
+    def fall_loss_rate(self) -> float | None:
+        """Share of its games (where falls are known) that it lost by going down."""
+        return self.lost_by_fall / self.fall_games if self.fall_games else None
+
+
+@dataclass(frozen=True)
+class HeadToHead:
+    """One player's games against one opponent (`Store.head_to_head`), from the player's side."""
+
+    player_id: int
+    opponent_id: int
+    games: int
+    wins: int
+    losses: int
+    draws: int
+
+    @property
+    def score(self) -> float:
+        """Points per game against this opponent: 1 a win, 0.5 a draw."""
+        return (self.wins + 0.5 * self.draws) / self.games
+
+
 class Store:
     """A connection to one league database; see the module docstring.
 
@@ -241,9 +352,14 @@ class Store:
                 version = c.execute("PRAGMA user_version").fetchone()[0]
                 if version > SCHEMA_VERSION:
                     raise StoreError(path, f"schema version {version} is newer than this code's")
-                for statement in _SCHEMA.split(";"):
-                    if statement.strip():
-                        c.execute(statement)
+                fresh = version == 0
+                if fresh:  # a new file: create version 1, then migrate like any other
+                    _execute_script(c, _SCHEMA)
+                    version = 1
+                for v in range(version + 1, SCHEMA_VERSION + 1):
+                    _execute_script(c, _MIGRATIONS[v])
+                    if not fresh:
+                        log.info("%s: migrated the schema to version %d", self.path, v)
                 c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         except StoreError:
             self._conn.close()
@@ -422,12 +538,20 @@ class Store:
         end_reason: str | None = None,
         forfeit_reason: str | None = None,
         recording_path: str | Path | None = None,
+        hits_red: int | None = None,
+        hits_blue: int | None = None,
+        blocks_red: int | None = None,
+        blocks_blue: int | None = None,
+        fell_red: bool | None = None,
+        fell_blue: bool | None = None,
         rated: bool = True,
     ) -> RecordedMatch:
         """Write one match and (if ``rated``) both players' Elo updates in one transaction.
 
         ``result`` is the winning side ('red' / 'blue') or 'draw'; a forfeit is a win for the
-        side that did not forfeit, with ``forfeit_reason`` set. The Elo update starts from each
+        side that did not forfeit, with ``forfeit_reason`` set. The fight statistics (hits
+        landed, blocks made, whether the fighter went down) are given for both sides or for
+        neither (None: unknown). The Elo update starts from each
         player's latest stored rating, read inside the transaction. Raises
         `DuplicateMatchError` if ``(tournament_id, schedule_index)`` is already recorded (then
         nothing is written), KeyError for unknown players.
@@ -436,6 +560,14 @@ class Store:
             raise ValueError(f"result must be 'red', 'blue' or 'draw', got {result!r}")
         if red_id == blue_id:
             raise ValueError(f"a player cannot play itself (player {red_id})")
+        fight = {
+            "hits": (hits_red, hits_blue),
+            "blocks": (blocks_red, blocks_blue),
+            "fell": (fell_red, fell_blue),
+        }
+        for what, pair in fight.items():
+            if (pair[0] is None) != (pair[1] is None):
+                raise ValueError(f"give {what} for both sides or for neither, got {pair}")
         score = {"red": 1.0, "draw": 0.5, "blue": 0.0}[result]
         row = (
             tournament_id,
@@ -451,6 +583,7 @@ class Store:
             end_reason,
             forfeit_reason,
             None if recording_path is None else str(recording_path),
+            *(None if v is None else int(v) for pair in fight.values() for v in pair),
         )
         try:
             with self._transaction() as c:
@@ -460,7 +593,8 @@ class Store:
                 cur = c.execute(
                     "INSERT INTO matches (tournament_id, round, schedule_index, red_id, blue_id, "
                     "seed, result, score_red, score_blue, steps, end_reason, forfeit_reason, "
-                    "recording_path) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "recording_path, hits_red, hits_blue, blocks_red, blocks_blue, fell_red, "
+                    f"fell_blue) VALUES ({', '.join('?' * len(row))})",
                     row,
                 )
                 match_id = cur.lastrowid
@@ -525,6 +659,55 @@ class Store:
     def games(self, tournament_id: int | None = None) -> list[Game]:
         """Results as `Game` ``(red_id, blue_id, red score)``, for `fit_bradley_terry`."""
         return [Game(m.red_id, m.blue_id, m.score) for m in self.matches(tournament_id)]
+
+    # ---------------------------------------------------------------- fight statistics
+    def fight_stats(self, tournament_id: int | None = None) -> dict[int, FightStats]:
+        """``{player_id: FightStats}``: hits landed and taken, blocks, falls, game lengths and
+        end reasons summed over each player's games (one SQL query over ``fighter_games``).
+
+        With ``tournament_id`` only that tournament's games and players count; without, every
+        player appears, those with no games with zero games.
+        """
+        scope = "" if tournament_id is None else "WHERE g.tournament_id = :t"
+        cur = self._conn.execute(
+            "SELECT p.id AS player_id, p.name, COUNT(g.match_id) AS games, "
+            "COUNT(g.hits) AS fight_games, TOTAL(g.hits) AS hits, "
+            "TOTAL(g.hits_taken) AS hits_taken, TOTAL(g.blocks) AS blocks, "
+            "COUNT(g.fell) AS fall_games, TOTAL(g.fell) AS falls, "
+            "TOTAL(g.fell = 1 AND g.score = 0) AS lost_by_fall, AVG(g.steps) AS mean_steps "
+            f"FROM players p {'JOIN' if tournament_id is not None else 'LEFT JOIN'} "
+            f"fighter_games g ON g.player_id = p.id {scope} GROUP BY p.id ORDER BY p.id",
+            {"t": tournament_id},
+        )
+        rows = {r["player_id"]: dict(r) for r in cur}
+        reasons: dict[int, dict[str, int]] = {pid: {} for pid in rows}
+        cur = self._conn.execute(
+            "SELECT player_id, COALESCE(end_reason, 'unknown'), COUNT(*) FROM fighter_games g "
+            f"{scope} GROUP BY player_id, end_reason ORDER BY player_id, end_reason",
+            {"t": tournament_id},
+        )
+        for pid, reason, n in cur:
+            reasons[pid][reason] = n
+        counts = ("hits", "hits_taken", "blocks", "falls", "lost_by_fall")
+        return {
+            pid: FightStats(
+                **{k: int(v) if k in counts else v for k, v in r.items()},
+                end_reasons=reasons[pid],
+            )
+            for pid, r in rows.items()
+        }
+
+    def head_to_head(self, tournament_id: int | None = None) -> list[HeadToHead]:
+        """Every pair of players that met, from each side (so both (a, b) and (b, a) appear):
+        games, wins, losses, draws, by player then opponent id."""
+        scope = "" if tournament_id is None else "WHERE tournament_id = ?"
+        cur = self._conn.execute(
+            "SELECT player_id, opponent_id, COUNT(*), TOTAL(score = 1.0), TOTAL(score = 0.0), "
+            f"TOTAL(score = 0.5) FROM fighter_games {scope} "
+            "GROUP BY player_id, opponent_id ORDER BY player_id, opponent_id",
+            () if tournament_id is None else (tournament_id,),
+        )
+        return [HeadToHead(a, b, n, int(w), int(lo), int(d)) for a, b, n, w, lo, d in cur]
 
     # ---------------------------------------------------------------- ratings
     def elo(self, player_id: int) -> float:
