@@ -11,13 +11,16 @@ optional and has a default:
 - ``info[agent]["score"]`` ``{colour: hits}`` (default: hits counted from events),
 - ``info[agent]["events"]`` ``[{"type": "hit"|"block", "attacker", "target", "part"}]``,
 - ``info[agent]["diverged"]``, and at the last step ``info[agent]["winner"]`` (a colour or None)
-  and ``info[agent]["end_reason"]`` (default winner: higher score, else higher return).
+  and ``info[agent]["end_reason"]`` (default winner: higher score, else higher return),
+- ``info[agent]["down"]``: that fighter went down this step (default: a game whose end reason
+  is "knockdown" was lost by the one that fell, and a knockdown draw means both fell; so when
+  both fall in one step and the score decides, the winner's fall is missed).
 
 A policy that raises, or returns NaN, inf or the wrong shape, forfeits: the game ends there and
 the other side wins, with the reason recorded ("blue forfeits: policy returned NaN").
 
 Inside, `play_match` is three parts: the game loop (`_play_game`: env, two policies, their state,
-rewards, forfeits), the tally of hits and blocks from the info events (`_FightTally`, an
+rewards, forfeits), the tally of hits, blocks and falls from the info (`_FightTally`, an
 observer like the recorder), and the winner rule (`_winner`), which holds once for every way a
 game ends, forfeits before the first step included. Seeds and colours of several games follow
 `matches.series`.
@@ -125,6 +128,8 @@ class MatchResult:
     seed: int
     index: int = 0
     recording: str | None = None
+    #: {colour: went down (a knockdown)}; empty where the game's maker did not say
+    fell: dict[str, bool] = field(default_factory=dict)
     meta: Mapping[str, Any] = field(default_factory=dict)
     wall_s: float = field(default=0.0, compare=False)
     #: `matches.archive.Episode` per fighter when asked for (``keep_episodes``); not stored
@@ -333,7 +338,8 @@ def _play_game(
 
 
 class _FightTally:
-    """Hits and blocks per colour from ``info["events"]`` (`MatchObserver` of one game).
+    """Hits and blocks per colour from ``info["events"]``, falls from ``info[colour]["down"]``
+    (`MatchObserver` of one game).
 
     A hit is credited to its attacker (and the body part it struck), a block to the target who
     made it. The score is the env's ``info["score"]`` where it keeps one, else hits landed.
@@ -344,6 +350,8 @@ class _FightTally:
         self.hits = dict.fromkeys(self.sides, 0)
         self.blocks = dict.fromkeys(self.sides, 0)
         self.hits_by_part: dict[str, dict[str, int]] = {c: {} for c in self.sides}
+        self.down = dict.fromkeys(self.sides, False)
+        self.reports_down = False  #: the env says who went down (else `fell` infers it)
 
     def on_reset(self, env: Any, obs: dict, infos: dict, colours: Mapping[str, str]) -> None:
         pass
@@ -357,6 +365,11 @@ class _FightTally:
                 by_part[part] = by_part.get(part, 0) + 1
             elif ev.get("type") == "block" and ev.get("target") in self.blocks:
                 self.blocks[ev["target"]] += 1
+        for c in self.sides:
+            own = infos.get(c) or {}
+            if "down" in own:
+                self.reports_down = True
+                self.down[c] |= bool(own["down"])
 
     def on_end(self, result: MatchResult) -> str | None:
         return None
@@ -365,6 +378,15 @@ class _FightTally:
         """``{colour: score}`` at the end of a game whose match-level info is ``info``."""
         score = {c: int(v) for c, v in (info.get("score") or self.hits).items() if c in self.sides}
         return {c: score.get(c, 0) for c in self.sides}
+
+    def fell(self, end_reason: str, winner: str | None) -> dict[str, bool]:
+        """``{colour: went down}``: as the env reported, else inferred from a "knockdown" end
+        (the loser fell; in a draw, both did)."""
+        if self.reports_down:
+            return dict(self.down)
+        if end_reason != "knockdown":
+            return dict.fromkeys(self.sides, False)
+        return {c: winner is None or c != winner for c in self.sides}
 
 
 def _winner(
@@ -419,6 +441,7 @@ def _result(
         returns=played.returns,
         seed=seed,
         index=index,
+        fell=tally.fell(played.end_reason, winner_colour),
         meta=dict(meta or {}),
     )
 

@@ -9,8 +9,9 @@ problem), then walks the bracket round by round:
 2. each pairing becomes ``games`` `MatchJob`s (colours alternate, each swapped pair shares a
    seed) with schedule indices that depend only on the bracket, never on timing;
 3. a `MatchRunner` plays them in worker processes and hands results back in schedule order;
-4. each result is written to the store (`leaderboard.store`) in one transaction together with
-   its Elo update, so a tournament killed at any point holds a prefix of whole matches.
+4. each result is written to the store (`leaderboard.store`), with both fighters' hits, blocks
+   and falls, in one transaction together with its Elo update, so a tournament killed at any
+   point holds a prefix of whole matches.
 
 Resume (``resume=True``) replays the bracket from the stored results and skips every schedule
 index already in the store, so no match is lost or counted twice; the Elo ratings continue from
@@ -523,6 +524,12 @@ def _record(store, t, players, p, job, result) -> None:
             end_reason=result.end_reason,
             forfeit_reason=result.forfeit,
             recording_path=result.recording,
+            hits_red=result.hits.get("red"),
+            hits_blue=result.hits.get("blue"),
+            blocks_red=result.blocks.get("red"),
+            blocks_blue=result.blocks.get("blue"),
+            fell_red=result.fell.get("red"),
+            fell_blue=result.fell.get("blue"),
         )
     except DuplicateMatchError:  # another process resumed the same tournament: keep its row
         log.warning("game %d of %s was already recorded; kept that one", job.index, t.name)
