@@ -241,9 +241,12 @@ def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
     board = json.loads(res.output)
     assert {r["player"] for r in board} >= {"random", "still"}
     assert all(r["games"] == 2 * (len(board) - 1) for r in board)  # 2 games per pairing
+    assert all(r["fight_games"] == r["games"] and r["mean_steps"] > 0 for r in board)
     assert Path("p.png").stat().st_size > 0 and Path("e.rrd").stat().st_size > 0
-    for fmt in ("csv", "markdown", "table"):
-        assert runner.invoke(app, ["leaderboard", "--format", fmt]).exit_code == 0
+    for fmt, column in (("csv", "hits_per_game"), ("markdown", "| hits |"), ("table", "blocks")):
+        res = runner.invoke(app, ["leaderboard", "--format", fmt])
+        assert res.exit_code == 0 and column in res.output, res.output
+        assert fmt == "csv" or "W/L/D count games" in res.output
 
     res = runner.invoke(app, ["replay", "1"])
     assert res.exit_code == 1 and "no display" in res.output and "rerun " in res.output

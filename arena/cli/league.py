@@ -183,25 +183,52 @@ def tournament_cmd(
     console.print("(W/L/D count pairings; the ratings count games)")
 
 
+#: what the leaderboard's columns mean (the table's caption, the markdown's first line)
+LEADERBOARD_KEY = (
+    "W/L/D count games. Per game: hits landed, hits taken, blocks made (over the games that "
+    "recorded them); fell: share of games lost by falling; len: mean game length in env steps."
+)
+
+
+def _round(x: float | None, digits: int) -> float | None:
+    return None if x is None else round(x, digits)
+
+
 def _standings_records(db: Path) -> list[dict]:
+    """One dict per player: ratings, W/L/D (games), fight statistics; best first."""
     from leaderboard.store import Store
 
     with Store(db) as store:
         rows = store.standings()
-    return [
-        {
-            "player": r.name,
-            "elo": round(r.elo, 1),
-            "bt": round(r.bt, 1),
-            "bt_lower": None if r.bt_lower is None else round(r.bt_lower, 1),
-            "bt_upper": None if r.bt_upper is None else round(r.bt_upper, 1),
-            "wins": r.wins,
-            "losses": r.losses,
-            "draws": r.draws,
-            "games": r.games,
-        }
-        for r in rows
-    ]
+        stats = store.fight_stats()
+    records = []
+    for r in rows:
+        f = stats[r.player_id]
+        records.append(
+            {
+                "player": r.name,
+                "elo": round(r.elo, 1),
+                "bt": round(r.bt, 1),
+                "bt_lower": _round(r.bt_lower, 1),
+                "bt_upper": _round(r.bt_upper, 1),
+                "wins": r.wins,
+                "losses": r.losses,
+                "draws": r.draws,
+                "games": r.games,
+                "fight_games": f.fight_games,  # games with hits and blocks recorded
+                "hits_per_game": _round(f.hits_per_game, 2),
+                "hits_taken_per_game": _round(f.hits_taken_per_game, 2),
+                "blocks_per_game": _round(f.blocks_per_game, 2),
+                "lost_by_fall": _round(f.fall_loss_rate, 3),  # share of games
+                "mean_steps": _round(f.mean_steps, 1),
+                "end_reasons": f.end_reasons,  # {reason: games}; JSON only
+            }
+        )
+    return records
+
+
+def _cell(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
 
 
 def leaderboard_cmd(
@@ -211,13 +238,18 @@ def leaderboard_cmd(
     ] = "table",
     plot: Annotated[
         Path | None,
-        typer.Option("--plot", help="Write a PNG: Elo over matches and head-to-head win rates."),
+        typer.Option("--plot", help="Write a PNG: Elo over matches and head-to-head scores."),
     ] = None,
     rrd: Annotated[
         Path | None, typer.Option("--rrd", help="Write the Elo timeline to a Rerun recording.")
     ] = None,
 ) -> None:
-    """Show the ratings: Elo, Bradley-Terry with a 95% interval, wins/losses/draws, games."""
+    """Show the ratings and fight statistics.
+
+    Per player: Elo, Bradley-Terry with a 95% interval, wins/losses/draws and games (counting
+    games), hits landed and taken and blocks per game, the share of games lost by falling and
+    the mean game length. ``--plot`` draws Elo over matches and the head-to-head scores.
+    """
     if not db.exists():
         console.print(f"[red]no league database at {db}; run `arena tournament` first")
         raise typer.Exit(2)
@@ -226,12 +258,14 @@ def leaderboard_cmd(
         typer.echo(json.dumps(records, indent=1))
     elif format == "csv":
         out = io.StringIO()
-        writer = csv.DictWriter(out, fieldnames=list(records[0]) if records else ["player"])
+        fields = [k for k in records[0] if k != "end_reasons"] if records else ["player"]
+        writer = csv.DictWriter(out, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(records)
         typer.echo(out.getvalue().rstrip("\n"))
     elif format in ("table", "markdown"):
         head = ["#", "player", "Elo", "BT", "BT 95%", "W", "L", "D", "games"]
+        head += ["hits", "taken", "blocks", "fell", "len"]
         lines = [
             [
                 str(i + 1),
@@ -243,16 +277,22 @@ def leaderboard_cmd(
                 str(r["losses"]),
                 str(r["draws"]),
                 str(r["games"]),
+                _cell(r["hits_per_game"], ".2f"),
+                _cell(r["hits_taken_per_game"], ".2f"),
+                _cell(r["blocks_per_game"], ".2f"),
+                _cell(r["lost_by_fall"], ".0%"),
+                _cell(r["mean_steps"], ".0f"),
             ]
             for i, r in enumerate(records)
         ]
         if format == "markdown":
+            typer.echo(LEADERBOARD_KEY + "\n")
             typer.echo("| " + " | ".join(head) + " |")
             typer.echo("|" + "---|" * len(head))
             for line in lines:
                 typer.echo("| " + " | ".join(line) + " |")
         else:
-            table = Table(*head, title=f"leaderboard ({db})")
+            table = Table(*head, title=f"leaderboard ({db})", caption=LEADERBOARD_KEY)
             for line in lines:
                 table.add_row(*line)
             console.print(table)
@@ -277,6 +317,9 @@ def _elo_series(store) -> dict[str, list[tuple[int, float]]]:
 
 
 def _plot(db: Path, path: Path) -> None:
+    """Elo over matches beside the head-to-head matrix: each cell the row player's score
+    against the column player (1 a win, 0.5 a draw) and the games they played; players best
+    first, as in the standings."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -287,35 +330,38 @@ def _plot(db: Path, path: Path) -> None:
 
     with Store(db) as store:
         series = _elo_series(store)
-        names = {p.id: p.name for p in store.players()}
-        matches = store.matches()
-    players = sorted(names.values())
-    idx = {n: i for i, n in enumerate(players)}
-    wins = np.zeros((len(players), len(players)))
-    games = np.zeros_like(wins)
-    for m in matches:
-        r, b = idx[names[m.red_id]], idx[names[m.blue_id]]
-        wins[r, b] += m.score
-        wins[b, r] += 1.0 - m.score
-        games[r, b] += 1
-        games[b, r] += 1
-    rate = np.divide(wins, games, out=np.full_like(wins, np.nan), where=games > 0)
+        order = [(r.player_id, r.name) for r in store.standings(n_bootstrap=0)]
+        h2h = store.head_to_head()
+        start = store.initial_rating
+    idx = {pid: i for i, (pid, _) in enumerate(order)}
+    players = [name for _, name in order]
+    score = np.full((len(players), len(players)), np.nan)
+    games = np.zeros_like(score, dtype=int)
+    for h in h2h:
+        score[idx[h.player_id], idx[h.opponent_id]] = h.score
+        games[idx[h.player_id], idx[h.opponent_id]] = h.games
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    size = max(5.0, 0.6 * len(players) + 2.5)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(8 + size, size))
     for name in players:
-        pts = [(0, 1200.0)] + series[name]
+        pts = [(0, start)] + series[name]
         ax1.plot([x for x, _ in pts], [y for _, y in pts], marker=".", label=name)
     ax1.set(xlabel="match", ylabel="Elo", title="Elo over matches")
+    ax1.xaxis.get_major_locator().set_params(integer=True)
     ax1.legend(fontsize="small")
     ax1.grid(alpha=0.3)
-    im = ax2.imshow(rate, vmin=0, vmax=1, cmap="RdBu")
+    im = ax2.imshow(score, vmin=0, vmax=1, cmap="RdBu")
     ax2.set_xticks(range(len(players)), players, rotation=45, ha="right")
     ax2.set_yticks(range(len(players)), players)
-    for i in range(len(players)):
-        for j in range(len(players)):
-            if games[i, j]:
-                ax2.text(j, i, f"{rate[i, j]:.2f}", ha="center", va="center", fontsize=8)
-    ax2.set(title="win rate of row vs column (draws count half)")
+    for i, j in zip(*np.nonzero(games), strict=True):
+        colour = "white" if abs(score[i, j] - 0.5) > 0.3 else "black"  # legible on dark cells
+        text = f"{score[i, j]:.2f}\n{games[i, j]} games"
+        ax2.text(j, i, text, ha="center", va="center", fontsize=8, color=colour)
+    ax2.set(
+        xlabel="opponent",
+        ylabel="player",
+        title="head to head: score of row vs column (draws half)",
+    )
     fig.colorbar(im, ax=ax2)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
