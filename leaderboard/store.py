@@ -280,14 +280,17 @@ class FightStats:
 
     @property
     def hits_per_game(self) -> float | None:
+        """Hits landed per game (None: none recorded)."""
         return self.hits / self.fight_games if self.fight_games else None
 
     @property
     def hits_taken_per_game(self) -> float | None:
+        """Hits taken per game (None: none recorded)."""
         return self.hits_taken / self.fight_games if self.fight_games else None
 
     @property
     def blocks_per_game(self) -> float | None:
+        """Blocks made per game (None: none recorded)."""
         return self.blocks / self.fight_games if self.fight_games else None
 
     @property
