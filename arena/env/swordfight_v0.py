@@ -52,9 +52,10 @@ last three are scaled by ``shaping`` in [0, 1]. A blade on the shield is a block
 no reward.
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
-``blocks``, ``events`` (this step's hits and blocks: type, attacker, target, body part),
-``diverged``, ``step``; on the final step also ``winner`` ("red", "blue" or None for a draw) and
-``end_reason`` ("hits_to_win", "knockdown", "time_limit" or "diverged").
+``blocks``, ``down`` (this fighter was knocked down this step), ``events`` (this step's hits and
+blocks: type, attacker, target, body part), ``diverged``, ``step``; on the final step also
+``winner`` ("red", "blue" or None for a draw) and ``end_reason`` ("hits_to_win", "knockdown",
+"time_limit" or "diverged").
 
 **Arguments**: the fields of `arena.env.core.SwordfightConfig` (``arena_size``, ``max_steps``,
 ``hits_to_win``, ``knockdown_height``, ``start_distance``, ``start_noise``, ``camera``,
@@ -193,6 +194,7 @@ class SwordfightParallelEnv(ParallelEnv):
                 "events": list(shared["events"]),
                 "hits": score[f],
                 "blocks": blocks[f],
+                "down": bool(out["down"][0][f]) if out else False,
                 "reward_terms": dict(zip(TERMS, terms[f], strict=True)),
             }
             for f, a in enumerate(FIGHTERS)
