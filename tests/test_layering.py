@@ -1,7 +1,8 @@
 """The package layering (see the README's Layout), held with `ast`.
 
     arena.cli -> everything below
-    arena.training -> arena.env, agents, matches, leaderboard
+    arena.training -> arena.env, arena.zoo, agents, matches, leaderboard
+    arena.zoo -> arena.env, agents (the champion zoo: manifest and package data)
     matches -> agents, leaderboard
     arena.env, agents, leaderboard -> none of ours (leaderboard: no torch or MuJoCo either)
 
@@ -22,8 +23,9 @@ ALLOWED = {
     "agents": set(),
     "leaderboard": set(),
     "matches": {"agents", "leaderboard"},
-    "arena.training": {"arena.env", "agents", "matches", "leaderboard"},
-    "arena.cli": {"arena.env", "arena.training", "agents", "matches", "leaderboard"},
+    "arena.zoo": {"arena.env", "agents"},
+    "arena.training": {"arena.env", "arena.zoo", "agents", "matches", "leaderboard"},
+    "arena.cli": {"arena.env", "arena.training", "arena.zoo", "agents", "matches", "leaderboard"},
     "arena.swordfight_v0": {"arena.env"},
     "arena": set(),  # arena/__init__.py
 }

@@ -13,6 +13,7 @@ from typing import Any
 from agents.base import Policy
 from agents.errors import ArenaError
 from arena.env import ENTRY_POINT
+from arena.zoo import resolve
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ def evaluate_checkpoint(
     explore: bool = False,
     env_config: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate `checkpoint`.
+    """Evaluate `checkpoint` (a path or a champion's ``zoo:NAME``, as is `opponent`).
 
     With ``env="gym:ENV_ID"``: ``{"mean_return", "episodes"}`` acting deterministically. Otherwise
     `episodes` swordfight games against `opponent` (colours alternate): wins, draws, losses,
@@ -56,6 +57,7 @@ def evaluate_checkpoint(
 
     if episodes < 1:
         raise EvalError("episodes must be >= 1")
+    checkpoint = resolve(checkpoint)  # a champion's zoo:NAME -> its checkpoint
     if env is not None:
         if not env.startswith("gym:"):
             raise EvalError(f"--env expects gym:ENV_ID, got {env!r}")
@@ -81,7 +83,7 @@ def evaluate_checkpoint(
     probe.close()
     try:
         learner = load(checkpoint, observation_space=obs_space, action_space=act_space).policy()
-        opp = load_policy(Entrant.parse(opponent), obs_space, act_space, seed=seed)
+        opp = load_policy(Entrant.parse(resolve(opponent)), obs_space, act_space, seed=seed)
     except (CheckpointError, FileNotFoundError, KeyError) as exc:
         raise EvalError(str(exc)) from None
     results = play_series(

@@ -113,7 +113,8 @@ class OpponentPool:
     def policy(
         self, ref: str, latest: Policy, obs_space: gym.Space, act_space: gym.Space
     ) -> Policy:
-        """The policy a reference names (loaded once, then cached)."""
+        """The policy a reference names (an agent, a checkpoint or a champion's ``zoo:NAME``;
+        loaded once, then cached)."""
         if ref == LATEST:
             return latest
         if ref not in self._cache:
@@ -121,8 +122,12 @@ class OpponentPool:
                 self._cache[ref] = agents.make(ref, obs_space, act_space).policy()
             else:
                 from agents.checkpoint import load
+                from arena.zoo import resolve
 
-                agent = load(ref, observation_space=obs_space, action_space=act_space, device="cpu")
+                path = resolve(ref)  # a champion's zoo:NAME -> its checkpoint
+                agent = load(
+                    path, observation_space=obs_space, action_space=act_space, device="cpu"
+                )
                 self._cache[ref] = agent.policy()
         return self._cache[ref]
 
