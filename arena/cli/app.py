@@ -36,6 +36,7 @@ def main(
 
 
 app.command("agents")(user_errors(train.agents_cmd))
+app.command("zoo")(user_errors(train.zoo_cmd))
 app.command("train")(user_errors(train.train_cmd))
 app.command("eval")(user_errors(train.eval_cmd))
 app.command("tournament")(user_errors(league.tournament_cmd))

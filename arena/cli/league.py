@@ -18,21 +18,27 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+import arena.zoo as zoo
 from arena.cli.common import console, decode_options
 from arena.env import ENTRY_POINT
 
-#: what `arena tournament` plays with no --entrant: these, plus any other registered agent
-#: that does not learn (kind "none": cheap baselines)
+#: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
+#: zoo, these plus any other registered agent that does not learn (kind "none": cheap baselines)
 DEFAULT_ENTRANTS = ("random", "still")
 
 
 def default_entrants() -> tuple[str, ...]:
+    """The entrants of `arena tournament` without --entrant (see `DEFAULT_ENTRANTS`)."""
     import agents
     from agents.registry import factory
 
+    champions = tuple(c.ref for c in zoo.champions())
+    if champions:
+        return (*champions, *DEFAULT_ENTRANTS)
     extra = [
         n
         for n in agents.available()
@@ -47,8 +53,8 @@ def tournament_cmd(
         typer.Option(
             "--entrant",
             "-e",
-            help="Agent name or checkpoint path (NAME=REF to name it); repeat. "
-            f"Default: {', '.join(DEFAULT_ENTRANTS)} and other baselines.",
+            help="Agent name, checkpoint path or zoo:NAME (NAME=REF to name it); repeat. "
+            f"Default: the zoo's champions, {', '.join(DEFAULT_ENTRANTS)}.",
         ),
     ] = None,
     format: Annotated[
@@ -67,7 +73,10 @@ def tournament_cmd(
         str | None, typer.Option("--name", help="Tournament name (default: format and time).")
     ] = None,
     record: Annotated[
-        str | None, typer.Option("--record", help="none | finals | all [none]")
+        str | None,
+        typer.Option(
+            "--record", help="none | finals | all [none; finals for the default zoo tournament]"
+        ),
     ] = None,
     record_dir: Annotated[
         Path | None, typer.Option("--record-dir", help="Where .rrd recordings go [recordings].")
@@ -104,7 +113,8 @@ def tournament_cmd(
 ) -> None:
     """Run an Elo-rated tournament between agents on the swordfight env.
 
-    With no options: a short round robin between the built-in baselines, to see it work.
+    With no options: a round robin between the zoo's champions and the baselines, the finals
+    recorded (with an empty zoo, between the baselines alone, to see it work).
     """
     from matches.tournament import TournamentConfig, TournamentError, run_tournament
 
@@ -127,8 +137,13 @@ def tournament_cmd(
         "workers": os.cpu_count() or 1,
         "env": {"max_steps": 200, "hits_to_win": 3},
     }
+    if not entrant and any(e.startswith(zoo.PREFIX) for e in defaults["entrants"]):
+        defaults["record"] = "finals"  # the champions' final games, to watch
 
     def env_spec(data: dict) -> dict:  # the [env] table holds swordfight options
+        entrants = data.get("entrants")  # zoo:NAME -> zoo:NAME=PATH: `matches` sees a checkpoint
+        if isinstance(entrants, list | tuple):
+            data = {**data, "entrants": [zoo.entrant(str(e)) for e in entrants]}
         return {**data, "env": {"entry": ENTRY_POINT, "config": data.get("env", {})}}
 
     config = decode_options(TournamentConfig, defaults, config_file, set_, flags, finish=env_spec)
@@ -181,6 +196,30 @@ def tournament_cmd(
         )
     console.print(table)
     console.print("(W/L/D count pairings; the ratings count games)")
+    best = _best_recorded(config.db, summary)
+    if best is not None:
+        db_flag = "" if Path(config.db) == Path("arena.db") else f" --db {shlex.quote(config.db)}"
+        command = escape(f"arena replay {best}{db_flag}")
+        console.print(f"watch the best recorded game: [bold]{command}[/]", soft_wrap=True)
+
+
+def _best_recorded(db: str, summary) -> int | None:
+    """The id of the tournament's recorded game most worth watching, None if none was recorded:
+    one the winner played, decisive rather than drawn, with the most hits, the latest first."""
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        names = {p.id: p.name for p in store.players()}
+        recorded = [m for m in store.matches(summary.tournament_id) if m.recording_path]
+    if not recorded:
+        return None
+    top = summary.placements[0].player if summary.placements else None
+
+    def worth(m) -> tuple:
+        hits = (m.score_red or 0.0) + (m.score_blue or 0.0)
+        return (top in (names[m.red_id], names[m.blue_id]), m.result != "draw", hits, m.id)
+
+    return max(recorded, key=worth).id
 
 
 #: what the leaderboard's columns mean (the table's caption, the markdown's first line)

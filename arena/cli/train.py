@@ -1,22 +1,62 @@
-"""`arena agents`, `arena train`, `arena eval`: thin typer commands over `arena.training`."""
+"""`arena agents`, `arena zoo`, `arena train`, `arena eval`: thin typer commands over
+`arena.training` and `arena.zoo`."""
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
+import arena.zoo as zoo
 from arena.cli.common import console, decode_options
 
 
 def agents_cmd() -> None:
-    """List the registered agents (built-in and plugins) with a one-line description each."""
+    """List the registered agents (built-in and plugins) with a one-line description each, and
+    the zoo's champions (play them as zoo:NAME)."""
     import agents
 
     table = Table("name", "description")
     for name, description in agents.describe().items():
         table.add_row(name, description)
+    for c in zoo.champions():  # trained champions shipped with arena (`arena zoo`)
+        table.add_row(c.ref, f"{c.algorithm} champion from the zoo; {c.headline()}")
+    console.print(table)
+
+
+def zoo_cmd(
+    json_: Annotated[
+        bool, typer.Option("--json", help="Print the manifest's entries as JSON.")
+    ] = False,
+) -> None:
+    """List the zoo's champions: trained agents shipped with arena, played as zoo:NAME."""
+    champions = zoo.champions()
+    if json_:
+        typer.echo(json.dumps([c.to_dict() for c in champions], indent=1))
+        return
+    if not champions:
+        console.print(f"the zoo ({zoo.folder()}) is empty; benchmarks/build_zoo.py builds it")
+        return
+    table = Table(
+        "name",
+        "algorithm",
+        "env steps",
+        "CPU h",
+        "figures",
+        "commit",
+        title=f"zoo ({zoo.folder()})",
+    )
+    for c in champions:
+        table.add_row(
+            c.ref,
+            c.algorithm,
+            f"{c.env_steps:,}",
+            f"{c.cpu_seconds / 3600:.1f}",
+            c.headline(),
+            c.commit[:10],
+        )
     console.print(table)
 
 
@@ -40,7 +80,9 @@ def train_cmd(
     ] = None,
     opponent: Annotated[
         str | None,
-        typer.Option(help="Fixed opponent (agent name or checkpoint) instead of the pool."),
+        typer.Option(
+            help="Fixed opponent (agent name, checkpoint or zoo:NAME) instead of the pool."
+        ),
     ] = None,
     device: Annotated[str | None, typer.Option(help="auto, cpu or cuda.")] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the run in this directory.")] = None,
@@ -93,6 +135,9 @@ def train_cmd(
                 dataset=dataset,
             )
             run_dir = out or f"runs/{cfg.algo}"
+        for ref in (cfg.opponent, *cfg.eval.baselines):  # an unknown zoo:NAME fails here
+            if ref:
+                zoo.resolve(ref)
         trainer = Trainer(cfg, run_dir, resume=bool(resume))
     except ArenaError as exc:
         console.print(f"[red]error:[/red] {exc}")
@@ -149,12 +194,13 @@ def train_cmd(
 
 
 def eval_cmd(
-    checkpoint: Annotated[str, typer.Argument(help="Checkpoint to evaluate.")],
+    checkpoint: Annotated[str, typer.Argument(help="Checkpoint (or zoo:NAME) to evaluate.")],
     env: Annotated[
         str | None, typer.Option(help="gym:ENV_ID: mean return on a Gymnasium task.")
     ] = None,
     opponent: Annotated[
-        str | None, typer.Option(help="Swordfight opponent: agent name or checkpoint [random].")
+        str | None,
+        typer.Option(help="Swordfight opponent: agent name, checkpoint or zoo:NAME [random]."),
     ] = None,
     episodes: Annotated[int | None, typer.Option(help="Episodes (games) to play [10].")] = None,
     max_steps: Annotated[
