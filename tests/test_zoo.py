@@ -18,10 +18,8 @@ from arena import zoo
 from arena.cli import app
 from arena.cli.league import DEFAULT_ENTRANTS, default_entrants
 from arena.env import ENTRY_POINT
-from arena.env.core import SwordfightConfig
-from arena.env.swordfight_v0 import observation_space
 from arena.training.evaluation import evaluate_checkpoint
-from arena.training.selfplay import OpponentPool, SelfPlayEnv
+from arena.training.selfplay import OpponentPool
 from leaderboard.store import Store
 from matches.match import Entrant, EnvSpec, load_policy, play_match
 
@@ -35,7 +33,12 @@ def _text(result) -> str:
 
 
 def _spaces(env_config: dict | None = None):
-    return observation_space(SwordfightConfig(**(env_config or {}))), SelfPlayEnv.ACTION_SPACE
+    """(observation, action) spaces of one fighter in the swordfight env with these options."""
+    env = EnvSpec(ENTRY_POINT, dict(env_config or {})).make()
+    try:
+        return env.observation_space("red"), env.action_space("red")
+    finally:
+        env.close()
 
 
 @pytest.fixture
@@ -208,7 +211,7 @@ def test_build_zoo_trains_evaluates_ships_and_resumes(tmp_path, monkeypatch):
     [c] = zoo.champions(tmp_path / "zoo")
     assert (c.name, c.algorithm, c.env_steps, c.file) == ("ppo", "ppo", 64, "ppo.pt")
     assert read(c.path)["steps"] == 64 and c.config["num_envs"] == 2
-    assert c.env_config == {"max_steps": 40} and c.cpu_seconds > 0 and c.commit
+    assert c.env_config["max_steps"] == 40 and c.cpu_seconds > 0 and c.commit
     assert c.figures["random"]["games"] == 2 and c.figures["still"]["steps_per_game"] == 20
     with pytest.raises(SystemExit, match="--resume"):
         build_zoo.main(args)
