@@ -54,8 +54,20 @@ class Recipe:
 
 
 RECIPES: tuple[Recipe, ...] = (
-    # The defaults of `arena train ppo` (pool, curriculum, evaluation), 20 minutes on 2 cores.
-    Recipe("ppo", "ppo", minutes=20.0),
+    # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
+    # its trust region and fights that start at 1.5 m and move out to the env's 2.5 m over the
+    # first million steps after the standing stage; 1.75M env steps (about 1 CPU-hour here).
+    Recipe(
+        "ppo",
+        "ppo",
+        overrides=(
+            "agent.target_kl=0.02",
+            "curriculum.start_distance_from=1.5",
+            "curriculum.distance_steps=1000000",
+            "eval.every=250000",
+        ),
+        steps=1_750_000,
+    ),
 )
 
 
@@ -168,7 +180,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--only", action="append", help="build this champion only (repeat)")
-    parser.add_argument("--games", type=int, default=20, help="evaluation games per baseline")
+    parser.add_argument("--games", type=int, default=40, help="evaluation games per baseline")
     parser.add_argument("--max-steps", type=int, default=1000, help="env steps per eval game")
     parser.add_argument("--minutes", type=float, help="override every recipe's budget (minutes)")
     parser.add_argument("--steps", type=int, help="override every recipe's budget (env steps)")
