@@ -56,7 +56,8 @@ class Recipe:
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region and fights that start at 1.5 m and move out to the env's 2.5 m over the
-    # first million steps after the standing stage; 1.75M env steps (about 1 CPU-hour here).
+    # first million steps after the standing stage, two collector processes; 1.4M env steps
+    # (about 1 CPU-hour here).
     Recipe(
         "ppo",
         "ppo",
@@ -65,8 +66,9 @@ RECIPES: tuple[Recipe, ...] = (
             "curriculum.start_distance_from=1.5",
             "curriculum.distance_steps=1000000",
             "eval.every=250000",
+            "workers=2",
         ),
-        steps=1_750_000,
+        steps=1_400_000,
     ),
 )
 

@@ -170,6 +170,29 @@ def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
     assert agent.steps == 128
 
 
+def test_sigterm_stops_arena_train_with_a_checkpoint(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [*("train", "ppo", "--steps", "1000000", "--num-envs", "2", "--workers", "0")]
+    args += ["--out", str(out), "--set", "frames_per_batch=64", "--set", "eval.every=0"]
+    args += ["--set", "checkpoint_every=64", "--set", "env.max_steps=40"]
+    code = "from arena.cli import app; app()"
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
+    latest = out / "checkpoints" / "latest.pt"
+    deadline = time.monotonic() + 120
+    while not latest.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert latest.exists(), "no checkpoint appeared"
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "checkpoint saved" in stdout, stdout
+    assert load(latest).steps >= 64
+
+
 def test_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
     cfg = load_config(
         "ppo",

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import signal
 from typing import Annotated, Any
 
 import typer
@@ -11,6 +12,10 @@ from rich.table import Table
 
 import arena.zoo as zoo
 from arena.cli.common import console, decode_options
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def agents_cmd() -> None:
@@ -177,6 +182,8 @@ def train_cmd(
             else:
                 bar.update(task, completed=m.get("steps", 0), stats="  ".join(parts))
 
+        # `kill PID` (SIGTERM) stops a run like Ctrl-C: a checkpoint first, then exit 130.
+        previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
             summary = trainer.fit(progress)
         except KeyboardInterrupt:
@@ -185,6 +192,8 @@ def train_cmd(
         except ArenaError as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(1) from None
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     done = f"{summary['steps']:,} steps"
     if trainer.agent.kind == "offline":
         done = f"{trainer.progress_steps:,} updates"
