@@ -130,6 +130,8 @@ class MatchResult:
     recording: str | None = None
     #: {colour: went down (a knockdown)}; empty where the game's maker did not say
     fell: dict[str, bool] = field(default_factory=dict)
+    #: {colour: env step (1-based) of its first hit, None if it landed none}
+    first_hit: dict[str, int | None] = field(default_factory=dict)
     meta: Mapping[str, Any] = field(default_factory=dict)
     wall_s: float = field(default=0.0, compare=False)
     #: `matches.archive.Episode` per fighter when asked for (``keep_episodes``); not stored
@@ -351,6 +353,7 @@ class _FightTally:
         self.blocks = dict.fromkeys(self.sides, 0)
         self.hits_by_part: dict[str, dict[str, int]] = {c: {} for c in self.sides}
         self.down = dict.fromkeys(self.sides, False)
+        self.first_hit: dict[str, int | None] = dict.fromkeys(self.sides, None)
         self.reports_down = False  #: the env says who went down (else `fell` infers it)
 
     def on_reset(self, env: Any, obs: dict, infos: dict, colours: Mapping[str, str]) -> None:
@@ -360,6 +363,8 @@ class _FightTally:
         for ev in _shared_info(infos, self.sides).get("events", ()) or ():
             if ev.get("type") == "hit" and ev.get("attacker") in self.hits:
                 self.hits[ev["attacker"]] += 1
+                if self.first_hit[ev["attacker"]] is None:
+                    self.first_hit[ev["attacker"]] = int(step)
                 by_part = self.hits_by_part[ev["attacker"]]
                 part = str(ev.get("part", "?"))
                 by_part[part] = by_part.get(part, 0) + 1
@@ -442,6 +447,7 @@ def _result(
         seed=seed,
         index=index,
         fell=tally.fell(played.end_reason, winner_colour),
+        first_hit=dict(tally.first_hit),
         meta=dict(meta or {}),
     )
 

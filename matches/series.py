@@ -21,6 +21,7 @@ side (what `arena eval` and the trainer's evaluation report).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -64,6 +65,11 @@ class SeriesSummary:
     mean_return: float  #: A's undiscounted return, mean per game
     steps_per_game: float  #: game length in env steps, mean
     end_reasons: dict[str, int] = field(default_factory=dict)  #: reason -> games, first seen first
+    #: share of the games A lost by falling (A went down and did not win)
+    lost_by_fall: float = 0.0
+    #: median env step of A's first hit, games without one counting as never (None: more than
+    #: half the games had none)
+    median_first_hit_step: float | None = None
 
     @classmethod
     def of(cls, results: Sequence[MatchResult]) -> SeriesSummary:
@@ -86,6 +92,15 @@ class SeriesSummary:
             mean_return=float(np.mean([r.returns[r.a_colour] for r in results])),
             steps_per_game=float(np.mean([r.steps for r in results])),
             end_reasons=reasons,
+            lost_by_fall=float(
+                np.mean(
+                    [
+                        r.fell.get(r.a_colour, False) and r.winner_colour != r.a_colour
+                        for r in results
+                    ]
+                )
+            ),
+            median_first_hit_step=_median_or_none([r.first_hit.get(r.a_colour) for r in results]),
         )
 
     @property
@@ -112,7 +127,19 @@ class SeriesSummary:
             "mean_return": self.mean_return,
             "steps_per_game": self.steps_per_game,
             "end_reasons": dict(self.end_reasons),
+            "lost_by_fall": self.lost_by_fall,
+            "median_first_hit_step": self.median_first_hit_step,
         }
+
+
+def _lost_by_fall(r: MatchResult) -> bool:
+    return r.fell.get(r.a_colour, False) and r.winner_colour != r.a_colour
+
+
+def _median_or_none(steps: Sequence[int | None]) -> float | None:
+    """The median of `steps`, None standing for never; None if the median is never."""
+    median = float(np.median([math.inf if s is None else s for s in steps]))
+    return None if math.isinf(median) else median
 
 
 #: ``recorder(game) -> MatchObserver | path | None``: what to record game ``game`` with

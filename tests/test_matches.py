@@ -136,8 +136,13 @@ def test_series_summary_is_the_series_from_a_side():
     assert s.steps_per_game == np.mean([r.steps for r in results])
     assert s.end_reasons == {"hits_to_win": 4}
     assert s.to_dict()["win_rate"] == 1.0
+    firsts = sorted(r.first_hit[r.a_colour] for r in results)
+    assert all(1 <= f <= r.steps for f, r in zip(firsts, results, strict=True))
+    assert s.median_first_hit_step == np.median(firsts) and s.lost_by_fall == 0.0
+    assert all(r.first_hit[r.b_colour] is None for r in results)  # still never hits
     even = SeriesSummary.of(play_series(env_fn(), Still(), Still(), 2, seed=0, max_steps=5))
     assert (even.draws, even.points, even.score) == (2, 1.0, 0.5)
+    assert even.median_first_hit_step is None  # no hit in most games: the median is never
     with pytest.raises(ValueError):
         play_series(env_fn(), Still(), Still(), 0, seed=0)
 

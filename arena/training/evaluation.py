@@ -49,7 +49,9 @@ def evaluate_checkpoint(
     With ``env="gym:ENV_ID"``: ``{"mean_return", "episodes"}`` acting deterministically. Otherwise
     `episodes` swordfight games against `opponent` (colours alternate): wins, draws, losses,
     win rate (draws half), hits landed and taken per game, mean return, mean game length in steps
-    and how the games ended (``end_reasons``: e.g. {"knockdown": 7, "time_limit": 3}).
+    and how the games ended (``end_reasons``: e.g. {"knockdown": 7, "time_limit": 3}), the share
+    of games lost by falling and the median time to the learner's first hit (``None`` when it
+    landed none in most games).
     ``explore`` samples actions as in training instead of acting greedily. ``env_config`` holds
     swordfight options for the games (a run's ``env`` table, e.g. ``{"start_distance": 1.5}``).
     """
@@ -80,6 +82,7 @@ def evaluate_checkpoint(
     spec = EnvSpec(ENTRY_POINT, {**(env_config or {}), "max_steps": max_steps})
     probe = spec.make()
     obs_space, act_space = probe.observation_space("red"), probe.action_space("red")
+    dt = probe.dt  # seconds per env step
     probe.close()
     try:
         learner = load(checkpoint, observation_space=obs_space, action_space=act_space).policy()
@@ -89,7 +92,10 @@ def evaluate_checkpoint(
     results = play_series(
         spec, learner, opp, episodes, seed=seed, names=("learner", "opponent"), explore=explore
     )
-    return {"opponent": opponent, **SeriesSummary.of(results).to_dict()}
+    report = {"opponent": opponent, **SeriesSummary.of(results).to_dict()}
+    first = report["median_first_hit_step"]
+    report["median_first_hit_s"] = None if first is None else first * dt
+    return report
 
 
 # ---------------------------------------------------------------------- during training
