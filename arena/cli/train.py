@@ -236,6 +236,8 @@ def eval_cmd(
     import dataclasses
     import json
 
+    import torch
+
     from arena.training.evaluation import EvalOptions, evaluate_checkpoint
 
     flags = {
@@ -247,6 +249,9 @@ def eval_cmd(
         "explore": explore,
     }
     options = decode_options(EvalOptions, {}, config_file, set_, flags)
+    # One game at a time, one observation per call: torch's default of a thread per core makes
+    # each small policy call several times slower (9.7 ms against 1.5 ms per act here).
+    torch.set_num_threads(1)
     report = evaluate_checkpoint(checkpoint, **dataclasses.asdict(options))
     if json_:
         print(json.dumps(report))
