@@ -26,6 +26,7 @@ from arena.training.evaluation import evaluate_checkpoint
 from arena.training.rundir import TrainError
 from arena.training.selfplay import (
     LATEST,
+    CheckpointFollower,
     CurriculumConfig,
     OpponentPool,
     PoolConfig,
@@ -490,6 +491,28 @@ def test_start_distance_curriculum_moves_the_start_out_to_the_env_default():
     steps["n"] = 10**6
     env.reset()
     assert gap() == pytest.approx(2.5, abs=0.2)
+
+
+@pytest.mark.parametrize(("promote_at", "moved"), [(0.0, 0.3), (1.01, 0.0)])
+def test_wins_rule_moves_the_start_out_on_probes_only(tmp_path, promote_at, moved):
+    overrides = [
+        *("frames_per_batch=64", "env.max_steps=20", "eval.every=0", "agent.epochs=1"),
+        *("curriculum.stand_steps=0", "curriculum.start_distance_from=1.5"),
+        *("curriculum.distance_rule=wins", "curriculum.probe_every=64", "eval.max_steps=20"),
+        f"curriculum.promote_at={promote_at}",
+        "curriculum.probe_games=2",
+    ]
+    cfg = load_config("ppo", None, overrides, steps=192, num_envs=2, workers=0)
+    trainer = Trainer(cfg, tmp_path / "run")
+    seen = []
+    trainer.fit(lambda m: seen.append(m))
+    assert trainer.trainer_state["start_distance"] == pytest.approx(1.5 + moved)
+    assert [m["curriculum/probe_score"] for m in seen if "curriculum/probe_score" in m]
+    assert trainer.env.distance() == pytest.approx(1.5 + moved)  # the env follows the trainer
+    # The distance is trainer state (kept through resumes); collector processes read latest.pt.
+    trainer.save_latest()
+    follower = CheckpointFollower(trainer.latest_path)
+    assert follower.distance() == pytest.approx(1.5 + moved)
 
 
 def test_standing_stage_plays_its_own_opponent_then_the_pool(tmp_path):

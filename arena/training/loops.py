@@ -22,7 +22,6 @@ import numpy as np
 import torch
 
 from agents.base import FineTunable
-from agents.checkpoint import save
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.errors import ConfigError
 from arena.env import ENTRY_POINT
@@ -51,13 +50,19 @@ def fit_online(trainer: Trainer, progress: Progress | None) -> None:
         steps = agent.steps
         st["batches"] += 1
         if trainer.selfplay:
-            if trainer.workers:  # the workers follow this file (policy and step count)
-                save(agent, trainer.latest_path, role="latest")
-            rewards = cfg.curriculum.rewards(steps, base_rewards)
+            cur = cfg.curriculum
+            if cur.distance_rule == "wins" and steps >= cur.stand_steps:
+                if steps - st.get("last_probe", 0) >= cur.probe_every:
+                    m.update(trainer.probe_start())
+            if trainer.workers:  # the workers follow this file (policy, steps, start distance)
+                trainer.save_latest()
+            rewards = cur.rewards(steps, base_rewards)
             m["curriculum/shaping"] = rewards.shaping
             m["curriculum/hit"] = rewards.hit
-            m["curriculum/start_distance"] = cfg.curriculum.start_distance(
-                steps, trainer.env_config.start_distance
+            m["curriculum/start_distance"] = (
+                st["start_distance"]
+                if cur.distance_rule == "wins"
+                else cur.start_distance(steps, trainer.env_config.start_distance)
             )
             if cfg.opponent is None and steps - st["last_snapshot"] >= cfg.pool.snapshot_every:
                 trainer.pool.add(agent)

@@ -19,7 +19,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -151,12 +151,24 @@ class CurriculumConfig:
     #: to the env's own ``start_distance`` over `distance_steps` env steps (None: always the
     #: env's). Champions are judged from the env's start, whatever this was.
     start_distance_from: float | None = None
-    distance_steps: int = 1_000_000  #: env steps over which the start moves out
+    #: how the start moves out: "steps", linearly over `distance_steps`; "wins", by
+    #: `distance_increment` each time the learner scores `promote_at` or more in `probe_games`
+    #: greedy games against `still` from the current start, played every `probe_every` env steps
+    #: after the standing stage (the trainer keeps the distance; workers read it from latest.pt)
+    distance_rule: Literal["steps", "wins"] = "steps"
+    distance_steps: int = 1_000_000  #: "steps": env steps over which the start moves out
+    distance_increment: float = 0.1  #: "wins": metres per promotion
+    promote_at: float = 0.75  #: "wins": probe score (draws half) that moves the start out
+    probe_every: int = 50_000  #: "wins": env steps between probes
+    probe_games: int = 4  #: "wins": greedy games against `still` per probe
 
     def start_distance(self, step: int, target: float) -> float:
-        """The start distance in force at env step `step`, moving towards `target`."""
+        """The "steps" rule's start distance at env step `step`, moving towards `target` (the
+        "wins" rule starts at `start_distance_from` and moves on the trainer's probes)."""
         if self.start_distance_from is None:
             return target
+        if self.distance_rule == "wins":
+            return self.start_distance_from
         frac = min(1.0, max(0.0, (step - self.stand_steps) / max(self.distance_steps, 1)))
         return self.start_distance_from + frac * (target - self.start_distance_from)
 
@@ -197,6 +209,7 @@ class SelfPlayEnv(EnvBase):
         config: SwordfightConfig | None = None,
         curriculum: CurriculumConfig | None = None,
         learner_steps: Callable[[], int] | None = None,
+        distance: Callable[[], float] | None = None,
     ):
         super().__init__(device="cpu", batch_size=torch.Size([num_envs]))
         self.config = config or SwordfightConfig()
@@ -207,6 +220,7 @@ class SelfPlayEnv(EnvBase):
         self.curriculum, self.learner_steps = curriculum, learner_steps
         self._curriculum_at: int | None = None
         self.start_distance = self.config.start_distance  #: of the next episodes (curriculum)
+        self.distance = distance  #: the trainer's start distance ("wins" rule), if it keeps one
         self.num_envs = n = num_envs
         self.observation_space = swordfight_observation_space(self.config)
         self.action_space = self.ACTION_SPACE
@@ -242,6 +256,8 @@ class SelfPlayEnv(EnvBase):
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n,))
 
     def _apply_curriculum(self) -> None:
+        if self.distance is not None:
+            self.start_distance = self.distance()
         if self.curriculum is None or self.learner_steps is None:
             return
         steps = self.learner_steps()
@@ -249,7 +265,9 @@ class SelfPlayEnv(EnvBase):
             self._curriculum_at = steps
             rewards = self.curriculum.rewards(steps, self.config.rewards)
             self.core.reward_weights = rewards.weights()
-            self.start_distance = self.curriculum.start_distance(steps, self.config.start_distance)
+            if self.distance is None:
+                target = self.config.start_distance
+                self.start_distance = self.curriculum.start_distance(steps, target)
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng = np.random.default_rng(seed)
@@ -396,14 +414,16 @@ class CheckpointFollower:
         self._key: tuple[int, int] | None = None
         self._policy: Policy | None = None
         self._steps = 0
+        self._extra: dict[str, Any] = {}
 
     def _refresh(self) -> None:
         st = self.path.stat()
         key = (st.st_mtime_ns, st.st_size)
         if key != self._key:
-            from agents.checkpoint import load
+            from agents.checkpoint import load, metadata_of
 
             agent = load(self.path, device="cpu")
+            self._extra = dict(metadata_of(self.path).get("extra", {}))
             self._policy, self._steps, self._key = agent.policy(), agent.steps, key
 
     def __call__(self) -> Policy:
@@ -414,6 +434,11 @@ class CheckpointFollower:
     def steps(self) -> int:
         self._refresh()
         return self._steps
+
+    def distance(self) -> float:
+        """The start distance the trainer saved with the checkpoint ("wins" curriculum)."""
+        self._refresh()
+        return float(self._extra["start_distance"])
 
 
 def make_worker_env(
@@ -438,4 +463,5 @@ def make_worker_env(
         config=config,
         curriculum=curriculum,
         learner_steps=follower.steps,
+        distance=follower.distance if curriculum.distance_rule == "wins" else None,
     )

@@ -28,6 +28,7 @@ from agents.base import OfflineAgent
 from agents.checkpoint import load, read, save
 from agents.errors import CheckpointError, ConfigError
 from agents.registry import factory
+from arena.env import ENTRY_POINT
 from arena.env.core import SwordfightConfig
 from arena.env.swordfight_v0 import observation_space as swordfight_observation_space
 from arena.training import loops
@@ -82,6 +83,10 @@ class Trainer:
 
             self.env = make_gym_env(config.gym_env, num_envs=config.num_envs, seed=config.seed)
         rng_state = self._make_agent(resume)
+        cur = config.curriculum  # the "wins" rule's start distance, kept through resumes
+        self.trainer_state.setdefault(
+            "start_distance", cur.start_distance(0, self.env_config.start_distance)
+        )
         self.run.config.write_text(config.to_toml())  # once the agent accepted its options
         if self.selfplay:
             self.env = self._make_selfplay_env()
@@ -124,12 +129,13 @@ class Trainer:
                 config=self.env_config,
                 curriculum=cfg.curriculum,
                 learner_steps=lambda: self.agent.steps,
+                distance=self._distance if cfg.curriculum.distance_rule == "wins" else None,
             )
         if cfg.num_envs % self.workers:
             raise ConfigError(
                 f"num_envs ({cfg.num_envs}) must be a multiple of workers ({self.workers})"
             )
-        save(self.agent, self.latest_path, role="latest")
+        self.save_latest()
         resumes = self.trainer_state["resumes"]
         # One factory per collector process (see agents.training.train): each steps its share of
         # the matches with its own copy of the policy while this process learns.
@@ -147,6 +153,13 @@ class Trainer:
             )
             for w in range(self.workers)
         ]
+
+    def _distance(self) -> float:
+        return float(self.trainer_state["start_distance"])
+
+    def save_latest(self) -> None:
+        """The learner's weights (and the curriculum's start distance) for the collectors."""
+        save(self.agent, self.latest_path, role="latest", start_distance=self._distance())
 
     def _make_agent(self, resume: bool) -> Mapping[str, Any] | None:
         """Build (or, resuming, load) the agent; return the RNG state to restore, if any."""
@@ -245,6 +258,35 @@ class Trainer:
             if name in ecfg.baselines:
                 out[f"eval/score_vs_{name}"] = sum(s) / len(s)
         return out
+
+    def probe_start(self) -> dict[str, float]:
+        """The "wins" curriculum: greedy games against `still` from the current start; a score
+        of at least ``promote_at`` moves the start out by ``distance_increment``."""
+        from matches.match import EnvSpec
+        from matches.series import SeriesSummary, game_seed, play_series
+
+        cur, st, step = self.config.curriculum, self.trainer_state, self.agent.steps
+        st["last_probe"] = step
+        distance, target = self._distance(), self.env_config.start_distance
+        env = {
+            **self.config.env,
+            "start_distance": distance,
+            "max_steps": self.config.eval.max_steps,
+        }
+        obs_space, act_space = self.spaces()
+        still = self.pool.policy("still", self.latest_policy, obs_space, act_space)
+        results = play_series(
+            EnvSpec(ENTRY_POINT, env),
+            self.agent.policy(),
+            still,
+            cur.probe_games,
+            seed=game_seed(self.config.seed, step, 1),
+            names=("learner", "still"),
+        )
+        score = SeriesSummary.of(results).score
+        if score >= cur.promote_at and distance < target:
+            st["start_distance"] = min(target, distance + cur.distance_increment)
+        return {"curriculum/probe_score": score}
 
     # -- the loop
     def fit(self, progress: Progress | None = None) -> dict[str, Any]:
