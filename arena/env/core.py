@@ -97,8 +97,16 @@ class SwordfightConfig:
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> SwordfightConfig:
-        """Build from keyword arguments; ``shaping=`` is accepted as a shortcut for the rewards."""
+        """Build from keyword arguments; ``shaping=`` is accepted as a shortcut for the rewards,
+        ``max_cycles=`` (PettingZoo's name for the episode limit) as an alias of ``max_steps``."""
         shaping = kwargs.pop("shaping", None)
+        if "max_cycles" in kwargs:
+            cycles = kwargs.pop("max_cycles")
+            if kwargs.setdefault("max_steps", cycles) != cycles:
+                raise TypeError(
+                    f"max_cycles={cycles} and max_steps={kwargs['max_steps']} disagree; "
+                    "max_cycles is an alias of max_steps: give one"
+                )
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(kwargs) - names)
         if unknown:
