@@ -170,3 +170,34 @@ class OpenGLCamera:
 
     def close(self) -> None:
         self.renderer.close()
+
+
+class SceneCamera:
+    """The third-person view of ``render_mode="rgb_array"``: the whole arena from above one side,
+    through `mujoco.Renderer` (OpenGL, opened on the first frame)."""
+
+    def __init__(self, model: mujoco.MjModel, arena_size: float, height=480, width=640):
+        self.model, self.height, self.width = model, height, width
+        self.camera = mujoco.MjvCamera()
+        self.camera.lookat[:] = (0.0, 0.0, 0.8)
+        self.camera.distance = 2.2 * arena_size
+        self.camera.elevation, self.camera.azimuth = -25.0, 90.0
+        self.renderer: mujoco.Renderer | None = None
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        """One (height, width, 3) uint8 frame of `data`."""
+        if self.renderer is None:
+            try:
+                self.renderer = mujoco.Renderer(self.model, self.height, self.width)
+            except Exception as exc:
+                raise RuntimeError(
+                    f"render_mode='rgb_array' needs OpenGL, which failed to start ({exc}). Set "
+                    "MUJOCO_GL=egl (or MUJOCO_GL=osmesa) before importing mujoco."
+                ) from exc
+        self.renderer.update_scene(data, camera=self.camera)
+        return self.renderer.render()
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None

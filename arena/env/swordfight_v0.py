@@ -11,7 +11,8 @@ Observation space  ``Dict({"vision": Box(0, 255, (H, W, 3), uint8), "proprio": B
 Timing             physics dt 0.005 s, ``frame_skip`` 5: one env step is 0.025 s (40 Hz)
 Episode            terminated when a fighter reaches ``hits_to_win`` (3) hits or is knocked
                    down (head below ``knockdown_height``, 0.8 m); truncated after
-                   ``max_steps`` (1000) steps or if the simulation goes unstable
+                   ``max_steps`` (1000; alias ``max_cycles``) steps or if the simulation
+                   goes unstable
 =================  ==========================================================================
 
 **Fighters.** Each humanoid has the DeepMind humanoid's 21 joints (abdomen z/y/x; hip x/z/y,
@@ -57,11 +58,22 @@ blocks: type, attacker, target, body part), ``diverged``, ``step``; on the final
 ``winner`` ("red", "blue" or None for a draw) and ``end_reason`` ("hits_to_win", "knockdown",
 "time_limit" or "diverged").
 
+With ``numeric_infos=True`` each agent's info holds the same keys on every step, each a number or
+a fixed-shape array, which is what torchrl's ``PettingZooWrapper`` needs to build specs:
+``reward_terms`` (float32, in `TERMS` order), ``score`` (float32 (2,): red's and blue's hits),
+``hits``, ``blocks``, ``down``, ``diverged``, ``step``, ``outcome`` (+1 this fighter won, -1 it
+lost, 0 a draw or not over) and ``end_reason`` (an index into `END_REASONS`, 0 while the episode
+runs); no ``events`` (the hit and block counts are there). Use it as
+``PettingZooWrapper(swordfight_v0.parallel_env(numeric_infos=True))``.
+
 **Arguments**: the fields of `arena.env.core.SwordfightConfig` (``arena_size``, ``max_steps``,
 ``hits_to_win``, ``knockdown_height``, ``start_distance``, ``start_noise``, ``camera``,
 ``camera_height``, ``camera_width``, ``opponent_state``, ``frame_skip``, ``rewards``;
-``shaping`` as a shortcut), plus ``render_mode`` (None or "rgb_array": a third-person frame
-through OpenGL).
+``shaping`` as a shortcut, ``max_cycles`` as PettingZoo's name for ``max_steps``), plus
+``numeric_infos`` (above) and ``render_mode``: None, "rgb_array" (a third-person frame through
+OpenGL) or "human" (the fight streamed live to a Rerun viewer on every reset and step: one already
+running on port 9876, else a spawned one where there is a display, else nothing shown, with a
+warning; see `arena.env.viewer`).
 
 **Version history**: v0 (initial release). Defaults changed before the first tagged release:
 the knockdown rule (``knockdown_height=0.8``); ``start_distance`` 2.0 -> 1.5 m, then 1.5 -> 2.5 m:
@@ -80,11 +92,16 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
+from arena.env.cameras import SceneCamera
 from arena.env.core import NU, TERMS, SwordfightConfig, SwordfightCore
 from arena.env.drawing import Shape
 from arena.env.physics import FIGHTERS
 
-__all__ = ["parallel_env", "env", "raw_env", "SwordfightParallelEnv"]
+__all__ = ["parallel_env", "env", "raw_env", "SwordfightParallelEnv", "END_REASONS"]
+
+#: ``info["end_reason"]`` values; with ``numeric_infos=True`` the info holds the index ("" while
+#: the episode runs).
+END_REASONS = ("", "hits_to_win", "knockdown", "time_limit", "diverged")
 
 _SHAPE_KINDS = {
     mujoco.mjtGeom.mjGEOM_CAPSULE: "capsule",
@@ -107,20 +124,24 @@ def observation_space(config: SwordfightConfig) -> spaces.Dict:
 class SwordfightParallelEnv(ParallelEnv):
     """PettingZoo parallel face over a one-match `SwordfightCore`."""
 
-    metadata = {"name": "swordfight_v0", "render_modes": ["rgb_array"], "render_fps": 40}
+    metadata = {"name": "swordfight_v0", "render_modes": ["human", "rgb_array"], "render_fps": 40}
 
-    def __init__(self, render_mode: str | None = None, **config: Any):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+    def __init__(self, render_mode: str | None = None, numeric_infos: bool = False, **config: Any):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}"
+            )
         self.config = SwordfightConfig.from_kwargs(**config)
         self.render_mode = render_mode
+        self.numeric_infos = bool(numeric_infos)
         self.core = SwordfightCore(self.config, num_matches=1)
         self.possible_agents = list(FIGHTERS)
         self.agents: list[str] = []
         self._obs_space = observation_space(self.config)
         self._act_space = spaces.Box(-1.0, 1.0, (NU,), np.float32)
-        self._renderer: mujoco.Renderer | None = None
-        self._scene_camera: mujoco.MjvCamera | None = None
+        self._scene = SceneCamera(self.model, self.config.arena_size)
+        self._view = None  # the live Rerun view of render_mode="human", made on the first frame
+        self._frame = -1  # resets and steps so far, the live view's frame index
 
     # Exposed for tools and benchmarks.
     @property
@@ -159,6 +180,9 @@ class SwordfightParallelEnv(ParallelEnv):
         self._last = self.core.observe()
         obs = self._split(self._last)
         infos = self._infos(None)
+        self._frame += 1
+        if self.render_mode == "human":
+            self.render()
         return obs, infos
 
     def _split(self, obs: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
@@ -169,23 +193,28 @@ class SwordfightParallelEnv(ParallelEnv):
         core = self.core
         score = core.score[0].tolist()
         blocks = core.blocks[0].tolist()
+        end_reason = ""
+        if out is not None and out["ended"][0]:
+            if core.diverged[0]:
+                end_reason = "diverged"
+            elif out["down"][0].any():
+                end_reason = "knockdown"
+            elif out["terminated"][0]:
+                end_reason = "hits_to_win"
+            else:
+                end_reason = "time_limit"
+        if self.numeric_infos:
+            return self._numeric_infos(out, score, blocks, end_reason)
         shared = {
             "score": dict(zip(FIGHTERS, score, strict=True)),
             "events": list(out["events"][0]) if out else [],
             "diverged": bool(core.diverged[0]),
             "step": int(core.steps[0]),
         }
-        if out is not None and out["ended"][0]:
+        if end_reason:
             w = int(out["winner"][0])
             shared["winner"] = None if w < 0 else FIGHTERS[w]
-            if core.diverged[0]:
-                shared["end_reason"] = "diverged"
-            elif out["down"][0].any():
-                shared["end_reason"] = "knockdown"
-            elif out["terminated"][0]:
-                shared["end_reason"] = "hits_to_win"
-            else:
-                shared["end_reason"] = "time_limit"
+            shared["end_reason"] = end_reason
         terms = out["terms"][0].tolist() if out else [[0.0] * len(TERMS)] * 2
         return {
             a: {
@@ -196,6 +225,29 @@ class SwordfightParallelEnv(ParallelEnv):
                 "blocks": blocks[f],
                 "down": bool(out["down"][0][f]) if out else False,
                 "reward_terms": dict(zip(TERMS, terms[f], strict=True)),
+            }
+            for f, a in enumerate(FIGHTERS)
+        }
+
+    def _numeric_infos(
+        self, out: dict | None, score: list[int], blocks: list[int], end_reason: str
+    ) -> dict[str, dict[str, Any]]:
+        """The same facts as numbers of fixed shapes, the same keys every step (what torchrl's
+        `PettingZooWrapper` turns into specs): no events list, winner and end reason as codes."""
+        terms = out["terms"][0] if out else np.zeros((2, len(TERMS)))
+        winner = int(out["winner"][0]) if end_reason else -1
+        return {
+            a: {
+                "reward_terms": terms[f].astype(np.float32),  # (T,) in TERMS order
+                "score": np.array(score, np.float32),  # (2,) hits of red, blue
+                "hits": score[f],
+                "blocks": blocks[f],
+                "down": bool(out["down"][0][f]) if out else False,
+                "diverged": bool(self.core.diverged[0]),
+                "step": int(self.core.steps[0]),
+                # +1 this fighter won, -1 it lost, 0 a draw or not over
+                "outcome": 0 if winner < 0 else (1 if winner == f else -1),
+                "end_reason": END_REASONS.index(end_reason),
             }
             for f, a in enumerate(FIGHTERS)
         }
@@ -224,6 +276,9 @@ class SwordfightParallelEnv(ParallelEnv):
         infos = self._infos(out)
         if ended:
             self.agents = []
+        self._frame += 1
+        if self.render_mode == "human":
+            self.render()
         return obs, rewards, terminated, truncated, infos
 
     # ------------------------------------------------------------------ cameras and drawing
@@ -270,27 +325,24 @@ class SwordfightParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            try:
-                self._renderer = mujoco.Renderer(self.model, 480, 640)
-            except Exception as exc:
-                raise RuntimeError(
-                    f"render_mode='rgb_array' needs OpenGL, which failed to start ({exc}). Set "
-                    "MUJOCO_GL=egl (or MUJOCO_GL=osmesa) before importing mujoco."
-                ) from exc
-            cam = mujoco.MjvCamera()
-            cam.lookat[:] = (0.0, 0.0, 0.8)
-            cam.distance, cam.elevation, cam.azimuth = 2.2 * self.config.arena_size, -25.0, 90.0
-            self._scene_camera = cam
-        self._renderer.update_scene(self.data, camera=self._scene_camera)
-        return self._renderer.render()
+        """``"rgb_array"``: a third-person (480, 640, 3) frame. ``"human"``: the current state
+        to the live Rerun view (`arena.env.viewer`; reset and step draw it too), None."""
+        if self.render_mode == "rgb_array":
+            return self._scene.render(self.data)
+        if self.render_mode == "human":
+            from arena.env.viewer import LiveView
+
+            if self._view is None:
+                self._view = LiveView(self.draw_bodies(), self.draw_shapes(), self.dt)
+            score = dict(zip(FIGHTERS, self.core.score[0].tolist(), strict=True))
+            self._view.frame(self._frame, *self.draw_poses(), self.camera_images(), score)
+        return None
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._scene.close()
+        if self._view is not None:
+            self._view.close()
+            self._view = None
         self.core.close()
 
 
