@@ -62,20 +62,24 @@ class PoolConfig:
 class OpponentPool:
     """Snapshots of the learner on disk (``folder/snap_<steps>.pt``) plus the sampling rule.
 
-    The folder is the pool's whole state, so a resumed run finds the same pool.
+    The folder is the pool's whole state, so a resumed run finds the same pool. Without a folder
+    the pool holds no snapshots: its draw is the fixed opponent, else always the latest learner.
     """
 
     def __init__(
-        self, folder: str | Path, config: PoolConfig | None = None, fixed: str | None = None
+        self,
+        folder: str | Path | None,
+        config: PoolConfig | None = None,
+        fixed: str | None = None,
     ):
-        self.folder = Path(folder)
+        self.folder = None if folder is None else Path(folder)
         self.config = config or PoolConfig()
         self.fixed = fixed  #: an agent name or checkpoint path that is always the opponent
         self._cache: dict[str, Policy] = {}
 
     def snapshots(self) -> list[Path]:
         """Snapshot files, oldest first."""
-        if not self.folder.is_dir():
+        if self.folder is None or not self.folder.is_dir():
             return []
         files = [p for p in self.folder.glob("snap_*.pt") if re.fullmatch(r"snap_\d+\.pt", p.name)]
         return sorted(files, key=lambda p: int(p.stem.split("_")[1]))
@@ -84,6 +88,8 @@ class OpponentPool:
         """Save a snapshot of `agent` and drop the ones that fell out of the window."""
         from agents.checkpoint import save
 
+        if self.folder is None:
+            raise ValueError("this opponent pool has no folder to save snapshots in")
         path = save(agent, self.folder / f"snap_{agent.steps:010d}.pt", role="snapshot")
         for old in self.snapshots()[: -self.config.window]:
             old.unlink(missing_ok=True)
@@ -270,7 +276,9 @@ class SelfPlayEnv(EnvBase):
                 self.start_distance = self.curriculum.start_distance(steps, target)
 
     def _set_seed(self, seed: int | None) -> None:
+        # Seeding restarts the stream: the same seed gives the same episodes, colours included.
         self.rng = np.random.default_rng(seed)
+        self.episodes[:] = 0
 
     # -- helpers
     def _mine(self, obs: dict[str, np.ndarray], side: np.ndarray) -> dict[str, torch.Tensor]:
