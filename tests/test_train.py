@@ -107,6 +107,8 @@ def test_train_end_to_end_writes_a_checkpoint_tournaments_accept(algo, tmp_path)
     assert metrics[-1]["steps"] == 128 and "selfplay/standing" in metrics[-1]
     elo = json.loads((out / "elo.json").read_text())
     assert elo["games"], "evaluation games were played and rated"
+    # eval.every=64: evaluated at 64 and 128, not once more at the end (1 game x 4 opponents)
+    assert [g["step"] for g in elo["games"]].count(128) <= 4
     assert list((out / "recordings").glob("*.rrd"))
     t = runner.invoke(
         app,
@@ -149,11 +151,26 @@ def test_resume_continues_counters_pool_and_elo(tmp_path):
     assert again.exit_code != 0 and "--resume" in _text(again)
 
 
+def test_a_short_run_ends_with_one_evaluation_and_a_recording(tmp_path):
+    out = tmp_path / "run"
+    result = _train("ppo", out, steps=128, extra=["--set", "eval.every=1000000"])
+    assert result.exit_code == 0, result.output
+    games = json.loads((out / "elo.json").read_text())["games"]
+    assert games and {g["step"] for g in games} == {128}
+    assert [p.name for p in (out / "recordings").glob("eval_*.rrd")] == ["eval_0000000128.rrd"]
+    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["steps"] == 128 and "eval/score_vs_random" in last
+    # Resuming a run that is complete plays no more games.
+    again = runner.invoke(app, ["train", "--resume", str(out)])
+    assert again.exit_code == 0, again.output
+    assert json.loads((out / "elo.json").read_text())["games"] == games
+
+
 def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
     cfg = load_config(
         "ppo",
         None,
-        ["frames_per_batch=64", "env.max_steps=40", "eval.every=0", "agent.epochs=1"],
+        ["frames_per_batch=64", "env.max_steps=40", "eval.every=1000000", "agent.epochs=1"],
         steps=10_000,
         num_envs=2,
     )
@@ -169,6 +186,8 @@ def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
         trainer.fit(progress)
     agent = load(tmp_path / "run" / "checkpoints" / "latest.pt")
     assert agent.steps == 128
+    # short of its target: no final evaluation
+    assert json.loads((tmp_path / "run" / "elo.json").read_text())["games"] == []
 
 
 def test_sigterm_stops_arena_train_with_a_checkpoint(tmp_path):
@@ -589,3 +608,17 @@ def test_snapshot_deleted_mid_episode_or_missing_does_not_stop_training(tmp_path
     pool._cache.clear()
     env.reset()  # an unreadable snapshot: the episode is played against the latest learner
     assert env.opponents == [LATEST, LATEST]
+
+
+def test_an_evaluation_cut_short_leaves_no_games_in_the_elo(tmp_path, monkeypatch):
+    cfg = load_config("ppo", None, ["eval.every=64"], steps=64, num_envs=2, workers=0)
+    trainer = Trainer(cfg, tmp_path / "run")
+
+    def interrupted(learner, opponents, elo, **kwargs):
+        elo.record("random", 1.0, 0)  # one game rated, then Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("arena.training.trainer.evaluate_learner", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.evaluate()
+    assert trainer.elo.games == [] and trainer.elo.rating == trainer.elo.table.initial

@@ -23,7 +23,9 @@ CONFIG_FILE = "config.toml"
 class EvalConfig:
     """Evaluation games against pool snapshots and the baselines, rated with Elo."""
 
-    every: int = 50_000  #: env steps between evaluations (0: never)
+    #: env steps between evaluations (0: never); a run that reaches its ``steps`` also ends
+    #: with one, unless the last periodic one fell on that step
+    every: int = 50_000
     games: int = 2  #: games per opponent (colours alternate)
     max_steps: int = 400  #: env steps per evaluation game
     snapshots: int = 2  #: the most recent snapshots played at each evaluation

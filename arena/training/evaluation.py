@@ -125,7 +125,14 @@ class TrainingElo:
         self.games.append({"step": step, "opponent": opponent, "score": score, "elo": self.rating})
 
     def state(self) -> dict[str, Any]:
-        return {"ratings": dict(self.table.ratings), "games": self.games}
+        """Ratings and games as plain data (a copy: `restore` takes it back)."""
+        return {"ratings": dict(self.table.ratings), "games": list(self.games)}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """Back to `state` (from `state`): an evaluation cut short leaves no games behind."""
+        self.table.ratings.clear()
+        self.table.ratings.update(state["ratings"])
+        self.games = list(state["games"])
 
 
 def evaluate_learner(

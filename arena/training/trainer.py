@@ -238,17 +238,22 @@ class Trainer:
         refs = [*ecfg.baselines, *(str(p) for p in self.pool.snapshots()[-ecfg.snapshots :])]
         pool = self.pool
         opponents = [(pool.name_of(r), pool.policy(r, learner, obs_space, act_space)) for r in refs]
-        scores = evaluate_learner(
-            learner,
-            opponents,
-            self.elo,
-            env_config=self.config.env,
-            games=ecfg.games,
-            max_steps=ecfg.max_steps,
-            seed=self.config.seed,
-            step=step,
-            record=str(self.run.recordings / f"eval_{step:010d}.rrd") if ecfg.record else None,
-        )
+        before = self.elo.state()
+        try:
+            scores = evaluate_learner(
+                learner,
+                opponents,
+                self.elo,
+                env_config=self.config.env,
+                games=ecfg.games,
+                max_steps=ecfg.max_steps,
+                seed=self.config.seed,
+                step=step,
+                record=str(self.run.recordings / f"eval_{step:010d}.rrd") if ecfg.record else None,
+            )
+        except BaseException:  # Ctrl-C: the checkpoint saved next must not hold half of it
+            self.elo.restore(before)
+            raise
         self.trainer_state["last_eval"] = step
         for old in sorted(self.run.recordings.glob("eval_*.rrd"))[: -ecfg.keep_recordings or None]:
             old.unlink(missing_ok=True)  # recordings must not grow without bound
@@ -288,17 +293,51 @@ class Trainer:
             st["start_distance"] = min(target, distance + cur.distance_increment)
         return {"curriculum/probe_score": score}
 
+    def final_evaluation_due(self) -> bool:
+        """Whether the run reached its step target and was not evaluated at its last step.
+
+        Every run that reaches its target ends with an evaluation (unless ``eval.every`` is 0),
+        so a run shorter than ``eval.every`` still gets its Elo and a recording; a run whose
+        last periodic evaluation fell on that step, or a resumed run that already has its final
+        one, is not evaluated again. Offline agents are evaluated in their self-play
+        fine-tuning only (their dataset may come from another env), Gymnasium tasks never."""
+        cfg, st = self.config, self.trainer_state
+        if not cfg.eval.every:
+            return False
+        if isinstance(self.agent, OfflineAgent):
+            online = st.get("online_steps", 0)
+            return 0 < cfg.online_steps <= online and st.get("last_online_eval") != online
+        steps = self.agent.steps
+        return self.selfplay and steps >= cfg.steps and st["last_eval"] != steps
+
+    def _final_evaluation(self, progress: Progress | None) -> None:
+        m = self.evaluate()
+        if isinstance(self.agent, OfflineAgent):
+            st = self.trainer_state
+            st["last_online_eval"] = st["online_steps"]
+            m["online/steps"] = float(st["online_steps"])
+            self.metrics.write({"steps": float(self.agent.updates), **m})
+        else:
+            m["steps"] = float(self.agent.steps)
+            self.metrics.write(m)
+        if progress:
+            progress(m)
+
     # -- the loop
     def fit(self, progress: Progress | None = None) -> dict[str, Any]:
-        """Train until `config.steps`; return a summary. Ctrl-C saves a checkpoint first.
+        """Train until `config.steps`, evaluate once more if the last step has no evaluation
+        (`final_evaluation_due`); return a summary. Ctrl-C saves a checkpoint first.
 
-        ``progress(metrics)`` is called after every batch; returning True stops training early
-        (a checkpoint is still written)."""
+        ``progress(metrics)`` is called after every batch (and with the final evaluation's
+        metrics); returning True stops training early (a checkpoint is still written, and no
+        final evaluation is played: the run did not reach its target)."""
         try:
             if isinstance(self.agent, OfflineAgent):
                 loops.fit_offline(self, progress)
             else:
                 loops.fit_online(self, progress)
+            if self.final_evaluation_due():
+                self._final_evaluation(progress)
         except KeyboardInterrupt:
             self.save_checkpoint()
             raise
