@@ -21,8 +21,10 @@ side (what `arena eval` and the trainer's evaluation report).
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -142,8 +144,30 @@ def _median_or_none(steps: Sequence[int | None]) -> float | None:
     return None if math.isinf(median) else median
 
 
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the body with one torch thread, then give the thread count back.
+
+    A game asks each policy for one observation's action at a time; torch's default of a
+    thread per core makes each such call several times slower (1.5 ms against 9.7 ms per act
+    on 2 cores). Tournament workers run with one thread for the same reason. Where torch is not
+    imported, no policy uses it and nothing changes."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 #: ``recorder(game) -> MatchObserver | path | None``: what to record game ``game`` with
 RecorderFn = Callable[[int], "MatchObserver | str | None"]
+#: ``progress(result)``: called after each game of a series with its result
+SeriesProgressFn = Callable[["MatchResult"], None]
 
 
 def play_series(
@@ -155,30 +179,37 @@ def play_series(
     seed: int,
     names: tuple[str, str] = ("a", "b"),
     recorder: RecorderFn | None = None,
+    progress: SeriesProgressFn | None = None,
     **play_match_kwargs: Any,
 ) -> list[MatchResult]:
     """Play ``games`` games of `policy_a` against `policy_b`, colours alternating (`colours`)
     and each swapped pair on one seed (`series_seeds`); results in game order, ``index`` = game.
 
-    ``recorder(game)`` gives game ``game``'s recorder or .rrd path (None: not recorded); other
-    keywords (``max_steps``, ``explore``, ``archive``, ``keep_episodes``, ``meta``) go to
-    `matches.match.play_match`. Sum the results up with `SeriesSummary.of`.
+    ``recorder(game)`` gives game ``game``'s recorder or .rrd path (None: not recorded);
+    ``progress(result)`` hears of each game as it ends; other keywords (``max_steps``,
+    ``explore``, ``archive``, ``keep_episodes``, ``meta``) go to `matches.match.play_match`.
+    The games play with one torch thread (`one_torch_thread`). Sum the results up with
+    `SeriesSummary.of`.
     """
     from matches.match import play_match  # match.py imports the seeding rule from here
 
     if games < 1:
         raise ValueError(f"a series needs at least one game, got {games}")
-    return [
-        play_match(
-            env_fn_or_spec,
-            policy_a,
-            policy_b,
-            seed=s,
-            a_colour=colours(g)[0],
-            recorder=None if recorder is None else recorder(g),
-            names=names,
-            index=g,
-            **play_match_kwargs,
-        )
-        for g, s in enumerate(series_seeds(seed, games))
-    ]
+    results = []
+    with one_torch_thread():
+        for g, s in enumerate(series_seeds(seed, games)):
+            result = play_match(
+                env_fn_or_spec,
+                policy_a,
+                policy_b,
+                seed=s,
+                a_colour=colours(g)[0],
+                recorder=None if recorder is None else recorder(g),
+                names=names,
+                index=g,
+                **play_match_kwargs,
+            )
+            results.append(result)
+            if progress is not None:
+                progress(result)
+    return results

@@ -49,7 +49,7 @@ from matches.match import (
     pairing_jobs,
     run_job,
 )
-from matches.series import game_seed
+from matches.series import game_seed, one_torch_thread
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,8 @@ class MatchRunner:
 
     ``workers`` > 1 (or ``in_process=False``) uses a `ProcessPoolExecutor` with the forkserver
     start method (spawn where there is none): jobs are pure and picklable, so any executor with
-    ``submit`` works, e.g. a Ray-backed one later. ``workers=1`` plays in this process.
+    ``submit`` works, e.g. a Ray-backed one later. ``workers=1`` plays in this process, with one
+    torch thread as a worker would (`one_torch_thread`).
     """
 
     def __init__(self, workers: int = 1, *, executor: Executor | None = None):
@@ -94,7 +95,9 @@ class MatchRunner:
         jobs = list(jobs)
         if self.executor is None:
             for job in jobs:
-                yield run_job(job)
+                with one_torch_thread():
+                    result = run_job(job)
+                yield result
             return
         window = 4 * self.workers  # bounded look-ahead keeps memory flat on long schedules
         pending: dict[int, Future] = {}

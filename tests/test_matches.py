@@ -227,3 +227,39 @@ def test_swordfight_match_is_deterministic_and_swaps_colours():
     assert [r.a_colour for r in first] == ["red", "blue"]
     assert all(r.steps == 30 and r.end_reason == "time_limit" and r.forfeit is None for r in first)
     assert [run_job(j) for j in reversed(jobs)][::-1] == first  # order in a worker is irrelevant
+
+
+def test_games_play_with_one_torch_thread_and_give_the_count_back(monkeypatch):
+    import torch
+
+    import matches.tournament as tournament
+
+    seen, done = [], []
+
+    class Counting(Still):
+        def act(self, obs, state=None, *, reward=None, explore=False):
+            seen.append(torch.get_num_threads())
+            return super().act(obs, state)
+
+    def counting_job(job):
+        seen.append(torch.get_num_threads())
+        return run_job(job)
+
+    monkeypatch.setattr(tournament, "run_job", counting_job)
+    jobs = pairing_jobs(
+        Entrant.parse("random"), Entrant.parse("still"), seed=0, env=SPEC, games=1, max_steps=5
+    )
+    threads = torch.get_num_threads()
+    torch.set_num_threads(3)
+    try:
+        results = play_series(
+            env_fn(), Counting(), Still(), 2, seed=0, max_steps=5, progress=done.append
+        )
+        after_series = torch.get_num_threads()
+        list(tournament.MatchRunner(1).run(jobs))  # a tournament with one worker: in process
+        after_tournament = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(threads)
+    assert seen and set(seen) == {1}
+    assert after_series == after_tournament == 3
+    assert done == results  # progress heard of each game, in order
