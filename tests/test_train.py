@@ -155,6 +155,8 @@ def test_a_short_run_ends_with_one_evaluation_and_a_recording(tmp_path):
     out = tmp_path / "run"
     result = _train("ppo", out, steps=128, extra=["--set", "eval.every=1000000"])
     assert result.exit_code == 0, result.output
+    # the last plain progress line, with the final evaluation's Elo
+    assert any(x.startswith("train ppo 128/128 steps elo") for x in result.output.splitlines())
     games = json.loads((out / "elo.json").read_text())["games"]
     assert games and {g["step"] for g in games} == {128}
     assert [p.name for p in (out / "recordings").glob("eval_*.rrd")] == ["eval_0000000128.rrd"]

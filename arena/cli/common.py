@@ -1,18 +1,93 @@
-"""What every command shares: the rich console, and the one place domain errors become exits."""
+"""What every command shares: the rich console, progress bars, and the one place domain errors
+become exits."""
 
 from __future__ import annotations
 
 import functools
+import time
 from collections.abc import Callable
 from typing import Any
 
 import typer
 from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TaskID,
+    TextColumn,
+    TimeRemainingColumn,
+)
+from rich.text import Text
 
 from agents.errors import ArenaError
 from leaderboard.errors import LeaderboardError
 
 console = Console()
+
+#: seconds between a task's plain progress lines when output is not a terminal
+PLAIN_EVERY_S = 30.0
+
+
+class ProgressBar(Progress):
+    """rich's progress bar on a terminal. Where output is not a terminal (CI logs, ``nohup``)
+    rich would draw the bar once, at the end, cut at 80 columns: there each task prints a plain
+    line instead (its text columns, full width) when it starts (once its total is known), every
+    `PLAIN_EVERY_S` seconds and once more at the end."""
+
+    def __init__(self, *columns: str | ProgressColumn, every: float | None = None, **kwargs: Any):
+        kwargs.setdefault("console", console)
+        out = kwargs["console"]
+        self.plain = not (out.is_interactive or out.is_jupyter)
+        super().__init__(*columns, transient=False, disable=self.plain, **kwargs)
+        self.every = PLAIN_EVERY_S if every is None else every
+        self._last_line: dict[TaskID, float] = {}  # when each task last printed a line
+        self._changed: set[TaskID] = set()  # tasks updated since their last line
+
+    def add_task(self, *args: Any, **kwargs: Any) -> TaskID:
+        task = super().add_task(*args, **kwargs)
+        if self.plain and self._tasks[task].total is not None:
+            self._line(task)
+        return task
+
+    def update(self, task_id: TaskID, **kwargs: Any) -> None:  # type: ignore[override]
+        super().update(task_id, **kwargs)
+        if self.plain:
+            self._changed.add(task_id)
+            if time.monotonic() - self._last_line.get(task_id, -float("inf")) >= self.every:
+                self._line(task_id)
+
+    def stop(self) -> None:
+        super().stop()
+        if self.plain:
+            for task in [t for t in self._last_line if t in self._changed]:
+                self._line(task)
+
+    def plain_line(self, task_id: TaskID) -> Text:
+        """The task's text columns (not the bar) on one line."""
+        task = self._tasks[task_id]
+        parts = [column(task) for column in self.columns]
+        texts = [t for t in parts if isinstance(t, Text) and t.plain.strip()]
+        return Text(" ").join(texts)
+
+    def _line(self, task_id: TaskID) -> None:
+        self.console.print(self.plain_line(task_id), soft_wrap=True)  # soft wrap: never cut
+        self._last_line[task_id] = time.monotonic()
+        self._changed.discard(task_id)
+
+
+def games_bar() -> ProgressBar:
+    """The progress bar of commands that play games (`arena tournament`, `arena eval`): games
+    done of all, the time left, and a word on the last game (the task's description)."""
+    return ProgressBar(
+        TextColumn("[bold]games"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        TextColumn("{task.description}"),
+    )
 
 
 def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:

@@ -19,11 +19,10 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options
+from arena.cli.common import console, decode_options, games_bar
 from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
@@ -147,15 +146,7 @@ def tournament_cmd(
         return {**data, "env": {"entry": ENTRY_POINT, "config": data.get("env", {})}}
 
     config = decode_options(TournamentConfig, defaults, config_file, set_, flags, finish=env_spec)
-    columns = (
-        TextColumn("[bold]games"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        TextColumn("{task.description}"),
-    )
-    with Progress(*columns, console=console, transient=False) as bar:
+    with games_bar() as bar:
         task = bar.add_task("", total=None)
 
         def progress(done: int, total: int, result) -> None:

@@ -11,7 +11,7 @@ import typer
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options
+from arena.cli.common import ProgressBar, console, decode_options, games_bar
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -99,7 +99,7 @@ def train_cmd(
     ] = None,
 ) -> None:
     """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     from agents.errors import ArenaError
     from arena.training.config import load_config, resume_config
@@ -155,14 +155,14 @@ def train_cmd(
         TextColumn("{task.fields[stats]}"),
         TimeRemainingColumn(),
     ]
-    with Progress(*columns, console=console, transient=False) as bar:
+    with ProgressBar(*columns) as bar:
         task = bar.add_task(
             f"train {cfg.algo}", total=cfg.steps, completed=trainer.progress_steps, stats=""
         )
         online: list[Any] = [None]  # the fine-tuning task, once it starts
 
         def progress(m: dict[str, float]) -> None:
-            parts = [f"{m.get('time/fps', float('nan')):.0f} steps/s"]
+            parts = [f"{m['time/fps']:.0f} steps/s"] if "time/fps" in m else []  # (not evals)
             for key, label in (
                 ("train/episode_return", "return"),
                 ("selfplay/win_rate", "win"),
@@ -187,7 +187,9 @@ def train_cmd(
         try:
             summary = trainer.fit(progress)
         except KeyboardInterrupt:
-            console.print(f"\ninterrupted: checkpoint saved to {trainer.run.latest}")
+            console.print(
+                f"\ninterrupted: checkpoint saved to {trainer.run.latest}", soft_wrap=True
+            )
             raise typer.Exit(130) from None
         except ArenaError as exc:
             console.print(f"[red]error:[/red] {exc}")
@@ -199,7 +201,10 @@ def train_cmd(
         done = f"{trainer.progress_steps:,} updates"
         if trainer.trainer_state.get("online_steps"):
             done += f" and {trainer.trainer_state['online_steps']:,} env steps of self-play"
-    console.print(f"trained {summary['algo']} for {done}; checkpoint {summary['checkpoint']}")
+    console.print(
+        f"trained {summary['algo']} for {done}; checkpoint {summary['checkpoint']}",
+        soft_wrap=True,  # a path to copy, whole
+    )
 
 
 def eval_cmd(
@@ -236,9 +241,8 @@ def eval_cmd(
     import dataclasses
     import json
 
-    import torch
-
     from arena.training.evaluation import EvalOptions, evaluate_checkpoint
+    from matches.series import one_torch_thread
 
     flags = {
         "env": env,
@@ -251,8 +255,24 @@ def eval_cmd(
     options = decode_options(EvalOptions, {}, config_file, set_, flags)
     # One game at a time, one observation per call: torch's default of a thread per core makes
     # each small policy call several times slower (9.7 ms against 1.5 ms per act here).
-    torch.set_num_threads(1)
-    report = evaluate_checkpoint(checkpoint, **dataclasses.asdict(options))
+    with one_torch_thread():
+        if json_:  # JSON alone on stdout
+            report = evaluate_checkpoint(checkpoint, **dataclasses.asdict(options))
+        else:
+            with games_bar() as bar:
+                task = bar.add_task("", total=None)
+                tally = {"won": 0, "drawn": 0, "lost": 0}
+
+                def progress(done: int, total: int, result) -> None:
+                    if result is not None:
+                        key = {None: "drawn", "learner": "won"}.get(result.winner, "lost")
+                        tally[key] += 1
+                    text = ", ".join(f"{k} {v}" for k, v in tally.items())
+                    bar.update(task, completed=done, total=total, description=text)
+
+                report = evaluate_checkpoint(
+                    checkpoint, **dataclasses.asdict(options), progress=progress
+                )
     if json_:
         print(json.dumps(report))
         return

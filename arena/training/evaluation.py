@@ -5,15 +5,18 @@ training, rated with Elo (`TrainingElo`, `evaluate_learner`)."""
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agents.base import Policy
 from agents.errors import ArenaError
 from arena.env import ENTRY_POINT
 from arena.zoo import resolve
+
+if TYPE_CHECKING:
+    from matches.match import MatchResult
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,7 @@ def evaluate_checkpoint(
     seed: int = 0,
     explore: bool = False,
     env_config: Mapping[str, Any] | None = None,
+    progress: Callable[[int, int, MatchResult | None], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate `checkpoint` (a path or a champion's ``zoo:NAME``, as is `opponent`).
 
@@ -54,6 +58,8 @@ def evaluate_checkpoint(
     landed none in most games).
     ``explore`` samples actions as in training instead of acting greedily. ``env_config`` holds
     swordfight options for the games (a run's ``env`` table, e.g. ``{"start_distance": 1.5}``).
+    ``progress(done, total, result)`` hears of the start (``result`` None) and of each game
+    (on a Gymnasium task: of the start and the end).
     """
     from agents.checkpoint import CheckpointError, load
 
@@ -74,7 +80,12 @@ def evaluate_checkpoint(
             )
         except (CheckpointError, FileNotFoundError) as exc:
             raise EvalError(str(exc)) from None
-        return {"mean_return": evaluate(agent, gym_env, episodes, seed=seed), "episodes": episodes}
+        if progress:
+            progress(0, episodes, None)
+        mean_return = evaluate(agent, gym_env, episodes, seed=seed)
+        if progress:
+            progress(episodes, episodes, None)
+        return {"mean_return": mean_return, "episodes": episodes}
 
     from matches.match import Entrant, EnvSpec, load_policy
     from matches.series import SeriesSummary, play_series
@@ -89,8 +100,24 @@ def evaluate_checkpoint(
         opp = load_policy(Entrant.parse(resolve(opponent)), obs_space, act_space, seed=seed)
     except (CheckpointError, FileNotFoundError, KeyError) as exc:
         raise EvalError(str(exc)) from None
+    done: list[MatchResult] = []
+
+    def played(result: MatchResult) -> None:
+        done.append(result)
+        if progress:
+            progress(len(done), episodes, result)
+
+    if progress:
+        progress(0, episodes, None)
     results = play_series(
-        spec, learner, opp, episodes, seed=seed, names=("learner", "opponent"), explore=explore
+        spec,
+        learner,
+        opp,
+        episodes,
+        seed=seed,
+        names=("learner", "opponent"),
+        explore=explore,
+        progress=played,
     )
     report = {"opponent": opponent, **SeriesSummary.of(results).to_dict()}
     first = report["median_first_hit_step"]
