@@ -164,8 +164,8 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
     for i, e in enumerate(parsed):
         if e.name in seen:
             problems.append(
-                f"{e.name}: duplicate entrant name (entrants {seen[e.name] + 1} and {i + 1}); "
-                f"name one with NAME={e.ref}"
+                f"{e.name}: entrants {seen[e.name] + 1} and {i + 1} have the same name; "
+                f"name them apart as NAME=REF, e.g. {e.name}_{i + 1}={e.ref}"
             )
         seen.setdefault(e.name, i)
     try:
@@ -474,7 +474,7 @@ def _register_players(store: Any, entrants: Sequence[Entrant]) -> dict[str, int]
                 exist_ok=True,
             )
         except ConflictError as exc:  # the name is taken by another agent or checkpoint
-            raise TournamentError([str(exc)]) from exc
+            raise TournamentError([f"{exc}: enter this one as NAME={e.ref}"]) from exc
         ids[e.name] = row.id
     return ids
 

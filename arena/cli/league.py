@@ -46,13 +46,30 @@ def default_entrants() -> tuple[str, ...]:
     return (*DEFAULT_ENTRANTS, *extra)
 
 
+def named_entrant(text: str) -> str:
+    """An entrant as `matches` takes it: ``zoo:NAME`` becomes ``zoo:NAME=PATH`` (`zoo.entrant`:
+    `matches` sees a checkpoint), and a checkpoint given without a name is named from its run
+    (``ppo@20480=runs/ppo/checkpoints/latest.pt``, see `checkpoint_name`), so that two runs'
+    ``latest.pt`` do not both play as "latest"."""
+    from arena.training.rundir import checkpoint_name
+    from matches.match import Entrant
+
+    text = zoo.entrant(text)
+    entrant = Entrant.parse(text)
+    if "=" in text or entrant.kind != "checkpoint":
+        return text
+    name = checkpoint_name(entrant.ref)
+    return text if name is None else f"{name}={text}"
+
+
 def tournament_cmd(
     entrant: Annotated[
         list[str] | None,
         typer.Option(
             "--entrant",
             "-e",
-            help="Agent name, checkpoint path or zoo:NAME (NAME=REF to name it); repeat. "
+            help="Agent name, checkpoint path or zoo:NAME; repeat. A checkpoint plays as "
+            "RUN@STEPS (e.g. ppo@20480), or as NAME with NAME=REF. "
             f"Default: the zoo's champions, {', '.join(DEFAULT_ENTRANTS)}.",
         ),
     ] = None,
@@ -140,9 +157,9 @@ def tournament_cmd(
         defaults["record"] = "finals"  # the champions' final games, to watch
 
     def env_spec(data: dict) -> dict:  # the [env] table holds swordfight options
-        entrants = data.get("entrants")  # zoo:NAME -> zoo:NAME=PATH: `matches` sees a checkpoint
+        entrants = data.get("entrants")
         if isinstance(entrants, list | tuple):
-            data = {**data, "entrants": [zoo.entrant(str(e)) for e in entrants]}
+            data = {**data, "entrants": [named_entrant(str(e)) for e in entrants]}
         return {**data, "env": {"entry": ENTRY_POINT, "config": data.get("env", {})}}
 
     config = decode_options(TournamentConfig, defaults, config_file, set_, flags, finish=env_spec)
@@ -160,7 +177,7 @@ def tournament_cmd(
             summary = run_tournament(config, resume=resume, progress=progress)
         except TournamentError as exc:
             bar.stop()
-            console.print(f"[red]{exc}")
+            console.print(f"[red]{escape(str(exc))}", soft_wrap=True)  # paths whole
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             bar.stop()

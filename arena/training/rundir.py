@@ -31,6 +31,26 @@ class TrainError(ArenaError, RuntimeError):
     """A run cannot start or continue (unwritable directory, full disk, nothing to resume, ...)."""
 
 
+def checkpoint_name(path: str | os.PathLike) -> str | None:
+    """The name a checkpoint plays under as a tournament entrant: its run, its algorithm and its
+    env steps, as ``RUN-ALGO@STEPS`` (``RUN@STEPS`` where the run directory is named after its
+    algorithm, as ``runs/ALGO`` is by default). RUN is the run directory's name for a file in its
+    ``checkpoints/`` or ``pool/``, else the file's stem: ``runs/ppo/checkpoints/latest.pt`` after
+    20,480 steps plays as ``ppo@20480``, ``runs/big/pool/snap_000040960.pt`` of a SAC run as
+    ``big-sac@40960``. None where the file is missing or unreadable (validation says why)."""
+    from agents.checkpoint import metadata_of
+
+    path = Path(path)
+    try:
+        meta = metadata_of(path)
+        algo, steps = str(meta["algorithm"]), int(meta["steps"])
+    except Exception:
+        return None
+    full = path.resolve()
+    run = full.parent.parent.name if full.parent.name in ("checkpoints", "pool") else path.stem
+    return f"{run if run == algo else f'{run}-{algo}'}@{steps}"
+
+
 class RunDir:
     """Paths and small JSON state of a run directory."""
 
