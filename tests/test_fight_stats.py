@@ -142,11 +142,11 @@ def test_leaderboard_cli_shows_fight_statistics_in_every_format(league_db: Path)
 
     md = board("markdown").splitlines()
     assert "W/L/D count games" in md[0]
-    assert md[2].endswith("| games | hits | taken | blocks | fell | len |")
+    assert md[2].endswith("| W/L/D games | hits | taken | blocks | fell | len |")
     line_a = next(line for line in md if "| a |" in line)
-    assert line_a.endswith("| 4 | 1.67 | 0.67 | 1.00 | 33% | 117 |")
+    assert line_a.endswith("| 1/1/2 | 1.67 | 0.67 | 1.00 | 33% | 117 |")
     line_c = next(line for line in md if "| c |" in line)
-    assert line_c.endswith("| 1 | - | - | - | - | - |")
+    assert line_c.endswith("| 0/0/1 | - | - | - | - | - |")  # its draw: no statistics
 
     table = board("table")
     assert "W/L/D count games" in table and "33%" in table and "1.67" in table

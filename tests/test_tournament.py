@@ -221,6 +221,16 @@ def test_unwritable_db_and_record_dir_fail_before_any_match(tmp_path):
 
 
 # -- CLI on the swordfight env -----------------------------------------------------------------
+def _table_rows(output: str) -> list[list[str]]:
+    """The cells of the rich table in `output`: its header, then its rows."""
+    return [
+        [cell.strip() for cell in line.strip("┃│").split(sep)]
+        for line in output.splitlines()
+        for sep in ("┃" if line.startswith("┃") else "│",)
+        if line.startswith(("┃", "│"))
+    ]
+
+
 def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
     from arena.cli import app
 
@@ -234,6 +244,18 @@ def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     assert "standings" in res.output and "random" in res.output and "still" in res.output
     assert Path("arena.db").exists() and list(Path("recordings").rglob("*.rrd"))
+    standings = _table_rows(res.output)
+    assert standings[0][:3] == ["place", "player", "pairing points"]
+
+    # The tournament's standings are the leaderboard's lines (one tournament: the same games),
+    # with the bracket's place and pairing points in front: one rendering, W/L/D in games.
+    res = runner.invoke(app, ["leaderboard"])
+    assert res.exit_code == 0, res.output
+    board = _table_rows(res.output)
+    assert board[0][1:] == [standings[0][1], *standings[0][3:]]
+    assert "W/L/D games" in board[0] and "hits" in board[0]
+    by_player = {row[1]: row[1:] for row in board[1:]}
+    assert {row[1]: [row[1], *row[3:]] for row in standings[1:]} == by_player
 
     res = runner.invoke(
         app, ["leaderboard", "--format", "json", "--plot", "p.png", "--rrd", "e.rrd"]

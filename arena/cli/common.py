@@ -19,6 +19,7 @@ from rich.progress import (
     TextColumn,
     TimeRemainingColumn,
 )
+from rich.table import Table
 from rich.text import Text
 
 from agents.errors import ArenaError
@@ -75,6 +76,15 @@ class ProgressBar(Progress):
         self.console.print(self.plain_line(task_id), soft_wrap=True)  # soft wrap: never cut
         self._last_line[task_id] = time.monotonic()
         self._changed.discard(task_id)
+
+
+def print_table(table: Table) -> None:
+    """Print `table` whole: on a terminal rich fits it to the screen; elsewhere (a log, a pipe)
+    at its own width, where rich would squeeze it into 80 columns and cut the names short."""
+    if console.is_terminal:
+        console.print(table)
+    else:
+        Console(file=console.file, width=10_000).print(table)
 
 
 def games_bar() -> ProgressBar:

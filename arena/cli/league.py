@@ -22,7 +22,7 @@ from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options, games_bar
+from arena.cli.common import console, decode_options, games_bar, print_table
 from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
@@ -127,7 +127,8 @@ def tournament_cmd(
         typer.Option("--set", help="Override an option: key=value, e.g. env.start_distance=2.5."),
     ] = None,
 ) -> None:
-    """Run an Elo-rated tournament between agents on the swordfight env.
+    """Run an Elo-rated tournament between agents on the swordfight env; print its standings
+    with each entrant's fight statistics (as `arena leaderboard` does, over its games).
 
     With no options: a round robin between the zoo's champions and the baselines, the finals
     recorded (with an empty zoo, between the baselines alone, to see it work).
@@ -188,22 +189,17 @@ def tournament_cmd(
         f"tournament [bold]{summary.name}[/] {verb}: {summary.played} games played"
         + (f", {summary.skipped} already in {config.db}" if summary.skipped else "")
     )
-    table = Table("place", "player", "points", "W", "L", "D", "Elo", "BT", title="standings")
-    rows = {r.name: r for r in summary.standings}
+    from leaderboard.store import Store
+
+    with Store(config.db) as store:
+        stats = store.fight_stats(summary.tournament_id)
+    records = {r["player"]: r for r in _standings_records(summary.standings, stats)}
+    head = ["place", STANDINGS_HEAD[0], "pairing points", *STANDINGS_HEAD[1:]]
+    lines = []
     for s in summary.placements:
-        r = rows.get(s.player)
-        table.add_row(
-            str(s.place),
-            str(s.player),
-            f"{s.points:g}",
-            str(s.wins),
-            str(s.losses),
-            str(s.draws),
-            f"{r.elo:.0f}" if r else "",
-            f"{r.bt:.0f}" if r else "",
-        )
-    console.print(table)
-    console.print("(W/L/D count pairings; the ratings count games)")
+        player, *cells = _standings_cells(records.get(s.player), str(s.player))
+        lines.append([str(s.place), player, f"{s.points:g}", *cells])
+    print_table(_standings_table(head, lines, "standings", TOURNAMENT_KEY))
     best = _best_recorded(config.db, summary)
     if best is not None:
         db_flag = "" if Path(config.db) == Path("arena.db") else f" --db {shlex.quote(config.db)}"
@@ -230,10 +226,17 @@ def _best_recorded(db: str, summary) -> int | None:
     return max(recorded, key=worth).id
 
 
-#: what the leaderboard's columns mean (the table's caption, the markdown's first line)
+#: the columns of a player's standings line, in `arena leaderboard` and `arena tournament`
+STANDINGS_HEAD = ("player", "Elo", "BT", "BT 95%", "W/L/D games")
+STANDINGS_HEAD += ("hits", "taken", "blocks", "fell", "len")
+#: what the standings' columns mean (the table's caption, the markdown's first line)
 LEADERBOARD_KEY = (
     "W/L/D count games. Per game: hits landed, hits taken, blocks made (over the games that "
     "recorded them); fell: share of games lost by falling; len: mean game length in env steps."
+)
+TOURNAMENT_KEY = (
+    "Place and pairing points from the bracket (a pairing won: 1, drawn: 1/2); Elo: the "
+    "league's rating; the rest: this tournament's games. " + LEADERBOARD_KEY
 )
 
 
@@ -241,13 +244,9 @@ def _round(x: float | None, digits: int) -> float | None:
     return None if x is None else round(x, digits)
 
 
-def _standings_records(db: Path) -> list[dict]:
-    """One dict per player: ratings, W/L/D (games), fight statistics; best first."""
-    from leaderboard.store import Store
-
-    with Store(db) as store:
-        rows = store.standings()
-        stats = store.fight_stats()
+def _standings_records(rows: list, stats: dict) -> list[dict]:
+    """One dict per `StandingRow` of `rows` (in their order): ratings, W/L/D (games), and the
+    fight statistics of ``stats`` (`Store.fight_stats`, of the same scope)."""
     records = []
     for r in rows:
         f = stats[r.player_id]
@@ -278,6 +277,35 @@ def _cell(x: float | None, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+def _standings_cells(r: dict | None, player: str = "") -> list[str]:
+    """A record's cells under `STANDINGS_HEAD` (a player without games: dashes)."""
+    if r is None:
+        return [player, *["-"] * (len(STANDINGS_HEAD) - 1)]
+    return [
+        r["player"],
+        f"{r['elo']:.0f}",
+        f"{r['bt']:.0f}",
+        "" if r["bt_lower"] is None else f"{r['bt_lower']:.0f}..{r['bt_upper']:.0f}",
+        f"{r['wins']}/{r['losses']}/{r['draws']}",
+        _cell(r["hits_per_game"], ".2f"),
+        _cell(r["hits_taken_per_game"], ".2f"),
+        _cell(r["blocks_per_game"], ".2f"),
+        _cell(r["lost_by_fall"], ".0%"),
+        _cell(r["mean_steps"], ".0f"),
+    ]
+
+
+def _standings_table(head: list[str], lines: list[list[str]], title: str, key: str) -> Table:
+    """The standings as a rich table, `key` (what the columns count) as its caption; names
+    are never cut (a narrow terminal wraps the other columns first)."""
+    table = Table(title=title, caption=key)
+    for column in head:
+        table.add_column(column, no_wrap=column == "player")
+    for line in lines:
+        table.add_row(*line)
+    return table
+
+
 def leaderboard_cmd(
     db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
     format: Annotated[
@@ -293,14 +321,18 @@ def leaderboard_cmd(
 ) -> None:
     """Show the ratings and fight statistics.
 
-    Per player: Elo, Bradley-Terry with a 95% interval, wins/losses/draws and games (counting
-    games), hits landed and taken and blocks per game, the share of games lost by falling and
-    the mean game length. ``--plot`` draws Elo over matches and the head-to-head scores.
+    Per player: Elo, Bradley-Terry with a 95% interval, games won, lost and drawn, hits landed
+    and taken and blocks per game, the share of games lost by falling and the mean game length
+    (the table `arena tournament` ends with, over all games). ``--plot`` draws Elo over matches
+    and the head-to-head scores.
     """
     if not db.exists():
         console.print(f"[red]no league database at {db}; run `arena tournament` first")
         raise typer.Exit(2)
-    records = _standings_records(db)
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        records = _standings_records(store.standings(), store.fight_stats())
     if format == "json":
         typer.echo(json.dumps(records, indent=1))
     elif format == "csv":
@@ -311,27 +343,8 @@ def leaderboard_cmd(
         writer.writerows(records)
         typer.echo(out.getvalue().rstrip("\n"))
     elif format in ("table", "markdown"):
-        head = ["#", "player", "Elo", "BT", "BT 95%", "W", "L", "D", "games"]
-        head += ["hits", "taken", "blocks", "fell", "len"]
-        lines = [
-            [
-                str(i + 1),
-                r["player"],
-                f"{r['elo']:.0f}",
-                f"{r['bt']:.0f}",
-                "" if r["bt_lower"] is None else f"{r['bt_lower']:.0f}..{r['bt_upper']:.0f}",
-                str(r["wins"]),
-                str(r["losses"]),
-                str(r["draws"]),
-                str(r["games"]),
-                _cell(r["hits_per_game"], ".2f"),
-                _cell(r["hits_taken_per_game"], ".2f"),
-                _cell(r["blocks_per_game"], ".2f"),
-                _cell(r["lost_by_fall"], ".0%"),
-                _cell(r["mean_steps"], ".0f"),
-            ]
-            for i, r in enumerate(records)
-        ]
+        head = ["#", *STANDINGS_HEAD]
+        lines = [[str(i + 1), *_standings_cells(r)] for i, r in enumerate(records)]
         if format == "markdown":
             typer.echo(LEADERBOARD_KEY + "\n")
             typer.echo("| " + " | ".join(head) + " |")
@@ -339,10 +352,7 @@ def leaderboard_cmd(
             for line in lines:
                 typer.echo("| " + " | ".join(line) + " |")
         else:
-            table = Table(*head, title=f"leaderboard ({db})", caption=LEADERBOARD_KEY)
-            for line in lines:
-                table.add_row(*line)
-            console.print(table)
+            print_table(_standings_table(head, lines, f"leaderboard ({db})", LEADERBOARD_KEY))
     else:
         console.print(f"[red]unknown format {format!r}; choose table, json, csv or markdown")
         raise typer.Exit(2)

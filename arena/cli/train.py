@@ -11,7 +11,7 @@ import typer
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import ProgressBar, console, decode_options, games_bar
+from arena.cli.common import ProgressBar, console, decode_options, games_bar, print_table
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -28,7 +28,7 @@ def agents_cmd() -> None:
         table.add_row(name, description)
     for c in zoo.champions():  # trained champions shipped with arena (`arena zoo`)
         table.add_row(c.ref, f"{c.algorithm} champion from the zoo; {c.headline()}")
-    console.print(table)
+    print_table(table)
 
 
 def zoo_cmd(
@@ -62,7 +62,7 @@ def zoo_cmd(
             c.headline(),
             c.commit[:10],
         )
-    console.print(table)
+    print_table(table)
 
 
 def train_cmd(
@@ -279,4 +279,4 @@ def eval_cmd(
     table = Table("metric", "value", title=f"eval {checkpoint}")
     for k, v in report.items():
         table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
-    console.print(table)
+    print_table(table)
