@@ -4,7 +4,9 @@ as one line and exit code 2."""
 from __future__ import annotations
 
 import json
+import re
 
+import pytest
 from typer.testing import CliRunner
 
 import agents
@@ -43,3 +45,36 @@ def test_eval_takes_overrides(tmp_path):
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     assert report["games"] == 2 and report["steps_per_game"] == 15
+
+
+COMMANDS = [[], ["agents"], ["zoo"], ["train"], ["eval"], ["tournament"], ["leaderboard"]]
+COMMANDS += [["replay"]]
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: " ".join(c) or "arena")
+def test_help_is_in_typer_s_usual_style(command):
+    result = runner.invoke(app, [*command, "--help"])
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    # values named as typer has long named them; flags (--help, --json, ...) name none
+    assert not re.search(r"<\w+(\[\w+\])?>", text), text
+    assert re.search(r"--help [│|]? ?Show this message", text), text
+    usage = next(line for line in result.output.splitlines() if "Usage:" in line)
+    assert "{" not in usage and not re.search(r"\[[a-z]+\]", usage), usage  # ALGO, not [algo]
+
+
+def _help(command: str) -> str:
+    """`command`'s help as words: rich's panels and line wrapping undone."""
+    out = runner.invoke(app, [command, "--help"]).output
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", out).split())
+
+
+def test_help_says_what_each_command_needs():
+    text = _help("train")
+    assert "Usage: arena train [OPTIONS] [ALGO]" in text
+    assert "needed to start a run, not with --resume" in text and "--steps INTEGER" in text
+    text = _help("eval")
+    assert "Usage: arena eval [OPTIONS] CHECKPOINT" in text and "CHECKPOINT TEXT" in text
+    assert "(default: random)" in text  # defaults in help are not eaten as rich markup
+    text = _help("tournament")
+    assert "(default: round-robin)" in text and "(SQLite; default: arena.db)" in text

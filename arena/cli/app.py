@@ -7,13 +7,14 @@ from typing import Annotated
 import typer
 
 from arena.cli import league, train
-from arena.cli.common import console, user_errors
+from arena.cli.common import Command, Group, console, user_errors
 
 app = typer.Typer(
     name="arena",
     help="Self-play sword fighting: train agents, run Elo-rated tournaments, replay matches.",
     no_args_is_help=True,
     add_completion=False,
+    cls=Group,
 )
 
 
@@ -35,10 +36,10 @@ def main(
     """Self-play sword fighting: train agents, run Elo-rated tournaments, replay matches."""
 
 
-app.command("agents")(user_errors(train.agents_cmd))
-app.command("zoo")(user_errors(train.zoo_cmd))
-app.command("train")(user_errors(train.train_cmd))
-app.command("eval")(user_errors(train.eval_cmd))
-app.command("tournament")(user_errors(league.tournament_cmd))
-app.command("leaderboard")(user_errors(league.leaderboard_cmd))
-app.command("replay")(user_errors(league.replay_cmd))
+app.command("agents", cls=Command)(user_errors(train.agents_cmd))
+app.command("zoo", cls=Command)(user_errors(train.zoo_cmd))
+app.command("train", cls=Command)(user_errors(train.train_cmd))
+app.command("eval", cls=Command)(user_errors(train.eval_cmd))
+app.command("tournament", cls=Command)(user_errors(league.tournament_cmd))
+app.command("leaderboard", cls=Command)(user_errors(league.leaderboard_cmd))
+app.command("replay", cls=Command)(user_errors(league.replay_cmd))

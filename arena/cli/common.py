@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import functools
 import time
+import typing
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -21,6 +24,7 @@ from rich.progress import (
 )
 from rich.table import Table
 from rich.text import Text
+from typer.core import TyperArgument, TyperCommand, TyperGroup
 
 from agents.errors import ArenaError
 from leaderboard.errors import LeaderboardError
@@ -100,6 +104,60 @@ def games_bar() -> ProgressBar:
     )
 
 
+#: how typer has long named an option's value in help (``--steps INTEGER``); this typer writes
+#: ``<int>``, ``[algo]``, and ``<bool>`` even for flags, which take no value
+_VALUE_NAMES = {int: "INTEGER", float: "FLOAT", str: "TEXT", Path: "PATH", bool: "BOOLEAN"}
+
+
+class _Argument(TyperArgument):
+    """An argument in typer's usual help style: ``CHECKPOINT TEXT`` in its panel, ``CHECKPOINT``
+    in the usage line when required, ``[ALGO]`` when not (this typer writes ``{CHECKPOINT}``)."""
+
+    value_name = "TEXT"
+
+    def display_type_rich(self, ctx: Any) -> str:
+        return self.value_name
+
+    def _usage_display_name(self) -> str:
+        name = self.display_name_raw + ("..." if self.nargs != 1 else "")
+        return name if self.required else f"[{name}]"
+
+
+def _usual_help(params: list[Any]) -> list[Any]:
+    """Give `params` typer's usual help style: ``--steps INTEGER``, ``--out TEXT``, flags with
+    no value name, arguments named in capitals (`_Argument`). This typer has no setting for it:
+    options take a ``metavar``, arguments become `_Argument` s."""
+    for p in params:
+        if getattr(p, "_usual_help", False):
+            continue
+        p._usual_help = True
+        annotation = p.type_descriptor.annotation
+        if typing.get_origin(annotation) is list:  # a repeatable option names one value
+            annotation = typing.get_args(annotation)[0]
+        value = _VALUE_NAMES.get(annotation, "TEXT")
+        if isinstance(p, TyperArgument):
+            p.__class__ = _Argument
+            p.value_name = value
+            p.metavar = p.metavar or p.name.upper()
+        elif p.metavar is None:
+            p.metavar = "" if p.is_flag or p.count else value
+    return params
+
+
+class Command(TyperCommand):
+    """A command whose help is in typer's usual style (`_usual_help`)."""
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        return _usual_help(super().get_params(ctx))
+
+
+class Group(TyperGroup):
+    """The `arena` group, its help in typer's usual style (`_usual_help`)."""
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        return _usual_help(super().get_params(ctx))
+
+
 def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
     """Run `command`, turning a domain error (`ArenaError`, `LeaderboardError`) into its message
     on one line and exit code 2; any other exception is a bug and keeps its traceback."""
@@ -109,7 +167,7 @@ def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return command(*args, **kwargs)
         except (ArenaError, LeaderboardError) as exc:
-            console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
+            console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(2) from None
 
     return run

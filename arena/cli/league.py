@@ -76,14 +76,16 @@ def tournament_cmd(
     format: Annotated[
         str | None,
         typer.Option(
-            "--format", "-f", help="round-robin | single-elim | double-elim | swiss [round-robin]"
+            "--format",
+            "-f",
+            help="round-robin | single-elim | double-elim | swiss (default: round-robin)",
         ),
     ] = None,
     games: Annotated[
-        int | None, typer.Option("--games", "-g", help="Games per pairing [2].")
+        int | None, typer.Option("--games", "-g", help="Games per pairing (default: 2).")
     ] = None,
     db: Annotated[
-        Path | None, typer.Option("--db", help="League database (SQLite) [arena.db].")
+        Path | None, typer.Option("--db", help="League database (SQLite; default: arena.db).")
     ] = None,
     name: Annotated[
         str | None, typer.Option("--name", help="Tournament name (default: format and time).")
@@ -91,26 +93,29 @@ def tournament_cmd(
     record: Annotated[
         str | None,
         typer.Option(
-            "--record", help="none | finals | all [none; finals for the default zoo tournament]"
+            "--record",
+            help="none | finals | all (default: none; finals for the default zoo tournament)",
         ),
     ] = None,
     record_dir: Annotated[
-        Path | None, typer.Option("--record-dir", help="Where .rrd recordings go [recordings].")
+        Path | None,
+        typer.Option("--record-dir", help="Where .rrd recordings go (default: recordings)."),
     ] = None,
     workers: Annotated[
         int | None, typer.Option("--workers", "-w", help="Worker processes (default: all cores).")
     ] = None,
     seed: Annotated[
-        int | None, typer.Option("--seed", help="Seeds the bracket and every game [0].")
+        int | None, typer.Option("--seed", help="Seeds the bracket and every game (default: 0).")
     ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue an interrupted tournament.")
     ] = False,
     max_steps: Annotated[
-        int | None, typer.Option("--max-steps", help="Env steps per game (40 steps = 1 s) [200].")
+        int | None,
+        typer.Option("--max-steps", help="Env steps per game, 40 steps a second (default: 200)."),
     ] = None,
     hits_to_win: Annotated[
-        int | None, typer.Option("--hits-to-win", help="Hits that win a game [3].")
+        int | None, typer.Option("--hits-to-win", help="Hits that win a game (default: 3).")
     ] = None,
     rounds: Annotated[int | None, typer.Option("--rounds", help="Swiss rounds.")] = None,
     archive: Annotated[
@@ -119,7 +124,7 @@ def tournament_cmd(
     config_file: Annotated[
         str | None,
         typer.Option(
-            "--config", help="TOML file of tournament options; swordfight options in [env]."
+            "--config", help="TOML file of tournament options; swordfight options in its env table."
         ),
     ] = None,
     set_: Annotated[

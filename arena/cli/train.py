@@ -8,6 +8,7 @@ import signal
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
@@ -66,7 +67,13 @@ def zoo_cmd(
 
 
 def train_cmd(
-    algo: Annotated[str | None, typer.Argument(help="Agent to train (see `arena agents`).")] = None,
+    algo: Annotated[
+        str | None,
+        typer.Argument(
+            help="Agent to train (see `arena agents`); needed to start a run, not with --resume "
+            "(nor with a --config that names one).",
+        ),
+    ] = None,
     steps: Annotated[int | None, typer.Option(help="Total env steps to train for.")] = None,
     num_envs: Annotated[int | None, typer.Option(help="Matches stepped together.")] = None,
     workers: Annotated[
@@ -98,7 +105,11 @@ def train_cmd(
         str | None, typer.Option(help="Trajectory dataset (offline agents: dt).")
     ] = None,
 ) -> None:
-    """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env)."""
+    """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env).
+
+    `arena train ALGO` starts a run in runs/ALGO (or --out); `arena train --resume RUN_DIR`
+    continues one. A run is evaluated every eval.every env steps and once at its end.
+    """
     from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     from agents.errors import ArenaError
@@ -145,7 +156,7 @@ def train_cmd(
                 zoo.resolve(ref)
         trainer = Trainer(cfg, run_dir, resume=bool(resume))
     except ArenaError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
 
     columns = [
@@ -192,7 +203,7 @@ def train_cmd(
             )
             raise typer.Exit(130) from None
         except ArenaError as exc:
-            console.print(f"[red]error:[/red] {exc}")
+            console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(1) from None
         finally:
             signal.signal(signal.SIGTERM, previous)
@@ -214,13 +225,17 @@ def eval_cmd(
     ] = None,
     opponent: Annotated[
         str | None,
-        typer.Option(help="Swordfight opponent: agent name, checkpoint or zoo:NAME [random]."),
+        typer.Option(
+            help="Swordfight opponent: agent name, checkpoint or zoo:NAME (default: random)."
+        ),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="Episodes (games) to play [10].")] = None,
+    episodes: Annotated[
+        int | None, typer.Option(help="Episodes (games) to play (default: 10).")
+    ] = None,
     max_steps: Annotated[
-        int | None, typer.Option(help="Swordfight: env steps per game [1000].")
+        int | None, typer.Option(help="Swordfight: env steps per game (default: 1000).")
     ] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed [0].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (default: 0).")] = None,
     explore: Annotated[
         bool | None,
         typer.Option(help="Swordfight: sample actions as in training (default: greedy)."),
@@ -228,7 +243,7 @@ def eval_cmd(
     config_file: Annotated[
         str | None,
         typer.Option(
-            "--config", help="TOML file of eval options; swordfight ones in [env_config]."
+            "--config", help="TOML file of eval options; swordfight ones in its env_config table."
         ),
     ] = None,
     set_: Annotated[
