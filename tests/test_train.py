@@ -379,10 +379,10 @@ def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
 
     # Online fine-tuning by self-play, then --resume with a larger budget continues it.
     run = tmp_path / "dt"
+    evals = _sets("eval.every=1000000", "eval.max_steps=30", "eval.games=1")  # kept on resume
     for online_steps in (60, 120):
-        result = runner.invoke(
-            app, ["train", "--resume", str(run), "--set", f"online_steps={online_steps}"]
-        )
+        args = ["train", "--resume", str(run), "--set", f"online_steps={online_steps}"]
+        result = runner.invoke(app, args + (evals if online_steps == 60 else []))
         assert result.exit_code == 0, result.output
         trainer = read(run / "checkpoints" / "latest.pt")["extra"]["trainer"]
         assert online_steps <= trainer["online_steps"] < online_steps + 2 * 30
@@ -397,6 +397,9 @@ def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
     assert agent.updates > 20 + 0.25 * 60  # online_utd updates per env step played
     lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert any("online/episode_return" in m for m in lines)
+    # Each fine-tuning that reached its online_steps ended with an evaluation: 2 baselines x 1.
+    games = json.loads((run / "elo.json").read_text())["games"]
+    assert len(games) == 4 and len({g["step"] for g in games}) == 2
     args = ["train", "ppo", "--steps", "5", "--out", str(tmp_path / "p"), "--set", "online_steps=9"]
     result = runner.invoke(app, args)
     assert result.exit_code != 0 and "online_steps" in _text(result)

@@ -312,14 +312,13 @@ class Trainer:
 
     def _final_evaluation(self, progress: Progress | None) -> None:
         m = self.evaluate()
-        if isinstance(self.agent, OfflineAgent):
+        if isinstance(self.agent, OfflineAgent):  # steps as in its fine-tuning's metrics
             st = self.trainer_state
             st["last_online_eval"] = st["online_steps"]
-            m["online/steps"] = float(st["online_steps"])
-            self.metrics.write({"steps": float(self.agent.updates), **m})
+            m = {"steps": float(self.agent.updates), "online/steps": float(st["online_steps"]), **m}
         else:
-            m["steps"] = float(self.agent.steps)
-            self.metrics.write(m)
+            m = {"steps": float(self.agent.steps), **m}
+        self.metrics.write(m)
         if progress:
             progress(m)
 
