@@ -82,4 +82,4 @@ def test_arena_trains_the_plugin_and_plays_it_in_a_tournament(installed, tmp_pat
     ]
     result = _arena(tournament, installed, tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "latest" in result.stdout and "random" in result.stdout
+    assert "run-reinforce@128" in result.stdout and "random" in result.stdout  # run, algo, steps
