@@ -112,7 +112,7 @@ def tournament_cmd(
     ] = False,
     max_steps: Annotated[
         int | None,
-        typer.Option("--max-steps", help="Env steps per game, 40 steps a second (default: 200)."),
+        typer.Option("--max-steps", help="Env steps per game, 40 to a second (default: 200)."),
     ] = None,
     hits_to_win: Annotated[
         int | None, typer.Option("--hits-to-win", help="Hits that win a game (default: 3).")
@@ -232,8 +232,10 @@ def _best_recorded(db: str, summary) -> int | None:
 
 
 #: the columns of a player's standings line, in `arena leaderboard` and `arena tournament`
-STANDINGS_HEAD = ("player", "Elo", "BT", "BT 95%", "W/L/D games")
-STANDINGS_HEAD += ("hits", "taken", "blocks", "fell", "len")
+STANDINGS_HEAD = (
+    *("player", "Elo", "BT", "BT 95%", "W/L/D games"),
+    *("hits", "taken", "blocks", "fell", "len"),
+)
 #: what the standings' columns mean (the table's caption, the markdown's first line)
 LEADERBOARD_KEY = (
     "W/L/D count games. Per game: hits landed, hits taken, blocks made (over the games that "

@@ -282,7 +282,8 @@ def eval_cmd(
                     if result is not None:
                         key = {None: "drawn", "learner": "won"}.get(result.winner, "lost")
                         tally[key] += 1
-                    text = ", ".join(f"{k} {v}" for k, v in tally.items())
+                    # (a Gymnasium task plays episodes, not games: no tally)
+                    text = ", ".join(f"{k} {v}" for k, v in tally.items()) if done else ""
                     bar.update(task, completed=done, total=total, description=text)
 
                 report = evaluate_checkpoint(

@@ -156,7 +156,7 @@ class TrainingElo:
         return {"ratings": dict(self.table.ratings), "games": list(self.games)}
 
     def restore(self, state: Mapping[str, Any]) -> None:
-        """Back to `state` (from `state`): an evaluation cut short leaves no games behind."""
+        """Back to a `state()` taken earlier: an evaluation cut short leaves no games behind."""
         self.table.ratings.clear()
         self.table.ratings.update(state["ratings"])
         self.games = list(state["games"])
