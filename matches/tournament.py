@@ -49,7 +49,7 @@ from matches.match import (
     pairing_jobs,
     run_job,
 )
-from matches.series import game_seed
+from matches.series import game_seed, one_torch_thread
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,8 @@ class MatchRunner:
 
     ``workers`` > 1 (or ``in_process=False``) uses a `ProcessPoolExecutor` with the forkserver
     start method (spawn where there is none): jobs are pure and picklable, so any executor with
-    ``submit`` works, e.g. a Ray-backed one later. ``workers=1`` plays in this process.
+    ``submit`` works, e.g. a Ray-backed one later. ``workers=1`` plays in this process, with one
+    torch thread as a worker would (`one_torch_thread`).
     """
 
     def __init__(self, workers: int = 1, *, executor: Executor | None = None):
@@ -94,7 +95,9 @@ class MatchRunner:
         jobs = list(jobs)
         if self.executor is None:
             for job in jobs:
-                yield run_job(job)
+                with one_torch_thread():
+                    result = run_job(job)
+                yield result
             return
         window = 4 * self.workers  # bounded look-ahead keeps memory flat on long schedules
         pending: dict[int, Future] = {}
@@ -161,8 +164,8 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
     for i, e in enumerate(parsed):
         if e.name in seen:
             problems.append(
-                f"{e.name}: duplicate entrant name (entrants {seen[e.name] + 1} and {i + 1}); "
-                f"name one with NAME={e.ref}"
+                f"{e.name}: entrants {seen[e.name] + 1} and {i + 1} have the same name; "
+                f"name them apart as NAME=REF, e.g. {e.name}_{i + 1}={e.ref}"
             )
         seen.setdefault(e.name, i)
     try:
@@ -471,7 +474,7 @@ def _register_players(store: Any, entrants: Sequence[Entrant]) -> dict[str, int]
                 exist_ok=True,
             )
         except ConflictError as exc:  # the name is taken by another agent or checkpoint
-            raise TournamentError([str(exc)]) from exc
+            raise TournamentError([f"{exc}: enter this one as NAME={e.ref}"]) from exc
         ids[e.name] = row.id
     return ids
 

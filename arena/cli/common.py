@@ -1,18 +1,161 @@
-"""What every command shares: the rich console, and the one place domain errors become exits."""
+"""What every command shares: the rich console, progress bars, and the one place domain errors
+become exits."""
 
 from __future__ import annotations
 
 import functools
+import time
+import typing
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TaskID,
+    TextColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+from rich.text import Text
+from typer.core import TyperArgument, TyperCommand, TyperGroup
 
 from agents.errors import ArenaError
 from leaderboard.errors import LeaderboardError
 
 console = Console()
+
+#: seconds between a task's plain progress lines when output is not a terminal
+PLAIN_EVERY_S = 30.0
+
+
+class ProgressBar(Progress):
+    """rich's progress bar on a terminal. Where output is not a terminal (CI logs, ``nohup``)
+    rich would draw the bar once, at the end, cut at 80 columns: there each task prints a plain
+    line instead (its text columns, full width) when it starts (once its total is known), every
+    `PLAIN_EVERY_S` seconds and once more at the end."""
+
+    def __init__(self, *columns: str | ProgressColumn, every: float | None = None, **kwargs: Any):
+        kwargs.setdefault("console", console)
+        out = kwargs["console"]
+        self.plain = not (out.is_interactive or out.is_jupyter)
+        super().__init__(*columns, transient=False, disable=self.plain, **kwargs)
+        self.every = PLAIN_EVERY_S if every is None else every
+        self._last_line: dict[TaskID, float] = {}  # when each task last printed a line
+        self._changed: set[TaskID] = set()  # tasks updated since their last line
+
+    def add_task(self, *args: Any, **kwargs: Any) -> TaskID:
+        task = super().add_task(*args, **kwargs)
+        if self.plain and self._tasks[task].total is not None:
+            self._line(task)
+        return task
+
+    def update(self, task_id: TaskID, **kwargs: Any) -> None:  # type: ignore[override]
+        super().update(task_id, **kwargs)
+        if self.plain:
+            self._changed.add(task_id)
+            if time.monotonic() - self._last_line.get(task_id, -float("inf")) >= self.every:
+                self._line(task_id)
+
+    def stop(self) -> None:
+        super().stop()
+        if self.plain:
+            for task in [t for t in self._last_line if t in self._changed]:
+                self._line(task)
+
+    def plain_line(self, task_id: TaskID) -> Text:
+        """The task's text columns (not the bar) on one line."""
+        task = self._tasks[task_id]
+        parts = [column(task) for column in self.columns]
+        texts = [t for t in parts if isinstance(t, Text) and t.plain.strip()]
+        return Text(" ").join(texts)
+
+    def _line(self, task_id: TaskID) -> None:
+        self.console.print(self.plain_line(task_id), soft_wrap=True)  # soft wrap: never cut
+        self._last_line[task_id] = time.monotonic()
+        self._changed.discard(task_id)
+
+
+def print_table(table: Table) -> None:
+    """Print `table` whole: on a terminal rich fits it to the screen; elsewhere (a log, a pipe)
+    at its own width, where rich would squeeze it into 80 columns and cut the names short."""
+    if console.is_terminal:
+        console.print(table)
+    else:
+        Console(file=console.file, width=10_000).print(table)
+
+
+def games_bar() -> ProgressBar:
+    """The progress bar of commands that play games (`arena tournament`, `arena eval`): games
+    done of all, the time left, and a word on the last game (the task's description)."""
+    return ProgressBar(
+        TextColumn("[bold]games"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        TextColumn("{task.description}"),
+    )
+
+
+#: how typer has long named an option's value in help (``--steps INTEGER``); this typer writes
+#: ``<int>``, ``[algo]``, and ``<bool>`` even for flags, which take no value
+_VALUE_NAMES = {int: "INTEGER", float: "FLOAT", str: "TEXT", Path: "PATH", bool: "BOOLEAN"}
+
+
+class _Argument(TyperArgument):
+    """An argument in typer's usual help style: ``CHECKPOINT TEXT`` in its panel, ``CHECKPOINT``
+    in the usage line when required, ``[ALGO]`` when not (this typer writes ``{CHECKPOINT}``)."""
+
+    value_name = "TEXT"
+
+    def display_type_rich(self, ctx: Any) -> str:
+        return self.value_name
+
+    def _usage_display_name(self) -> str:
+        name = self.display_name_raw + ("..." if self.nargs != 1 else "")
+        return name if self.required else f"[{name}]"
+
+
+def _usual_help(params: list[Any]) -> list[Any]:
+    """Give `params` typer's usual help style: ``--steps INTEGER``, ``--out TEXT``, flags with
+    no value name, arguments named in capitals (`_Argument`). This typer has no setting for it:
+    options take a ``metavar``, arguments become `_Argument` s."""
+    for p in params:
+        if getattr(p, "_usual_help", False):
+            continue
+        p._usual_help = True
+        annotation = p.type_descriptor.annotation
+        if typing.get_origin(annotation) is list:  # a repeatable option names one value
+            annotation = typing.get_args(annotation)[0]
+        value = _VALUE_NAMES.get(annotation, "TEXT")
+        if isinstance(p, TyperArgument):
+            p.__class__ = _Argument
+            p.value_name = value
+            p.metavar = p.metavar or p.name.upper()
+        elif p.metavar is None:
+            p.metavar = "" if p.is_flag or p.count else value
+    return params
+
+
+class Command(TyperCommand):
+    """A command whose help is in typer's usual style (`_usual_help`)."""
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        return _usual_help(super().get_params(ctx))
+
+
+class Group(TyperGroup):
+    """The `arena` group, its help in typer's usual style (`_usual_help`)."""
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        return _usual_help(super().get_params(ctx))
 
 
 def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
@@ -24,7 +167,7 @@ def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return command(*args, **kwargs)
         except (ArenaError, LeaderboardError) as exc:
-            console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
+            console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(2) from None
 
     return run

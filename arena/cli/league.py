@@ -19,11 +19,10 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options
+from arena.cli.common import console, decode_options, games_bar, print_table
 from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
@@ -47,27 +46,46 @@ def default_entrants() -> tuple[str, ...]:
     return (*DEFAULT_ENTRANTS, *extra)
 
 
+def named_entrant(text: str) -> str:
+    """An entrant as `matches` takes it: ``zoo:NAME`` becomes ``zoo:NAME=PATH`` (`zoo.entrant`:
+    `matches` sees a checkpoint), and a checkpoint given without a name is named from its run
+    (``ppo@20480=runs/ppo/checkpoints/latest.pt``, see `checkpoint_name`), so that two runs'
+    ``latest.pt`` do not both play as "latest"."""
+    from arena.training.rundir import checkpoint_name
+    from matches.match import Entrant
+
+    text = zoo.entrant(text)
+    entrant = Entrant.parse(text)
+    if "=" in text or entrant.kind != "checkpoint":
+        return text
+    name = checkpoint_name(entrant.ref)
+    return text if name is None else f"{name}={text}"
+
+
 def tournament_cmd(
     entrant: Annotated[
         list[str] | None,
         typer.Option(
             "--entrant",
             "-e",
-            help="Agent name, checkpoint path or zoo:NAME (NAME=REF to name it); repeat. "
+            help="Agent name, checkpoint path or zoo:NAME; repeat. A checkpoint plays as "
+            "RUN@STEPS (e.g. ppo@20480), or as NAME with NAME=REF. "
             f"Default: the zoo's champions, {', '.join(DEFAULT_ENTRANTS)}.",
         ),
     ] = None,
     format: Annotated[
         str | None,
         typer.Option(
-            "--format", "-f", help="round-robin | single-elim | double-elim | swiss [round-robin]"
+            "--format",
+            "-f",
+            help="round-robin | single-elim | double-elim | swiss (default: round-robin)",
         ),
     ] = None,
     games: Annotated[
-        int | None, typer.Option("--games", "-g", help="Games per pairing [2].")
+        int | None, typer.Option("--games", "-g", help="Games per pairing (default: 2).")
     ] = None,
     db: Annotated[
-        Path | None, typer.Option("--db", help="League database (SQLite) [arena.db].")
+        Path | None, typer.Option("--db", help="League database (SQLite; default: arena.db).")
     ] = None,
     name: Annotated[
         str | None, typer.Option("--name", help="Tournament name (default: format and time).")
@@ -75,26 +93,29 @@ def tournament_cmd(
     record: Annotated[
         str | None,
         typer.Option(
-            "--record", help="none | finals | all [none; finals for the default zoo tournament]"
+            "--record",
+            help="none | finals | all (default: none; finals for the default zoo tournament)",
         ),
     ] = None,
     record_dir: Annotated[
-        Path | None, typer.Option("--record-dir", help="Where .rrd recordings go [recordings].")
+        Path | None,
+        typer.Option("--record-dir", help="Where .rrd recordings go (default: recordings)."),
     ] = None,
     workers: Annotated[
         int | None, typer.Option("--workers", "-w", help="Worker processes (default: all cores).")
     ] = None,
     seed: Annotated[
-        int | None, typer.Option("--seed", help="Seeds the bracket and every game [0].")
+        int | None, typer.Option("--seed", help="Seeds the bracket and every game (default: 0).")
     ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue an interrupted tournament.")
     ] = False,
     max_steps: Annotated[
-        int | None, typer.Option("--max-steps", help="Env steps per game (40 steps = 1 s) [200].")
+        int | None,
+        typer.Option("--max-steps", help="Env steps per game, 40 to a second (default: 200)."),
     ] = None,
     hits_to_win: Annotated[
-        int | None, typer.Option("--hits-to-win", help="Hits that win a game [3].")
+        int | None, typer.Option("--hits-to-win", help="Hits that win a game (default: 3).")
     ] = None,
     rounds: Annotated[int | None, typer.Option("--rounds", help="Swiss rounds.")] = None,
     archive: Annotated[
@@ -103,7 +124,7 @@ def tournament_cmd(
     config_file: Annotated[
         str | None,
         typer.Option(
-            "--config", help="TOML file of tournament options; swordfight options in [env]."
+            "--config", help="TOML file of tournament options; swordfight options in its env table."
         ),
     ] = None,
     set_: Annotated[
@@ -111,7 +132,8 @@ def tournament_cmd(
         typer.Option("--set", help="Override an option: key=value, e.g. env.start_distance=2.5."),
     ] = None,
 ) -> None:
-    """Run an Elo-rated tournament between agents on the swordfight env.
+    """Run an Elo-rated tournament between agents on the swordfight env; print its standings
+    with each entrant's fight statistics (as `arena leaderboard` does, over its games).
 
     With no options: a round robin between the zoo's champions and the baselines, the finals
     recorded (with an empty zoo, between the baselines alone, to see it work).
@@ -141,21 +163,13 @@ def tournament_cmd(
         defaults["record"] = "finals"  # the champions' final games, to watch
 
     def env_spec(data: dict) -> dict:  # the [env] table holds swordfight options
-        entrants = data.get("entrants")  # zoo:NAME -> zoo:NAME=PATH: `matches` sees a checkpoint
+        entrants = data.get("entrants")
         if isinstance(entrants, list | tuple):
-            data = {**data, "entrants": [zoo.entrant(str(e)) for e in entrants]}
+            data = {**data, "entrants": [named_entrant(str(e)) for e in entrants]}
         return {**data, "env": {"entry": ENTRY_POINT, "config": data.get("env", {})}}
 
     config = decode_options(TournamentConfig, defaults, config_file, set_, flags, finish=env_spec)
-    columns = (
-        TextColumn("[bold]games"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        TextColumn("{task.description}"),
-    )
-    with Progress(*columns, console=console, transient=False) as bar:
+    with games_bar() as bar:
         task = bar.add_task("", total=None)
 
         def progress(done: int, total: int, result) -> None:
@@ -169,7 +183,7 @@ def tournament_cmd(
             summary = run_tournament(config, resume=resume, progress=progress)
         except TournamentError as exc:
             bar.stop()
-            console.print(f"[red]{exc}")
+            console.print(f"[red]{escape(str(exc))}", soft_wrap=True)  # paths whole
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             bar.stop()
@@ -180,22 +194,17 @@ def tournament_cmd(
         f"tournament [bold]{summary.name}[/] {verb}: {summary.played} games played"
         + (f", {summary.skipped} already in {config.db}" if summary.skipped else "")
     )
-    table = Table("place", "player", "points", "W", "L", "D", "Elo", "BT", title="standings")
-    rows = {r.name: r for r in summary.standings}
+    from leaderboard.store import Store
+
+    with Store(config.db) as store:
+        stats = store.fight_stats(summary.tournament_id)
+    records = {r["player"]: r for r in _standings_records(summary.standings, stats)}
+    head = ["place", STANDINGS_HEAD[0], "pairing points", *STANDINGS_HEAD[1:]]
+    lines = []
     for s in summary.placements:
-        r = rows.get(s.player)
-        table.add_row(
-            str(s.place),
-            str(s.player),
-            f"{s.points:g}",
-            str(s.wins),
-            str(s.losses),
-            str(s.draws),
-            f"{r.elo:.0f}" if r else "",
-            f"{r.bt:.0f}" if r else "",
-        )
-    console.print(table)
-    console.print("(W/L/D count pairings; the ratings count games)")
+        player, *cells = _standings_cells(records.get(s.player), str(s.player))
+        lines.append([str(s.place), player, f"{s.points:g}", *cells])
+    print_table(_standings_table(head, lines, "standings", TOURNAMENT_KEY))
     best = _best_recorded(config.db, summary)
     if best is not None:
         db_flag = "" if Path(config.db) == Path("arena.db") else f" --db {shlex.quote(config.db)}"
@@ -222,10 +231,19 @@ def _best_recorded(db: str, summary) -> int | None:
     return max(recorded, key=worth).id
 
 
-#: what the leaderboard's columns mean (the table's caption, the markdown's first line)
+#: the columns of a player's standings line, in `arena leaderboard` and `arena tournament`
+STANDINGS_HEAD = (
+    *("player", "Elo", "BT", "BT 95%", "W/L/D games"),
+    *("hits", "taken", "blocks", "fell", "len"),
+)
+#: what the standings' columns mean (the table's caption, the markdown's first line)
 LEADERBOARD_KEY = (
     "W/L/D count games. Per game: hits landed, hits taken, blocks made (over the games that "
     "recorded them); fell: share of games lost by falling; len: mean game length in env steps."
+)
+TOURNAMENT_KEY = (
+    "Place and pairing points from the bracket (a pairing won: 1, drawn: 1/2); Elo: the "
+    "league's rating; the rest: this tournament's games. " + LEADERBOARD_KEY
 )
 
 
@@ -233,13 +251,9 @@ def _round(x: float | None, digits: int) -> float | None:
     return None if x is None else round(x, digits)
 
 
-def _standings_records(db: Path) -> list[dict]:
-    """One dict per player: ratings, W/L/D (games), fight statistics; best first."""
-    from leaderboard.store import Store
-
-    with Store(db) as store:
-        rows = store.standings()
-        stats = store.fight_stats()
+def _standings_records(rows: list, stats: dict) -> list[dict]:
+    """One dict per `StandingRow` of `rows` (in their order): ratings, W/L/D (games), and the
+    fight statistics of ``stats`` (`Store.fight_stats`, of the same scope)."""
     records = []
     for r in rows:
         f = stats[r.player_id]
@@ -270,6 +284,35 @@ def _cell(x: float | None, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+def _standings_cells(r: dict | None, player: str = "") -> list[str]:
+    """A record's cells under `STANDINGS_HEAD` (a player without games: dashes)."""
+    if r is None:
+        return [player, *["-"] * (len(STANDINGS_HEAD) - 1)]
+    return [
+        r["player"],
+        f"{r['elo']:.0f}",
+        f"{r['bt']:.0f}",
+        "" if r["bt_lower"] is None else f"{r['bt_lower']:.0f}..{r['bt_upper']:.0f}",
+        f"{r['wins']}/{r['losses']}/{r['draws']}",
+        _cell(r["hits_per_game"], ".2f"),
+        _cell(r["hits_taken_per_game"], ".2f"),
+        _cell(r["blocks_per_game"], ".2f"),
+        _cell(r["lost_by_fall"], ".0%"),
+        _cell(r["mean_steps"], ".0f"),
+    ]
+
+
+def _standings_table(head: list[str], lines: list[list[str]], title: str, key: str) -> Table:
+    """The standings as a rich table, `key` (what the columns count) as its caption; names
+    are never cut (a narrow terminal wraps the other columns first)."""
+    table = Table(title=title, caption=key)
+    for column in head:
+        table.add_column(column, no_wrap=column == "player")
+    for line in lines:
+        table.add_row(*line)
+    return table
+
+
 def leaderboard_cmd(
     db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
     format: Annotated[
@@ -285,14 +328,18 @@ def leaderboard_cmd(
 ) -> None:
     """Show the ratings and fight statistics.
 
-    Per player: Elo, Bradley-Terry with a 95% interval, wins/losses/draws and games (counting
-    games), hits landed and taken and blocks per game, the share of games lost by falling and
-    the mean game length. ``--plot`` draws Elo over matches and the head-to-head scores.
+    Per player: Elo, Bradley-Terry with a 95% interval, games won, lost and drawn, hits landed
+    and taken and blocks per game, the share of games lost by falling and the mean game length
+    (the table `arena tournament` ends with, over all games). ``--plot`` draws Elo over matches
+    and the head-to-head scores.
     """
     if not db.exists():
         console.print(f"[red]no league database at {db}; run `arena tournament` first")
         raise typer.Exit(2)
-    records = _standings_records(db)
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        records = _standings_records(store.standings(), store.fight_stats())
     if format == "json":
         typer.echo(json.dumps(records, indent=1))
     elif format == "csv":
@@ -303,27 +350,8 @@ def leaderboard_cmd(
         writer.writerows(records)
         typer.echo(out.getvalue().rstrip("\n"))
     elif format in ("table", "markdown"):
-        head = ["#", "player", "Elo", "BT", "BT 95%", "W", "L", "D", "games"]
-        head += ["hits", "taken", "blocks", "fell", "len"]
-        lines = [
-            [
-                str(i + 1),
-                r["player"],
-                f"{r['elo']:.0f}",
-                f"{r['bt']:.0f}",
-                "" if r["bt_lower"] is None else f"{r['bt_lower']:.0f}..{r['bt_upper']:.0f}",
-                str(r["wins"]),
-                str(r["losses"]),
-                str(r["draws"]),
-                str(r["games"]),
-                _cell(r["hits_per_game"], ".2f"),
-                _cell(r["hits_taken_per_game"], ".2f"),
-                _cell(r["blocks_per_game"], ".2f"),
-                _cell(r["lost_by_fall"], ".0%"),
-                _cell(r["mean_steps"], ".0f"),
-            ]
-            for i, r in enumerate(records)
-        ]
+        head = ["#", *STANDINGS_HEAD]
+        lines = [[str(i + 1), *_standings_cells(r)] for i, r in enumerate(records)]
         if format == "markdown":
             typer.echo(LEADERBOARD_KEY + "\n")
             typer.echo("| " + " | ".join(head) + " |")
@@ -331,10 +359,7 @@ def leaderboard_cmd(
             for line in lines:
                 typer.echo("| " + " | ".join(line) + " |")
         else:
-            table = Table(*head, title=f"leaderboard ({db})", caption=LEADERBOARD_KEY)
-            for line in lines:
-                table.add_row(*line)
-            console.print(table)
+            print_table(_standings_table(head, lines, f"leaderboard ({db})", LEADERBOARD_KEY))
     else:
         console.print(f"[red]unknown format {format!r}; choose table, json, csv or markdown")
         raise typer.Exit(2)

@@ -8,10 +8,11 @@ import signal
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options
+from arena.cli.common import ProgressBar, console, decode_options, games_bar, print_table
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -28,7 +29,7 @@ def agents_cmd() -> None:
         table.add_row(name, description)
     for c in zoo.champions():  # trained champions shipped with arena (`arena zoo`)
         table.add_row(c.ref, f"{c.algorithm} champion from the zoo; {c.headline()}")
-    console.print(table)
+    print_table(table)
 
 
 def zoo_cmd(
@@ -62,11 +63,17 @@ def zoo_cmd(
             c.headline(),
             c.commit[:10],
         )
-    console.print(table)
+    print_table(table)
 
 
 def train_cmd(
-    algo: Annotated[str | None, typer.Argument(help="Agent to train (see `arena agents`).")] = None,
+    algo: Annotated[
+        str | None,
+        typer.Argument(
+            help="Agent to train (see `arena agents`); needed to start a run, not with --resume "
+            "(nor with a --config that names one).",
+        ),
+    ] = None,
     steps: Annotated[int | None, typer.Option(help="Total env steps to train for.")] = None,
     num_envs: Annotated[int | None, typer.Option(help="Matches stepped together.")] = None,
     workers: Annotated[
@@ -98,8 +105,12 @@ def train_cmd(
         str | None, typer.Option(help="Trajectory dataset (offline agents: dt).")
     ] = None,
 ) -> None:
-    """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env).
+
+    `arena train ALGO` starts a run in runs/ALGO (or --out); `arena train --resume RUN_DIR`
+    continues one. A run is evaluated every eval.every env steps and once at its end.
+    """
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     from agents.errors import ArenaError
     from arena.training.config import load_config, resume_config
@@ -145,7 +156,7 @@ def train_cmd(
                 zoo.resolve(ref)
         trainer = Trainer(cfg, run_dir, resume=bool(resume))
     except ArenaError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
 
     columns = [
@@ -155,14 +166,14 @@ def train_cmd(
         TextColumn("{task.fields[stats]}"),
         TimeRemainingColumn(),
     ]
-    with Progress(*columns, console=console, transient=False) as bar:
+    with ProgressBar(*columns) as bar:
         task = bar.add_task(
             f"train {cfg.algo}", total=cfg.steps, completed=trainer.progress_steps, stats=""
         )
         online: list[Any] = [None]  # the fine-tuning task, once it starts
 
         def progress(m: dict[str, float]) -> None:
-            parts = [f"{m.get('time/fps', float('nan')):.0f} steps/s"]
+            parts = [f"{m['time/fps']:.0f} steps/s"] if "time/fps" in m else []  # (not evals)
             for key, label in (
                 ("train/episode_return", "return"),
                 ("selfplay/win_rate", "win"),
@@ -187,10 +198,12 @@ def train_cmd(
         try:
             summary = trainer.fit(progress)
         except KeyboardInterrupt:
-            console.print(f"\ninterrupted: checkpoint saved to {trainer.run.latest}")
+            console.print(
+                f"\ninterrupted: checkpoint saved to {trainer.run.latest}", soft_wrap=True
+            )
             raise typer.Exit(130) from None
         except ArenaError as exc:
-            console.print(f"[red]error:[/red] {exc}")
+            console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(1) from None
         finally:
             signal.signal(signal.SIGTERM, previous)
@@ -199,7 +212,10 @@ def train_cmd(
         done = f"{trainer.progress_steps:,} updates"
         if trainer.trainer_state.get("online_steps"):
             done += f" and {trainer.trainer_state['online_steps']:,} env steps of self-play"
-    console.print(f"trained {summary['algo']} for {done}; checkpoint {summary['checkpoint']}")
+    console.print(
+        f"trained {summary['algo']} for {done}; checkpoint {summary['checkpoint']}",
+        soft_wrap=True,  # a path to copy, whole
+    )
 
 
 def eval_cmd(
@@ -209,13 +225,17 @@ def eval_cmd(
     ] = None,
     opponent: Annotated[
         str | None,
-        typer.Option(help="Swordfight opponent: agent name, checkpoint or zoo:NAME [random]."),
+        typer.Option(
+            help="Swordfight opponent: agent name, checkpoint or zoo:NAME (default: random)."
+        ),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="Episodes (games) to play [10].")] = None,
+    episodes: Annotated[
+        int | None, typer.Option(help="Episodes (games) to play (default: 10).")
+    ] = None,
     max_steps: Annotated[
-        int | None, typer.Option(help="Swordfight: env steps per game [1000].")
+        int | None, typer.Option(help="Swordfight: env steps per game (default: 1000).")
     ] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed [0].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (default: 0).")] = None,
     explore: Annotated[
         bool | None,
         typer.Option(help="Swordfight: sample actions as in training (default: greedy)."),
@@ -223,7 +243,7 @@ def eval_cmd(
     config_file: Annotated[
         str | None,
         typer.Option(
-            "--config", help="TOML file of eval options; swordfight ones in [env_config]."
+            "--config", help="TOML file of eval options; swordfight ones in its env_config table."
         ),
     ] = None,
     set_: Annotated[
@@ -236,9 +256,8 @@ def eval_cmd(
     import dataclasses
     import json
 
-    import torch
-
     from arena.training.evaluation import EvalOptions, evaluate_checkpoint
+    from matches.series import one_torch_thread
 
     flags = {
         "env": env,
@@ -251,12 +270,29 @@ def eval_cmd(
     options = decode_options(EvalOptions, {}, config_file, set_, flags)
     # One game at a time, one observation per call: torch's default of a thread per core makes
     # each small policy call several times slower (9.7 ms against 1.5 ms per act here).
-    torch.set_num_threads(1)
-    report = evaluate_checkpoint(checkpoint, **dataclasses.asdict(options))
+    with one_torch_thread():
+        if json_:  # JSON alone on stdout
+            report = evaluate_checkpoint(checkpoint, **dataclasses.asdict(options))
+        else:
+            with games_bar() as bar:
+                task = bar.add_task("", total=None)
+                tally = {"won": 0, "drawn": 0, "lost": 0}
+
+                def progress(done: int, total: int, result) -> None:
+                    if result is not None:
+                        key = {None: "drawn", "learner": "won"}.get(result.winner, "lost")
+                        tally[key] += 1
+                    # (a Gymnasium task plays episodes, not games: no tally)
+                    text = ", ".join(f"{k} {v}" for k, v in tally.items()) if done else ""
+                    bar.update(task, completed=done, total=total, description=text)
+
+                report = evaluate_checkpoint(
+                    checkpoint, **dataclasses.asdict(options), progress=progress
+                )
     if json_:
         print(json.dumps(report))
         return
     table = Table("metric", "value", title=f"eval {checkpoint}")
     for k, v in report.items():
         table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
-    console.print(table)
+    print_table(table)

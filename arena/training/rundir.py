@@ -3,10 +3,11 @@
 RUN_DIR/config.toml          the full config used (re-read by --resume)
 RUN_DIR/checkpoints/latest.pt  agent weights, optimiser state, counters, trainer state
 RUN_DIR/pool/snap_*.pt       the opponent pool (the last `window` snapshots)
-RUN_DIR/metrics.jsonl        one JSON line of metrics per collected batch
+RUN_DIR/metrics.jsonl        one JSON line of metrics per collected batch (and one for the
+                             evaluation at the end of the run)
 RUN_DIR/metrics.rrd          the same metrics (and Elo) as Rerun time series
 RUN_DIR/elo.json             the learner's Elo and its evaluation games (survives resume)
-RUN_DIR/recordings/          evaluation matches now and then (.rrd)
+RUN_DIR/recordings/          evaluation matches every ``eval.every`` steps and at the end (.rrd)
 RUN_DIR/online/              offline agents fine-tuned by self-play: the games they played
                              (an `agents.datasets` trajectory dataset)
 """
@@ -28,6 +29,26 @@ MIN_FREE_BYTES = 64 * 2**20  #: refuse to start a run with less free disk than t
 
 class TrainError(ArenaError, RuntimeError):
     """A run cannot start or continue (unwritable directory, full disk, nothing to resume, ...)."""
+
+
+def checkpoint_name(path: str | os.PathLike) -> str | None:
+    """The name a checkpoint plays under as a tournament entrant: its run, its algorithm and its
+    env steps, as ``RUN-ALGO@STEPS`` (``RUN@STEPS`` where the run directory is named after its
+    algorithm, as ``runs/ALGO`` is by default). RUN is the run directory's name for a file in its
+    ``checkpoints/`` or ``pool/``, else the file's stem: ``runs/ppo/checkpoints/latest.pt`` after
+    20,480 steps plays as ``ppo@20480``, ``runs/big/pool/snap_000040960.pt`` of a SAC run as
+    ``big-sac@40960``. None where the file is missing or unreadable (validation says why)."""
+    from agents.checkpoint import metadata_of
+
+    path = Path(path)
+    try:
+        meta = metadata_of(path)
+        algo, steps = str(meta["algorithm"]), int(meta["steps"])
+    except Exception:
+        return None
+    full = path.resolve()
+    run = full.parent.parent.name if full.parent.name in ("checkpoints", "pool") else path.stem
+    return f"{run if run == algo else f'{run}-{algo}'}@{steps}"
 
 
 class RunDir:
