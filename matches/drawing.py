@@ -2,8 +2,10 @@
 
 The recorder knows nothing about swords: any env whose ``unwrapped`` object has the three
 `Drawable` methods gets its bodies drawn in Rerun. Shapes are static and attached to a body; each
-step the env gives every body's world pose. The env owns the concrete shape type (for the
-swordfight env, `arena.env.drawing.Shape`); this package only states what it reads of it.
+step the env gives every body's world pose. An env may also have the `Scenery` methods: the
+world-fixed shapes (floor, walls) and where the 3D view's eye starts. The env owns the concrete
+shape type (for the swordfight env, `arena.env.drawing.Shape`); this package only states what it
+reads of it. The world frame has z up, as in MuJoCo.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 class ShapeLike(Protocol):
     """One static shape fixed to a body, in that body's frame."""
 
-    body: int  #: index into `Drawable.draw_bodies()`
+    body: int  #: index into `Drawable.draw_bodies()` (ignored for `Scenery.draw_scenery()`)
     kind: Literal["capsule", "box", "sphere"]
     #: capsule: (radius, half_length) along the local z axis; box: half sizes; sphere: (radius,)
     size: tuple[float, ...]
@@ -41,3 +43,15 @@ class Drawable(Protocol):
         """Current world poses: positions ``(n_bodies, 3)`` and quaternions ``(n_bodies, 4)`` wxyz.
 
         Returns fresh arrays (the caller may keep them)."""
+
+
+@runtime_checkable
+class Scenery(Protocol):
+    """Optional: what the recorder draws of the world around the bodies, and from where."""
+
+    def draw_scenery(self) -> Sequence[ShapeLike]:
+        """Static shapes fixed to the world (floor, walls), in the world frame."""
+
+    def draw_eye(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the 3D view's eye starts: its position ``(3,)`` and the point it looks at
+        ``(3,)``, world frame, metres."""

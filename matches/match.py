@@ -9,7 +9,8 @@ The env may offer more than the PettingZoo surface (the swordfight env does); ea
 optional and has a default:
 
 - ``info[agent]["score"]`` ``{colour: hits}`` (default: hits counted from events),
-- ``info[agent]["events"]`` ``[{"type": "hit"|"block", "attacker", "target", "part"}]``,
+- ``info[agent]["events"]`` ``[{"type": "hit"|"block", "attacker", "target", "part"}]``, each
+  optionally with ``"pos"``, the world contact point (the recorder marks it in 3D),
 - ``info[agent]["diverged"]``, and at the last step ``info[agent]["winner"]`` (a colour or None)
   and ``info[agent]["end_reason"]`` (default winner: higher score, else higher return),
 - ``info[agent]["down"]``: that fighter went down this step (default: a game whose end reason

@@ -8,11 +8,17 @@ without it still gets its cameras, rewards, score, events and actions recorded. 
 - ``/red/camera``: the head camera image per step,
 - ``/score/red``, ``/reward/red/<term>``, ``/reward/red/total``, ``/action/red``: Scalars,
 - ``/events``: TextLog lines for hits, blocks and the result, naming the body part,
+- ``/contacts``: Points3D at the contact point of each hit (orange) and block (cyan), shown for
+  `MARK_SECONDS` from the step it happened (events that carry a ``"pos"``),
+- ``/scene/<name>``: the world-fixed shapes (floor, walls) of an env with `Scenery`, static,
 - ``/match``: a static TextDocument with the entrants, seed and result.
 
-Timelines ``step`` (env steps; 0 is the state after reset) and ``time`` (seconds, ``env.dt`` per
-step, 1 if the env has no ``dt``). Logging a whole match with `send_columns` costs about 120 us
-per frame against 1-5 ms per frame with one `log` call per step (DESIGN.md), hence the buffers.
+The file carries a default blueprint (`blueprint`): the 3D scene (its eye where the env's
+``draw_eye`` puts it), both head cameras, the score and reward-term plots and the event log, on
+the ``time`` timeline. Timelines ``step`` (env steps; 0 is the state after reset) and ``time``
+(seconds, ``env.dt`` per step, 1 if the env has no ``dt``). Logging a whole match with
+`send_columns` costs about 120 us per frame against 1-5 ms per frame with one `log` call per step
+(DESIGN.md), hence the buffers.
 Each recorder owns its own `rr.RecordingStream` writing to its file, so matches recorded in
 parallel worker processes never share a stream; the file appears atomically when complete.
 """
@@ -31,6 +37,11 @@ import numpy as np
 from matches.drawing import ShapeLike
 
 log = logging.getLogger(__name__)
+
+#: how long a hit or block stays marked at its contact point in the 3D view, seconds
+MARK_SECONDS = 0.5
+#: marker colour (RGB) and radius (metres) per event type
+MARK_STYLE = {"hit": ((255, 150, 0), 0.06), "block": ((60, 200, 255), 0.05)}
 
 
 def _quat_xyzw(wxyz: np.ndarray) -> np.ndarray:
@@ -78,6 +89,10 @@ class MatchRecorder:
         )
         self.bodies: list[str] = list(self.env.draw_bodies()) if self.drawable else []
         self.shapes: list[ShapeLike] = list(self.env.draw_shapes()) if self.drawable else []
+        scenery = getattr(self.env, "draw_scenery", None)
+        self.scenery: list[ShapeLike] = list(scenery()) if callable(scenery) else []
+        eye = getattr(self.env, "draw_eye", None)
+        self.eye = tuple(np.asarray(v, dtype=np.float64) for v in eye()) if callable(eye) else None
         # Images come from the observation when it holds them (free); otherwise from the env's
         # camera_images(), which renders again and costs about as much as the obs did.
         self.image_source = None
@@ -99,6 +114,7 @@ class MatchRecorder:
         self.actions: dict[str, list[np.ndarray]] = {c: [] for c in self.colours}
         self.action_steps: dict[str, list[int]] = {c: [] for c in self.colours}
         self.events: list[tuple[int, str, str]] = []
+        self.marks: list[tuple[int, str, np.ndarray]] = []  # (step, "hit" | "block", (3,) point)
         self._capture(0, obs, infos)
 
     def on_step(self, step, prev_obs, actions, obs, rewards, terminations, truncations, infos):
@@ -116,6 +132,8 @@ class MatchRecorder:
             self.events.append((step, *_describe(ev)))
             if ev.get("type") == "hit" and ev.get("attacker") in self.hits:
                 self.hits[ev["attacker"]] += 1
+            if ev.get("type") in MARK_STYLE and ev.get("pos") is not None:
+                self.marks.append((step, ev["type"], np.asarray(ev["pos"], dtype=np.float32)))
         self._capture(step, obs, infos)
 
     def _capture(self, step: int, obs: dict, infos: dict) -> None:
@@ -147,14 +165,19 @@ class MatchRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".part")
         rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
-        rec.save(tmp)
+        rec.save(tmp, default_blueprint=self.blueprint())
 
         def index(steps: list[int]) -> list:
             s = np.asarray(steps, dtype=np.int64)
             return [rr.TimeColumn("step", sequence=s), rr.TimeColumn("time", duration=s * self.dt)]
 
+        rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("/match", rr.TextDocument(_summary(result, self.colours)), static=True)
+        for i, shape in enumerate(self.scenery):
+            for archetype in _shape_archetypes({shape.kind: [shape]}):
+                rec.log(f"/scene/{_entity_name(shape.name) or f'shape{i}'}", archetype, static=True)
         self._write_bodies(rec, index(self.steps))
+        self._write_marks(rec, index)
         for c in self.colours:
             if self.frames[c]:
                 frames = np.stack(self.frames[c])  # (T, H, W, 3)
@@ -203,6 +226,88 @@ class MatchRecorder:
         rec.disconnect()
         os.replace(tmp, self.path)
         return str(self.path)
+
+    def blueprint(self) -> Any:
+        """The viewer layout saved with the recording: on the left the 3D scene over the head
+        cameras, on the right the score, the reward terms (a tab per fighter) and the event log
+        (beside the match summary)."""
+        import rerun.blueprint as rrb
+
+        left = []
+        if self.bodies or self.scenery:
+            not_3d = ["/score/**", "/reward/**", "/action/**", "/events/**", "/match"]
+            not_3d += [f"/{c}/camera" for c in self.colours]
+            eye = None
+            if self.eye is not None:
+                eye = rrb.EyeControls3D(position=self.eye[0], look_target=self.eye[1])
+            left.append(
+                rrb.Spatial3DView(
+                    origin="/",
+                    name="arena",
+                    contents=["+ /**", *(f"- {p}" for p in not_3d)],
+                    eye_controls=eye,
+                    line_grid=not self.scenery,  # a drawn floor replaces the grid
+                )
+            )
+        cameras = [
+            rrb.Spatial2DView(origin=f"/{c}/camera", name=f"{c} camera")
+            for c in self.colours
+            if self.frames[c]
+        ]
+        if cameras:
+            left.append(rrb.Horizontal(*cameras))
+        rewarded = [c for c in self.colours if self.rewards[c]]
+        right = [
+            rrb.TimeSeriesView(origin="/score", name="score"),
+            rrb.Tabs(
+                *(rrb.TimeSeriesView(origin=f"/reward/{c}", name=f"reward {c}") for c in rewarded)
+            ),
+            rrb.Tabs(
+                rrb.TextLogView(origin="/events", name="events"),
+                rrb.TextDocumentView(origin="/match", name="match"),
+            ),
+        ]
+        shares = [3, 1][: len(left)]
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(*left, row_shares=shares),
+                rrb.Vertical(*right, row_shares=[1, 2, 1]),
+                column_shares=[3, 2],
+            ),
+            rrb.TimePanel(timeline="time"),
+        )
+
+    def _write_marks(self, rec: Any, index: Any) -> None:
+        """Each hit and block as a point at its contact, from its step for `MARK_SECONDS`: one row
+        wherever the set of live marks changes (an empty row clears them)."""
+        import rerun as rr
+
+        if not self.marks:
+            return
+        life = max(1, round(MARK_SECONDS / self.dt))  # steps
+        ends = {s + life for s, *_ in self.marks if s + life <= self.steps[-1]}
+        changes = sorted({s for s, *_ in self.marks} | ends)  # marks alive at the end stay
+        steps, lengths, pos, colors, radii, labels = [], [], [], [], [], []
+        for t in changes:
+            live = [(kind, p) for s, kind, p in self.marks if s <= t < s + life]
+            steps.append(t)
+            lengths.append(len(live))
+            for kind, p in live:
+                colour, radius = MARK_STYLE[kind]
+                pos.append(p)
+                colors.append(colour)
+                radii.append(radius)
+                labels.append(kind)
+        rec.send_columns(
+            "/contacts",
+            indexes=index(steps),
+            columns=rr.Points3D.columns(
+                positions=np.asarray(pos, dtype=np.float32).reshape(-1, 3),
+                colors=colors,
+                radii=radii,
+                labels=labels,
+            ).partition(lengths),
+        )
 
     def _write_bodies(self, rec: Any, indexes: list) -> None:
         import rerun as rr
@@ -283,6 +388,11 @@ def _shape_archetypes(kinds: Mapping[str, list[ShapeLike]]) -> list[Any]:
         else:
             log.warning("cannot draw shape kind %r; skipped", kind)
     return out
+
+
+def _entity_name(name: str) -> str:
+    """`name` as one entity-path part (no slashes or spaces)."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
 def _describe(ev: Mapping[str, Any]) -> tuple[str, str]:

@@ -182,6 +182,11 @@ def test_hit_and_block_on_hand_built_states(target, kind):
     assert events, "no contact event from a blade inside the opponent"
     assert events[0]["type"] == kind and events[0]["attacker"] == "red"
     assert events[0]["target"] == "blue"
+    # the contact point: on red's blade, inside the blue part put there
+    point = env.data.geom_xpos[
+        mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, f"blue/{target}")
+    ]
+    assert np.linalg.norm(np.subtract(events[0]["pos"], point)) < 0.15
     if kind == "hit":
         assert events[0]["part"] == target
         assert infos["red"]["reward_terms"]["hit"] == 1.0

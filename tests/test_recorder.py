@@ -22,6 +22,34 @@ def read_rrd(path) -> dict[str, dict[str, list]]:
     return out
 
 
+def read_blueprint(path) -> dict[str, dict[str, list]]:
+    """{blueprint entity path: {component column: values}} of the .rrd's blueprint store."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    out: dict[str, dict[str, list]] = {}
+    for chunk in reader.stream(store=store):
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:  # components; the log_time index has no Python datetime form
+                out.setdefault(chunk.entity_path, {}).setdefault(name, []).extend(
+                    batch.column(name).to_pylist()
+                )
+    return out
+
+
+def views(blueprint: dict) -> dict[str, list[str]]:
+    """{view kind ("3D", "2D", "TimeSeries", ...): [space origins]} of a blueprint."""
+    out: dict[str, list[str]] = {}
+    for cols in blueprint.values():
+        for kind, origin in zip(
+            cols.get("ViewBlueprint:class_identifier", []),
+            cols.get("ViewBlueprint:space_origin", []),
+            strict=True,
+        ):
+            out.setdefault(kind[0], []).append(origin[0])
+    return out
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "m.rrd"
@@ -78,6 +106,71 @@ def test_recording_holds_both_cameras_score_rewards_actions_and_events(recorded)
     assert "chaser" in data["static:/match"]["TextDocument:text"][0][0]
 
 
+def test_recording_carries_its_blueprint_scenery_and_eye(recorded):
+    _, data, path = recorded
+    bp = read_blueprint(path)
+    v = views(bp)
+    assert v["3D"] == ["/"] and sorted(v["2D"]) == ["/blue/camera", "/red/camera"]
+    assert set(v["TimeSeries"]) == {"/score", "/reward/red", "/reward/blue"}
+    assert v["TextLog"] == ["/events"] and v["TextDocument"] == ["/match"]
+    (eye,) = [c for k, c in bp.items() if k.endswith("/EyeControls3D")]
+    assert eye["EyeControls3D:position"][0][0] == pytest.approx([0.0, -6.0, 3.0])
+    assert eye["EyeControls3D:look_target"][0][0] == pytest.approx([0.0, 0.0, 0.5])
+    (timeline,) = [
+        c["TimePanelBlueprint:timeline"] for c in bp.values() if "TimePanelBlueprint:timeline" in c
+    ]
+    assert timeline == [["time"]]
+    # the 3D view shows the bodies, scenery and marks, not the images or plots
+    (query,) = [c["ViewContents:query"][0] for c in bp.values() if "+ /**" in str(c)]
+    assert {"- /red/camera", "- /score/**", "- /events/**"} <= set(query)
+    floor = data["static:/scene/floor"]
+    assert floor["Boxes3D:half_sizes"][0] == [pytest.approx([2.5, 2.5, 0.01])]
+    assert floor["Boxes3D:centers"][0] == [pytest.approx([0.0, 0.0, -0.01])]
+    assert data["static:/"]["ViewCoordinates:xyz"]  # z up
+
+
+def test_hits_and_blocks_are_marked_at_their_contact_point_for_a_moment(tmp_path):
+    from matches.recorder import MARK_SECONDS
+
+    seen = []  # (step, event) as the env reported them
+
+    class Logged(toy_tag.ToyTag):
+        def step(self, actions):
+            out = super().step(actions)
+            seen.extend((self.t, ev) for ev in out[4]["red"]["events"])
+            return out
+
+    class Jabber(Chaser):
+        """Closes in, then attacks every `every`-th step only: hits apart, and blocks where
+        both attack at once."""
+
+        def __init__(self, every: int):
+            super().__init__()
+            self.every, self.t = every, 0
+
+        def act(self, obs, state=None, **kw):
+            self.t += 1
+            action, state = super().act(obs, state, **kw)
+            action[:, 2] = np.where((action[:, 2] > 0) & (self.t % self.every == 0), 1.0, -1.0)
+            return action, state
+
+    r = play_match(
+        lambda: Logged(max_steps=60), Jabber(15), Jabber(30), seed=1, recorder=tmp_path / "m.rrd"
+    )
+    marks = read_rrd(r.recording)["/contacts"]
+    life = round(MARK_SECONDS / Logged.dt)  # 10 steps
+    assert {ev["type"] for _, ev in seen} == {"hit", "block"}, seen
+    assert [] in marks["Points3D:positions"]  # a mark went before the end
+    assert marks["step"] == sorted(marks["step"])
+    for step in range(r.steps + 1):  # what the viewer shows at each step: the latest row
+        row = max((i for i, s in enumerate(marks["step"]) if s <= step), default=None)
+        shown = [] if row is None else marks["Points3D:positions"][row]
+        labels = [] if row is None else marks["Points3D:labels"][row]
+        live = [ev for t, ev in seen if t <= step < t + life]
+        assert shown == [pytest.approx(list(ev["pos"])) for ev in live], step
+        assert labels == [ev["type"] for ev in live]
+
+
 def test_env_without_drawable_still_records_cameras_and_score(tmp_path):
     env = lambda: toy_tag.parallel_env(max_steps=20, bare=True)  # noqa: E731
     r = play_match(env, Still(), Still(), seed=0, recorder=tmp_path / "bare.rrd")
@@ -105,3 +198,29 @@ def test_swordfight_recording_holds_both_fighters(tmp_path):
             k.startswith(f"/reward/{colour}/") and k != f"/reward/{colour}/total" for k in data
         )
     assert data["/red/body/torso"]["time"][1] == np.timedelta64(25, "ms")
+
+
+def test_swordfight_recording_draws_the_floor_and_walls_sized_from_the_config(tmp_path):
+    """The CI check of the view: the blueprint, the floor and the walls are in the .rrd."""
+    from arena import swordfight_v0
+
+    env = lambda: swordfight_v0.parallel_env(max_steps=5, arena_size=2.0)  # noqa: E731
+    r = play_match(env, Still(21), Still(21), seed=0, recorder=tmp_path / "sf.rrd")
+    data = read_rrd(r.recording)
+    floor = data["static:/scene/floor"]
+    assert floor["Boxes3D:half_sizes"][0] == [pytest.approx([2.0, 2.0, 0.01])]
+    walls = {k.rpartition("/")[2]: v for k, v in data.items() if k.startswith("static:/scene/wall")}
+    centres = {k: w["Boxes3D:centers"][0][0][:2] for k, w in walls.items()}
+    assert centres == {
+        "wall_px": pytest.approx([2.05, 0.0]),
+        "wall_nx": pytest.approx([-2.05, 0.0]),
+        "wall_py": pytest.approx([0.0, 2.05]),
+        "wall_ny": pytest.approx([0.0, -2.05]),
+    }
+    bp = read_blueprint(r.recording)
+    v = views(bp)
+    assert v["3D"] == ["/"] and sorted(v["2D"]) == ["/blue/camera", "/red/camera"]
+    (eye,) = [c for k, c in bp.items() if k.endswith("/EyeControls3D")]
+    position, target = swordfight_v0.parallel_env(arena_size=2.0).draw_eye()
+    assert eye["EyeControls3D:position"][0][0] == pytest.approx(position, abs=1e-5)
+    assert position[1] < -2.0 and position[2] > 1.0  # beside the arena, above the walls

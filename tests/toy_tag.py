@@ -2,9 +2,9 @@
 
 It mimics the swordfight env's surface without any physics: agents ``["red", "blue"]``, Dict
 observations ``{"vision": uint8 (10, 10, 3), "proprio": float32 (4,)}``, Box actions
-``(3,)`` in [-1, 1] (move x, move y, attack), the `matches.drawing.Drawable` methods,
-``camera_images()``, ``dt`` and the info keys ``reward_terms``, ``score``, ``events``,
-``diverged`` and, at the final step, ``winner`` and ``end_reason``.
+``(3,)`` in [-1, 1] (move x, move y, attack), the `matches.drawing.Drawable` and `Scenery`
+methods, ``camera_images()``, ``dt`` and the info keys ``reward_terms``, ``score``, ``events``
+(with a contact ``pos``), ``diverged`` and, at the final step, ``winner`` and ``end_reason``.
 
 An attack (action[2] > 0) lands a hit on an opponent within `reach`; if the opponent attacks in
 the same step it is a block instead. ``bare=True`` leaves out every optional info key and the
@@ -109,15 +109,16 @@ class BareTag(ParallelEnv):
         close = np.linalg.norm(self.pos[0] - self.pos[1]) < self.reach
         attack = act[:, 2] > 0
         events, reward = [], np.zeros(2)
+        contact = (*(0.5 * (self.pos[0] + self.pos[1])), 0.8)  # between the two, head high
         for i, a in enumerate(AGENTS):
             if close and attack[i]:
                 target = AGENTS[1 - i]
+                ev = {"attacker": a, "target": target, "pos": contact}
                 if attack[1 - i]:
-                    ev = {"type": "block", "attacker": a, "target": target, "part": "sword"}
-                    events.append(ev)
+                    events.append({"type": "block", **ev, "part": "sword"})
                 else:
                     part = "head" if self.rng.random() < 0.3 else "torso"
-                    events.append({"type": "hit", "attacker": a, "target": target, "part": part})
+                    events.append({"type": "hit", **ev, "part": part})
                     self.score[a] += 1
                     reward[i] += 1.0
                     reward[1 - i] -= 1.0
@@ -177,6 +178,14 @@ class ToyTag(BareTag):
 
     def camera_images(self) -> dict[str, np.ndarray]:
         return {a: self._image(i) for i, a in enumerate(AGENTS)}
+
+    # -- Scenery -------------------------------------------------------------------------------
+    def draw_scenery(self) -> list[Shape]:
+        q, grey = (1.0, 0.0, 0.0, 0.0), (120, 120, 120)
+        return [Shape(-1, "box", (2.5, 2.5, 0.01), (0.0, 0.0, -0.01), q, grey, "floor")]
+
+    def draw_eye(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([0.0, -6.0, 3.0]), np.array([0.0, 0.0, 0.5])
 
 
 def parallel_env(bare: bool = False, **config) -> BareTag:

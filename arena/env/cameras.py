@@ -184,6 +184,15 @@ class SceneCamera:
         self.camera.elevation, self.camera.azimuth = -25.0, 90.0
         self.renderer: mujoco.Renderer | None = None
 
+    def eye(self) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's position and the point it looks at, world frame (what a 3D viewer needs
+        to start from the same view)."""
+        c = self.camera
+        lookat = np.array(c.lookat, dtype=np.float64)
+        el, az = np.radians(c.elevation), np.radians(c.azimuth)
+        forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        return lookat - c.distance * forward, lookat
+
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """One (height, width, 3) uint8 frame of `data`."""
         if self.renderer is None:

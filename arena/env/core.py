@@ -269,8 +269,8 @@ class SwordfightCore:
         Returns a dict of fresh arrays: ``obs`` ({"vision": (N,2,H,W,3), "proprio": (N,2,D)}),
         ``reward`` (N,2), ``terms`` (N,2,5) in `TERMS` order, ``terminated``/``truncated``
         (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``down`` (N,2: knocked down this
-        step), ``events`` (a list per match of {"type", "attacker", "target", "part"} dicts),
-        ``winner`` (N,) -1 draw/none, 0, 1.
+        step), ``events`` (a list per match of {"type", "attacker", "target", "part", "pos"}
+        dicts, "pos" the world contact point in metres), ``winner`` (N,) -1 draw/none, 0, 1.
 
         A knocked-down fighter loses whatever the score; if both go down in the same step the
         score decides. Otherwise the fighter with more hits wins.
@@ -280,7 +280,7 @@ class SwordfightCore:
         running = ~self.done
         ctrl = self.action_to_ctrl(actions)
         new_hits = np.zeros((n, 2))
-        events: list[list[dict[str, str]]] = [[] for _ in range(n)]
+        events: list[list[dict[str, Any]]] = [[] for _ in range(n)]
         skip = self.config.frame_skip
         for i in range(n) if running.all() else np.flatnonzero(running):
             d = self.datas[i]
@@ -350,6 +350,7 @@ class SwordfightCore:
             return  # the common case: feet on the floor, no blade touching anything
         touching = np.zeros((2, 3), bool)
         first_target = [[-1, -1, -1], [-1, -1, -1]]
+        first_contact = [[-1, -1, -1], [-1, -1, -1]]  # its index in d.contact
         for f in (0, 1):
             codes = self.events_table[f][pairs[:, 0], pairs[:, 1]]
             for code in (_HIT, _BLOCK):
@@ -358,6 +359,7 @@ class SwordfightCore:
                     touching[f, code] = True
                     a, b = pairs[where[0]]
                     first_target[f][code] = b if self.layout.geom_owner[b] == 1 - f else a
+                    first_contact[f][code] = where[0]
         # A blade on the shield is a block, even where it also grazes the body behind it.
         touching[:, _HIT] &= ~touching[:, _BLOCK]
         # A contact counts once: a new hit (or block) needs the blade to have left first.
@@ -376,6 +378,7 @@ class SwordfightCore:
                     "attacker": FIGHTERS[f],
                     "target": FIGHTERS[target],
                     "part": self.layout.geom_part[first_target[f][code]],
+                    "pos": tuple(float(x) for x in d.contact.pos[first_contact[f][code]]),
                 }
             )
 

@@ -11,7 +11,7 @@ from typing import Literal
 class Shape:
     """One static shape fixed to a body, in that body's frame."""
 
-    body: int  #: index into ``draw_bodies()``
+    body: int  #: index into ``draw_bodies()``; -1 for the world (``draw_scenery()``)
     kind: Literal["capsule", "box", "sphere"]
     #: capsule: (radius, half_length) along the local z axis; box: half sizes (x, y, z);
     #: sphere: (radius,)

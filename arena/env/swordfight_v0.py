@@ -54,9 +54,9 @@ no reward.
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
 ``blocks``, ``down`` (this fighter was knocked down this step), ``events`` (this step's hits and
-blocks: type, attacker, target, body part), ``diverged``, ``step``; on the final step also
-``winner`` ("red", "blue" or None for a draw) and ``end_reason`` ("hits_to_win", "knockdown",
-"time_limit" or "diverged").
+blocks: type, attacker, target, body part, ``pos`` the world contact point), ``diverged``,
+``step``; on the final step also ``winner`` ("red", "blue" or None for a draw) and
+``end_reason`` ("hits_to_win", "knockdown", "time_limit" or "diverged").
 
 With ``numeric_infos=True`` each agent's info holds the same keys on every step, each a number or
 a fixed-shape array, which is what torchrl's ``PettingZooWrapper`` needs to build specs:
@@ -322,6 +322,38 @@ class SwordfightParallelEnv(ParallelEnv):
     def draw_poses(self) -> tuple[np.ndarray, np.ndarray]:
         bodies = self.core.layout.fighter_bodies.reshape(-1)
         return self.data.xpos[bodies].copy(), self.data.xquat[bodies].copy()
+
+    def draw_scenery(self) -> list[Shape]:
+        """The floor and the four walls, in the world frame (``body`` -1). The floor, a MuJoCo
+        plane, is drawn as a box 2 cm thick whose top is the ground."""
+        m, L = self.model, self.core.layout
+        shapes = []
+        for g in np.flatnonzero(L.geom_owner == -1):
+            colour = tuple(int(c) for c in np.clip(m.geom_rgba[g, :3] * 255, 0, 255))
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or f"geom{g}"
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
+                size, pos = (*m.geom_size[g, :2], 0.01), m.geom_pos[g] - (0.0, 0.0, 0.01)
+            elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                size, pos = m.geom_size[g], m.geom_pos[g]
+            else:
+                continue
+            shapes.append(
+                Shape(
+                    body=-1,
+                    kind="box",
+                    size=tuple(float(x) for x in size),
+                    pos=tuple(float(x) for x in pos),
+                    quat=tuple(float(x) for x in m.geom_quat[g]),
+                    color=colour,
+                    name=name,
+                )
+            )
+        return shapes
+
+    def draw_eye(self) -> tuple[np.ndarray, np.ndarray]:
+        """The third-person camera of ``render_mode="rgb_array"``: its position and the point it
+        looks at (world frame, metres), beside the line the fighters start on, above the walls."""
+        return self._scene.eye()
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
