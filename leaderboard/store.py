@@ -20,6 +20,11 @@ Tables::
                    tournament_id, colour, player_id, opponent_id, score (1 / 0.5 / 0),
                    hits, hits_taken, blocks, fell, steps, end_reason
 
+Recordings: ``recording_path`` is kept relative to the database's folder (absolute when the file
+lies outside it), whatever working directory the caller passed it from, so `Store.recording_file`
+finds the file from any directory; rows stored before that was so hold a path relative to where
+their tournament ran, which `recording_file` still tries.
+
 Fight statistics: ``hits_*`` are hits landed, ``blocks_*`` blocks made (as the one attacked),
 ``fell_*`` 1 where that fighter went down (a knockdown), 0 where it did not; ``steps`` is the
 game's length and ``end_reason`` how it ended ("hits_to_win", "knockdown", "time_limit",
@@ -55,6 +60,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -196,7 +202,7 @@ class MatchRow:
     steps: int | None
     end_reason: str | None
     forfeit_reason: str | None
-    recording_path: str | None
+    recording_path: str | None  #: relative to the database's folder (`Store.recording_file`)
     created: str
     hits_red: int | None = None  #: hits landed (None: not recorded)
     hits_blue: int | None = None
@@ -552,10 +558,11 @@ class Store:
         """Write one match and (if ``rated``) both players' Elo updates in one transaction.
 
         ``result`` is the winning side ('red' / 'blue') or 'draw'; a forfeit is a win for the
-        side that did not forfeit, with ``forfeit_reason`` set. The fight statistics (hits
-        landed, blocks made, whether the fighter went down) are given for both sides or for
-        neither (None: unknown). The Elo update starts from each
-        player's latest stored rating, read inside the transaction. Raises
+        side that did not forfeit, with ``forfeit_reason`` set. ``recording_path`` is a path as
+        seen from the working directory (stored relative to the database's folder). The fight
+        statistics (hits landed, blocks made, whether the fighter went down) are given for both
+        sides or for neither (None: unknown). The Elo update starts from each player's latest
+        stored rating, read inside the transaction. Raises
         `DuplicateMatchError` if ``(tournament_id, schedule_index)`` is already recorded (then
         nothing is written), KeyError for unknown players.
         """
@@ -585,7 +592,7 @@ class Store:
             steps,
             end_reason,
             forfeit_reason,
-            None if recording_path is None else str(recording_path),
+            None if recording_path is None else self._stored_path(recording_path),
             *(None if v is None else int(v) for pair in fight.values() for v in pair),
         )
         try:
@@ -638,6 +645,45 @@ class Store:
             "VALUES (?, ?, ?, ?)",
             [(pid, match_id, before, after) for pid, before, after in rows],
         )
+
+    def _stored_path(self, path: str | Path) -> str:
+        """`path` (from the working directory) as the store keeps it: relative to the
+        database's folder when the file lies inside it, else absolute."""
+        full = Path(os.path.abspath(path))
+        folder = Path(os.path.abspath(self.path.parent))
+        return str(full.relative_to(folder) if full.is_relative_to(folder) else full)
+
+    def set_recording_path(self, match_id: int, path: str | Path | None) -> None:
+        """Point a match at its recording (None: none), e.g. after renaming the file."""
+        stored = None if path is None else self._stored_path(path)
+        try:
+            with self._transaction() as c:
+                cur = c.execute(
+                    "UPDATE matches SET recording_path = ? WHERE id = ?", (stored, match_id)
+                )
+                if cur.rowcount != 1:
+                    raise KeyError(f"no match {match_id} in {self.path}")
+        except sqlite3.Error as e:
+            raise self._wrap(e) from e
+
+    def recording_file(self, match: MatchRow) -> Path | None:
+        """Where `match`'s recording is, from this working directory (None: not recorded): the
+        stored path against the database's folder; for a row from before paths were stored that
+        way, against the working directory if the file is there and not beside the database.
+        The path may not exist (a deleted recording)."""
+        if not match.recording_path:
+            return None
+        beside_db = self.path.parent / match.recording_path  # an absolute path stays itself
+        if not beside_db.exists() and Path(match.recording_path).exists():
+            return Path(match.recording_path)
+        return beside_db
+
+    def get_match(self, match_id: int) -> MatchRow:
+        """A match by id (KeyError if unknown)."""
+        row = self._conn.execute("SELECT * FROM matches WHERE id = ?", (match_id,)).fetchone()
+        if row is None:
+            raise KeyError(f"no match {match_id} in {self.path}")
+        return MatchRow(**row)
 
     def matches(self, tournament_id: int | None = None) -> list[MatchRow]:
         """Matches of one tournament (by schedule index), or all matches (by id) if None."""

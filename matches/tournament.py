@@ -17,8 +17,11 @@ Resume (``resume=True``) replays the bracket from the stored results and skips e
 index already in the store, so no match is lost or counted twice; the Elo ratings continue from
 the stored ones.
 
-Recording: ``record="all"`` writes every game's .rrd to ``record_dir``; ``"finals"`` only the
-games of a bracket's final round; each match row keeps its recording path.
+Recording: ``record="all"`` writes every game's .rrd to ``record_dir``/<tournament>; ``"finals"``
+only the games of a bracket's final round. A game is written as
+``pending-<schedule index>_<red>_vs_<blue>.rrd`` and, once stored, renamed
+``match-<id>_<red>_vs_<blue>.rrd`` after its match id, the id ``arena replay`` takes; the match
+row keeps that path (relative to the database's folder, see `leaderboard.store`).
 """
 
 from __future__ import annotations
@@ -498,7 +501,7 @@ def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archi
                 continue
             if config.record == "all" or (config.record == "finals" and bracket.is_final(p)):
                 red, blue = _red_blue(job.a, job.b, job.a_colour)
-                name = f"{job.index:05d}_{_slug(red.name)}_vs_{_slug(blue.name)}.rrd"
+                name = f"pending-{job.index:05d}_{_slug(red.name)}_vs_{_slug(blue.name)}.rrd"
                 job = dataclasses.replace(job, record_path=str(record_dir / name))
             if archive is not None:
                 job = dataclasses.replace(job, keep_episodes=True)
@@ -506,14 +509,20 @@ def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archi
     return jobs, stored
 
 
+def recording_name(match_id: int, red: str, blue: str) -> str:
+    """The file name of a stored game's recording: it starts with the id ``arena replay`` takes."""
+    return f"match-{match_id}_{_slug(red)}_vs_{_slug(blue)}.rrd"
+
+
 def _record(store, t, players, p, job, result) -> None:
-    """One game into the store: the match row and both Elo updates, one transaction."""
+    """One game into the store: the match row and both Elo updates, one transaction; then its
+    recording renamed after the match id."""
     from leaderboard.store import DuplicateMatchError
 
     red, blue = _red_blue(result.a, result.b, result.a_colour)
     side = {result.a: result.a_colour, result.b: result.b_colour}
     try:
-        store.record_match(
+        stored = store.record_match(
             red_id=players[red],
             blue_id=players[blue],
             result="draw" if result.winner is None else side[result.winner],
@@ -536,6 +545,23 @@ def _record(store, t, players, p, job, result) -> None:
         )
     except DuplicateMatchError:  # another process resumed the same tournament: keep its row
         log.warning("game %d of %s was already recorded; kept that one", job.index, t.name)
+        return
+    if result.recording is None:
+        return
+    # The match id exists only once the row is written, hence the rename after it; should the
+    # path update fail, the file gets back the first name, which the row still holds.
+    pending = Path(result.recording)
+    final = pending.with_name(recording_name(stored.match_id, red, blue))
+    try:
+        os.replace(pending, final)
+    except OSError as exc:
+        log.warning("kept %s under its first name (%s)", pending, exc)
+        return
+    try:
+        store.set_recording_path(stored.match_id, final)
+    except BaseException:
+        os.replace(final, pending)
+        raise
 
 
 def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary:

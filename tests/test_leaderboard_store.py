@@ -51,7 +51,7 @@ def test_round_trip(tmp_path: Path) -> None:
             score_blue=2.5,
             steps=900,
             end_reason="knockout",
-            recording_path="rec/0.rrd",
+            recording_path=tmp_path / "rec/0.rrd",
         )
         s.record_match(
             tournament_id=t.id,
@@ -95,6 +95,56 @@ def test_round_trip(tmp_path: Path) -> None:
         assert history[0].elo_before == 1200 and history[1].elo_before == history[0].elo_after
         s.set_tournament_status(t2.id, "finished")
         assert s.get_tournament(t2.id).status == "finished"
+
+
+def test_recording_paths_resolve_from_any_working_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A tournament run in one folder, its recordings replayed from another (issue 13)."""
+    run, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
+    (run / "recordings").mkdir(parents=True)
+    elsewhere.mkdir()
+    outside = tmp_path / "outside.rrd"
+    for f in (run / "recordings/a.rrd", outside):
+        f.write_bytes(b"rrd")
+    monkeypatch.chdir(run)
+    with Store("league.db") as s:  # paths as a tournament passes them: from its folder
+        a, b = two_players(s)
+        inside = s.record_match(
+            red_id=a, blue_id=b, result="red", recording_path="recordings/a.rrd"
+        )
+        beyond = s.record_match(red_id=a, blue_id=b, result="red", recording_path="../outside.rrd")
+        bare = s.record_match(red_id=a, blue_id=b, result="draw")
+    monkeypatch.chdir(elsewhere)
+    with Store(run / "league.db") as s:
+        m_in, m_out, m_bare = (s.get_match(r.match_id) for r in (inside, beyond, bare))
+        assert m_in.recording_path == "recordings/a.rrd"  # beside the db: relative to it
+        assert m_out.recording_path == str(outside)  # outside its folder: absolute
+        assert s.recording_file(m_in).resolve() == (run / "recordings/a.rrd").resolve()
+        assert s.recording_file(m_out) == outside and s.recording_file(m_bare) is None
+        s.set_recording_path(inside.match_id, run / "recordings/b.rrd")
+        assert s.get_match(inside.match_id).recording_path == "recordings/b.rrd"
+        with pytest.raises(KeyError):
+            s.get_match(99)
+        with pytest.raises(KeyError):
+            s.set_recording_path(99, None)
+
+
+def test_a_row_stored_relative_to_the_old_working_directory_still_resolves_there(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Rows written before paths were kept relative to the database: relative to where their
+    tournament ran, which `recording_file` tries when the file is not beside the database."""
+    db = tmp_path / "dbs" / "league.db"
+    with Store(db) as s:
+        a, b = two_players(s)
+        m = s.record_match(red_id=a, blue_id=b, result="red").match_id
+        s._conn.execute("UPDATE matches SET recording_path = 'rec/old.rrd' WHERE id = ?", (m,))
+    (tmp_path / "rec").mkdir()
+    (tmp_path / "rec/old.rrd").write_bytes(b"rrd")
+    monkeypatch.chdir(tmp_path)
+    with Store(db) as s:
+        assert s.recording_file(s.get_match(m)) == Path("rec/old.rrd")
 
 
 def test_standings(store: Store) -> None:

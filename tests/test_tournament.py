@@ -59,12 +59,34 @@ def test_round_robin_end_to_end_records_every_game_once_with_recordings(tmp_path
     rows = stored(cfg.db)
     assert [m.schedule_index for m in rows] == list(range(6)) == list(range(summary.played))
     assert seen[0] == (0, 6) and seen[-1] == (6, 6)
-    assert all(Path(m.recording_path).exists() for m in rows)
+    with Store(cfg.db) as store:
+        assert all(store.recording_file(m).exists() for m in rows)
     first = (rows[0].red_id, rows[0].blue_id)
     assert [(m.red_id, m.blue_id) for m in rows[:2]] == [first, first[::-1]]  # colours swapped
     assert {s.player for s in summary.placements} == {"random", "still", "random2"}
     assert sum(r.games for r in summary.standings) == 2 * 6
     assert_elo_chains_consistent(cfg.db)
+
+
+def test_recordings_are_named_by_match_id_and_found_from_any_directory(tmp_path, monkeypatch):
+    """Issue 13: a second tournament's recorded games had ids 7 and 8 but files named 00004_
+    and 00005_ after their schedule index, stored relative to where the tournament ran."""
+    run = tmp_path / "run"
+    run.mkdir()
+    monkeypatch.chdir(run)
+    relative = dict(db="league.db", record_dir="rec")  # as the CLI passes them
+    run_tournament(config(tmp_path, **relative, name="first"))  # ids 1-6, nothing recorded
+    run_tournament(config(tmp_path, **relative, name="second", record="all"))
+    monkeypatch.chdir(tmp_path)  # replay from elsewhere
+    with Store(run / "league.db") as store:
+        rows = store.matches(store.get_tournament("second").id)
+        assert [m.id for m in rows] == list(range(7, 13))
+        names = {p.id: p.name for p in store.players()}
+        for m in rows:
+            file = store.recording_file(m)
+            assert file.is_file() and file.parent.parent == run / "rec"
+            assert file.name == f"match-{m.id}_{names[m.red_id]}_vs_{names[m.blue_id]}.rrd"
+    assert not list((run / "rec").rglob("pending-*"))
 
 
 @pytest.mark.parametrize("fmt", ["single-elim", "double-elim", "swiss"])

@@ -162,8 +162,9 @@ def test_default_tournament_plays_the_zoo_records_the_final_and_says_how_to_repl
     with Store(db) as store:
         assert {p.name for p in store.players()} == {"zoo:tiny", "random", "still"}
         rows = store.matches()
-    recorded = [m for m in rows if m.recording_path]
-    assert 0 < len(recorded) < len(rows) and all(Path(m.recording_path).exists() for m in recorded)
+        recorded = [m for m in rows if m.recording_path]
+        assert 0 < len(recorded) < len(rows)
+        assert all(store.recording_file(m).exists() for m in recorded)
     match = re.search(r"arena replay (\d+) --db (\S+)", _text(result))
     assert match, result.output
     assert int(match[1]) in {m.id for m in recorded} and match[2] == str(db)
