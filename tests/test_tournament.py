@@ -298,3 +298,86 @@ def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
 
     res = runner.invoke(app, ["tournament", "--entrant", "random", "--entrant", "bogus"])
     assert res.exit_code == 2 and "bogus: unknown agent" in res.output
+
+
+# -- arena replay ------------------------------------------------------------------------------
+@pytest.fixture
+def two_tournaments(tmp_path, monkeypatch):
+    """The README's session in miniature: a tournament with nothing recorded (ids 1-6), then one
+    with every game recorded (ids 7-12), run in ``run/``; the test then works from elsewhere."""
+    run = tmp_path / "run"
+    run.mkdir()
+    monkeypatch.chdir(run)
+    relative = dict(db="league.db", record_dir="rec")
+    run_tournament(config(tmp_path, **relative, name="first"))
+    run_tournament(config(tmp_path, **relative, name="second", record="all"))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.setenv("COLUMNS", "250")  # no wrapping in rich's output
+    return run / "league.db"
+
+
+def test_cli_replay_opens_the_latest_recording_lists_them_and_finds_them_from_elsewhere(
+    two_tournaments, monkeypatch
+):
+    import arena.cli.league as league
+    from arena.cli import app
+
+    opened = []
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(league.subprocess, "Popen", lambda cmd, **kw: opened.append(cmd))
+    runner, db = CliRunner(), str(two_tournaments)
+    res = runner.invoke(app, ["replay", "--db", db])  # no id: the latest recording
+    assert res.exit_code == 0, res.output
+    assert "match 12" in res.output and Path(opened[-1][1]).name.startswith("match-12_")
+    res = runner.invoke(app, ["replay", "7", "--db", db])
+    assert res.exit_code == 0, res.output
+    assert Path(opened[-1][1]).is_file() and Path(opened[-1][1]).name.startswith("match-7_")
+
+    res = runner.invoke(app, ["replay", "1", "--db", db])
+    assert res.exit_code == 2 and "match 1 was not recorded" in res.output
+    assert "recorded: 7, 8, 9, 10, 11, 12 (arena replay --list --db" in res.output
+    res = runner.invoke(app, ["replay", "99", "--db", db])
+    assert res.exit_code == 2 and "no match 99" in res.output
+
+    res = runner.invoke(app, ["replay", "--list", "--db", db])
+    assert res.exit_code == 0, res.output
+    lines = [line for line in res.output.splitlines() if "match-" in line]
+    assert len(lines) == 6
+    for m, line in zip(stored(db, "second"), lines, strict=True):
+        cells = line.split()
+        assert cells[1] == str(m.id) and f"match-{m.id}_" in line and "missing" not in line
+        assert ("draw" in line) == (m.result == "draw") and f"{m.hits_red}-{m.hits_blue}" in line
+
+
+def test_cli_replay_web_prints_the_link_that_opens_the_recording_bound_to_localhost(
+    two_tournaments, monkeypatch
+):
+    import arena.cli.league as league
+    from arena.cli import app
+
+    served = []
+    monkeypatch.setattr(league.subprocess, "call", lambda cmd: served.append(cmd) or 0)
+    runner, db = CliRunner(), str(two_tournaments)
+    res = runner.invoke(app, ["replay", "7", "--db", db, "--web"])
+    assert res.exit_code == 0, res.output
+    # the page alone is Rerun's welcome screen: the link must name the stream (?url=)
+    link = "http://localhost:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Fproxy"
+    assert link in res.output
+    cmd = served[-1]
+    assert Path(cmd[1]).name.startswith("match-7_") and "--serve-web" in cmd
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1" and cmd[cmd.index("--port") + 1] == "9876"
+    res = runner.invoke(app, ["replay", "--db", db, "--web", "--bind", "0.0.0.0", "--port", "8000"])
+    assert res.exit_code == 0, res.output
+    assert served[-1][served[-1].index("--bind") + 1] == "0.0.0.0"
+    assert "http://localhost:8000/?url=" in res.output
+
+
+def test_web_viewer_url_names_the_bound_host():
+    from arena.cli.league import web_viewer_url
+
+    assert web_viewer_url("10.0.0.5", 9090, 9876) == (
+        "http://10.0.0.5:9090/?url=rerun%2Bhttp%3A%2F%2F10.0.0.5%3A9876%2Fproxy"
+    )
+    assert web_viewer_url("::", 1, 2).startswith("http://localhost:1/?url=")

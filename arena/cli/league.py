@@ -207,8 +207,7 @@ def tournament_cmd(
     print_table(_standings_table(head, lines, "standings", TOURNAMENT_KEY))
     best = _best_recorded(config.db, summary)
     if best is not None:
-        db_flag = "" if Path(config.db) == Path("arena.db") else f" --db {shlex.quote(config.db)}"
-        command = escape(f"arena replay {best}{db_flag}")
+        command = escape(f"arena replay {best}{_db_flag(Path(config.db))}")
         console.print(f"watch the best recorded game: [bold]{command}[/]", soft_wrap=True)
 
 
@@ -461,50 +460,157 @@ def _rerun_binary() -> str:
     return str(here) if here.exists() else (shutil.which("rerun") or "rerun")
 
 
+#: binds that listen on this machine's loopback (where the printed link says "localhost")
+_LOCAL_BINDS = ("127.0.0.1", "localhost", "::1", "0.0.0.0", "::")
+
+
+def web_viewer_url(bind: str, port: int, grpc_port: int) -> str:
+    """The link that opens a served recording in Rerun's web viewer: the viewer's page with, in
+    ``?url=``, the gRPC proxy that streams the recording (the bare page shows Rerun's welcome
+    screen, issue 13)."""
+    from urllib.parse import quote
+
+    host = "localhost" if bind in _LOCAL_BINDS else bind
+    host = f"[{host}]" if ":" in host else host  # an IPv6 literal
+    proxy = f"rerun+http://{host}:{grpc_port}/proxy"
+    return f"http://{host}:{port}/?url={quote(proxy, safe='')}"
+
+
+def _hits(m) -> str:
+    red, blue = (m.hits_red, m.hits_blue) if m.hits_red is not None else (m.score_red, m.score_blue)
+    return "-" if red is None else f"{red:g}-{blue:g}"
+
+
+def _list_recorded(db: Path) -> None:
+    """The recorded games of `db` as a table, oldest first."""
+    from leaderboard.store import Store
+
+    with Store(db) as store:
+        names = {p.id: p.name for p in store.players()}
+        rows = [(m, store.recording_file(m)) for m in store.matches() if m.recording_path]
+    if not rows:
+        console.print(f"no recorded games in {db}; run `arena tournament --record all` (or finals)")
+        return
+    table = Table("id", "red", "blue", "result", "hits", title=f"recorded games ({db})")
+    table.add_column("file", overflow="fold")  # the whole path, wrapped, never cut
+    for m, file in rows:
+        red, blue = names[m.red_id], names[m.blue_id]
+        result = "draw" if m.result == "draw" else f"{red if m.result == 'red' else blue} wins"
+        shown = str(file) if file.exists() else f"{file} (missing)"
+        table.add_row(str(m.id), *map(escape, (red, blue, result, _hits(m), shown)))
+    console.print(table)
+    console.print("replay one with: arena replay ID" + _db_flag(db), style="dim")
+
+
+def _db_flag(db: Path) -> str:
+    return "" if db == Path("arena.db") else f" --db {shlex.quote(str(db))}"
+
+
+def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
+    """(the .rrd to open, how to name it in messages, whether it came from `db`) for a match
+    id, an .rrd path or, with None, the latest recorded game of `db`; exits with a message if
+    there is none."""
+    if match is not None:
+        path = Path(match)
+        if path.suffix == ".rrd" or path.exists():
+            return path, str(path), False
+        if not match.isdigit():
+            console.print(f"[red]{match!r} is neither an .rrd file nor a match id")
+            raise typer.Exit(2)
+    from leaderboard.store import Store
+
+    if not db.exists():
+        console.print(f"[red]no league database at {db}; run `arena tournament` first")
+        raise typer.Exit(2)
+    with Store(db) as store:
+        recorded = [m for m in store.matches() if m.recording_path]
+        if match is None:
+            if not recorded:
+                console.print(
+                    f"[red]no recorded games in {db}; run `arena tournament --record all` "
+                    "(or finals)"
+                )
+                raise typer.Exit(2)
+            row = recorded[-1]
+        else:
+            try:
+                row = store.get_match(int(match))
+            except KeyError:
+                console.print(f"[red]no match {match} in {db}" + _recorded_hint(recorded, db))
+                raise typer.Exit(2) from None
+            if not row.recording_path:
+                console.print(
+                    f"[red]match {match} was not recorded" + _recorded_hint(recorded, db),
+                    soft_wrap=True,
+                )
+                raise typer.Exit(2)
+        names = {p.id: p.name for p in store.players()}
+        what = f"match {row.id} ({names[row.red_id]} vs {names[row.blue_id]})"
+        return store.recording_file(row), what, True
+
+
+def _recorded_hint(recorded: list, db: Path) -> str:
+    if not recorded:
+        return "; no game in it was recorded: run tournaments with --record all (or finals)"
+    ids = ("..., " if len(recorded) > 10 else "") + ", ".join(str(m.id) for m in recorded[-10:])
+    return f"; recorded: {ids} (arena replay --list{_db_flag(db)})"
+
+
 def replay_cmd(
-    match: Annotated[str, typer.Argument(help="A match id from the league database, or an .rrd.")],
+    match: Annotated[
+        str | None,
+        typer.Argument(
+            help="A match id from the league database (see --list) or an .rrd file "
+            "(default: the latest recorded game)."
+        ),
+    ] = None,
     db: Annotated[Path, typer.Option("--db", help="League database (SQLite).")] = Path("arena.db"),
+    list_: Annotated[
+        bool, typer.Option("--list", "-l", help="List the recorded games and exit.")
+    ] = False,
     web: Annotated[
         bool, typer.Option("--web", help="Serve the web viewer instead of opening a window.")
     ] = False,
     port: Annotated[int, typer.Option("--port", help="Web viewer port (with --web).")] = 9090,
+    grpc_port: Annotated[
+        int, typer.Option("--grpc-port", help="Port the recording streams from (with --web).")
+    ] = 9876,
+    bind: Annotated[
+        str,
+        typer.Option("--bind", help="Address to serve on (with --web); 0.0.0.0: every interface."),
+    ] = "127.0.0.1",
 ) -> None:
-    """Replay a recorded match in the Rerun viewer."""
-    path = Path(match)
-    if not (path.suffix == ".rrd" or path.exists()):
-        if not match.isdigit():
-            console.print(f"[red]{match!r} is neither an .rrd file nor a match id")
-            raise typer.Exit(2)
-        from leaderboard.store import Store
-
+    """Replay a recorded match in the Rerun viewer: the latest recorded game, a match id or an
+    .rrd file. ``--list`` shows the recorded games (id, fighters, result, hits, file)."""
+    if list_:
         if not db.exists():
-            console.print(f"[red]no league database at {db}")
+            console.print(f"[red]no league database at {db}; run `arena tournament` first")
             raise typer.Exit(2)
-        with Store(db) as store:
-            row = next((m for m in store.matches() if m.id == int(match)), None)
-        if row is None:
-            console.print(f"[red]no match {match} in {db}")
-            raise typer.Exit(2)
-        if not row.recording_path:
-            console.print(
-                f"[red]match {match} was not recorded; run tournaments with --record all "
-                "(or finals) to record matches"
-            )
-            raise typer.Exit(2)
-        path = Path(row.recording_path)
+        _list_recorded(db)
+        return
+    path, what, from_db = _recording_of(match, db)
     if not path.exists():
-        console.print(f"[red]recording {path} does not exist")
+        text = f"the recording of {what}, {path}," if from_db else f"recording {path}"
+        console.print(escape(f"{text} does not exist"), style="red")
         raise typer.Exit(2)
     binary = _rerun_binary()
     if web:
         cmd = [binary, str(path), "--serve-web", "--web-viewer-port", str(port)]
-        console.print(f"serving the web viewer on http://localhost:{port} (Ctrl-C to stop)")
+        cmd += ["--port", str(grpc_port), "--bind", bind]
+        url = web_viewer_url(bind, port, grpc_port)
+        console.print(
+            f"serving {escape(what)} (Ctrl-C to stop); open [bold]{escape(url)}[/]", soft_wrap=True
+        )
+        if bind in ("0.0.0.0", "::"):
+            console.print("from another machine: its address in place of localhost", style="dim")
         raise typer.Exit(subprocess.call(cmd))
     cmd = [binary, str(path)]
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         console.print("no display here (DISPLAY / WAYLAND_DISPLAY unset). On a machine with one:")
-        console.print(f"  {shlex.join(['rerun', str(path.resolve())])}")
-        console.print(f"or serve the web viewer from here: arena replay {match} --web")
+        console.print(escape(f"  {shlex.join(['rerun', str(path.resolve())])}"), soft_wrap=True)
+        again = shlex.join(["arena", "replay", *([match] if match else []), "--web"])
+        again += _db_flag(db) if from_db else ""
+        console.print(escape(f"or serve the web viewer from here: {again}"), soft_wrap=True)
         raise typer.Exit(1)
     subprocess.Popen(cmd, start_new_session=True)  # the viewer outlives this command
-    console.print(f"opened {path} in the Rerun viewer")
+    console.print(escape(f"opened {what} in the Rerun viewer"))
