@@ -5,11 +5,13 @@ and run tournaments.
   -> `MatchResult` (picklable; what worker processes run).
 - `matches.series`: the one seeding rule (`game_seed`) and colour rule (`colours`), `play_series`
   (colour-alternated games between two live policies) and `SeriesSummary` (a series from A's side).
-- `matches.recorder`: `MatchRecorder`, a match as a Rerun .rrd (bodies, cameras, score, events).
+- `matches.recorder`: `MatchRecorder`, a match as a Rerun .rrd (bodies, scenery, cameras, score,
+  events, hits marked in 3D) with its viewer layout (a blueprint).
 - `matches.archive`: `MatchArchive`, both fighters' trajectories into an `agents.datasets` dataset.
 - `matches.tournament`: `TournamentConfig` -> `run_tournament` (brackets and the SQLite store from
   `leaderboard`), `MatchRunner` (schedule-ordered results from a process pool).
-- `matches.drawing`: the `Drawable` interface an env offers so the recorder can draw it.
+- `matches.drawing`: the `Drawable` (and optional `Scenery`) interface an env offers so the
+  recorder can draw it.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from arena.env.core import NU, SwordfightConfig, SwordfightCore, proprio_names
 from arena.env.physics import JOINTS
 from arena.env.rewards import TERMS
 from arena.env.torchrl_env import SwordfightTorchEnv
-from matches.drawing import Drawable
+from matches.drawing import Drawable, Scenery
 
 
 def random_actions(rng, env):
@@ -516,3 +516,18 @@ def test_batched_core_matches_single_match():
         obs, *_ = single.step({"red": act[0], "blue": act[1]})
         np.testing.assert_array_equal(out["obs"]["proprio"][1, 0], obs["red"]["proprio"])
         np.testing.assert_array_equal(out["obs"]["proprio"][0], out["obs"]["proprio"][1])
+
+
+@pytest.mark.parametrize("arena_size", [2.0, 3.0])
+def test_scenery_is_the_floor_and_walls_sized_from_the_config(arena_size):
+    env = swordfight_v0.parallel_env(arena_size=arena_size)
+    assert isinstance(env, Scenery)
+    shapes = {s.name: s for s in env.draw_scenery()}
+    assert set(shapes) == {"floor", "wall_px", "wall_nx", "wall_py", "wall_ny"}
+    floor = shapes["floor"]
+    assert floor.size == pytest.approx((arena_size, arena_size, 0.01))
+    assert floor.pos[2] + floor.size[2] == pytest.approx(0.0)  # its top is the ground
+    assert shapes["wall_px"].pos[0] - shapes["wall_px"].size[0] == pytest.approx(arena_size)
+    assert shapes["wall_ny"].pos[1] + shapes["wall_ny"].size[1] == pytest.approx(-arena_size)
+    eye, target = env.draw_eye()
+    assert eye[1] < -arena_size and eye[2] > 1.0 and target[2] > 0  # beside and above the walls

@@ -293,7 +293,7 @@ def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
         assert res.exit_code == 0 and column in res.output, res.output
         assert fmt == "csv" or "W/L/D count games" in res.output
 
-    res = runner.invoke(app, ["replay", "1"])
+    res = runner.invoke(app, ["replay"])  # as in the README's session: the latest recording
     assert res.exit_code == 1 and "no display" in res.output and "rerun " in res.output
 
     res = runner.invoke(app, ["tournament", "--entrant", "random", "--entrant", "bogus"])
