@@ -256,24 +256,24 @@ class MatchRecorder:
         ]
         if cameras:
             left.append(rrb.Horizontal(*cameras))
-        rewarded = [c for c in self.colours if self.rewards[c]]
-        right = [
-            rrb.TimeSeriesView(origin="/score", name="score"),
-            rrb.Tabs(
-                *(rrb.TimeSeriesView(origin=f"/reward/{c}", name=f"reward {c}") for c in rewarded)
-            ),
-            rrb.Tabs(
-                rrb.TextLogView(origin="/events", name="events"),
-                rrb.TextDocumentView(origin="/match", name="match"),
-            ),
-        ]
-        shares = [3, 1][: len(left)]
+        right, right_shares = [rrb.TimeSeriesView(origin="/score", name="score")], [1]
+        if any(self.rewards.values()):
+            rewards = [
+                rrb.TimeSeriesView(origin=f"/reward/{c}", name=f"reward {c}")
+                for c in self.colours
+                if self.rewards[c]
+            ]
+            right, right_shares = [*right, rrb.Tabs(*rewards)], [*right_shares, 2]
+        log_tabs = rrb.Tabs(
+            rrb.TextLogView(origin="/events", name="events"),
+            rrb.TextDocumentView(origin="/match", name="match"),
+        )
+        right, right_shares = [*right, log_tabs], [*right_shares, 1]
+        columns = [rrb.Vertical(*right, row_shares=right_shares)]
+        if left:
+            columns.insert(0, rrb.Vertical(*left, row_shares=[3, 1][: len(left)]))
         return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(*left, row_shares=shares),
-                rrb.Vertical(*right, row_shares=[1, 2, 1]),
-                column_shares=[3, 2],
-            ),
+            rrb.Horizontal(*columns, column_shares=[3, 2][-len(columns) :]),
             rrb.TimePanel(timeline="time"),
         )
 

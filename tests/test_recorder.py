@@ -176,6 +176,8 @@ def test_env_without_drawable_still_records_cameras_and_score(tmp_path):
     r = play_match(env, Still(), Still(), seed=0, recorder=tmp_path / "bare.rrd")
     data = read_rrd(r.recording)
     assert not any("/body/" in k for k in data)
+    v = views(read_blueprint(r.recording))  # nothing to draw in 3D: no 3D view
+    assert "3D" not in v and sorted(v["2D"]) == ["/blue/camera", "/red/camera"]
     assert len(data["/red/camera"]["Image:buffer"]) == r.steps + 1 == 21
     assert data["/score/blue"]["Scalars:scalars"][-1] == [0.0]
 
