@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
 import toy_tag
@@ -226,3 +228,10 @@ def test_swordfight_recording_draws_the_floor_and_walls_sized_from_the_config(tm
     position, target = swordfight_v0.parallel_env(arena_size=2.0).draw_eye()
     assert eye["EyeControls3D:position"][0][0] == pytest.approx(position, abs=1e-5)
     assert position[1] < -2.0 and position[2] > 1.0  # beside the arena, above the walls
+    # and the viewer's own check reads every archetype, the blueprint's included
+    from arena.cli.league import _rerun_binary  # the viewer `arena replay` starts
+
+    check = subprocess.run(
+        [_rerun_binary(), "rrd", "verify", r.recording], capture_output=True, text=True, timeout=120
+    )
+    assert check.returncode == 0, check.stdout + check.stderr

@@ -496,6 +496,7 @@ def _list_recorded(db: Path) -> None:
     for m, file in rows:
         red, blue = names[m.red_id], names[m.blue_id]
         result = "draw" if m.result == "draw" else f"{red if m.result == 'red' else blue} wins"
+        result += f" ({m.end_reason})" if m.end_reason else ""
         shown = str(file) if file.exists() else f"{file} (missing)"
         table.add_row(str(m.id), *map(escape, (red, blue, result, _hits(m), shown)))
     console.print(table)
