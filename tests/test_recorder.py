@@ -228,7 +228,7 @@ def test_swordfight_recording_draws_the_floor_and_walls_sized_from_the_config(tm
     position, target = swordfight_v0.parallel_env(arena_size=2.0).draw_eye()
     assert eye["EyeControls3D:position"][0][0] == pytest.approx(position, abs=1e-5)
     assert position[1] < -2.0 and position[2] > 1.0  # beside the arena, above the walls
-    # and the viewer's own check reads every archetype, the blueprint's included
+    # and rerun's own check loads the file and interprets every chunk in it
     from arena.cli.league import _rerun_binary  # the viewer `arena replay` starts
 
     check = subprocess.run(
