@@ -489,7 +489,7 @@ def _list_recorded(db: Path) -> None:
         names = {p.id: p.name for p in store.players()}
         rows = [(m, store.recording_file(m)) for m in store.matches() if m.recording_path]
     if not rows:
-        console.print(f"no recorded games in {db}; run `arena tournament --record all` (or finals)")
+        console.print(escape(f"no recorded games in {db}; run `arena tournament --record all`"))
         return
     table = Table("id", "red", "blue", "result", "hits", title=f"recorded games ({db})")
     table.add_column("file", overflow="fold")  # the whole path, wrapped, never cut
@@ -507,6 +507,12 @@ def _db_flag(db: Path) -> str:
     return "" if db == Path("arena.db") else f" --db {shlex.quote(str(db))}"
 
 
+def _fail(text: str) -> typer.Exit:
+    """Print `text` as an error (plain text, not markup) and give the exit to raise."""
+    console.print(escape(text), style="red", soft_wrap=True)
+    return typer.Exit(2)
+
+
 def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
     """(the .rrd to open, how to name it in messages, whether it came from `db`) for a match
     id, an .rrd path or, with None, the latest recorded game of `db`; exits with a message if
@@ -516,35 +522,24 @@ def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
         if path.suffix == ".rrd" or path.exists():
             return path, str(path), False
         if not match.isdigit():
-            console.print(f"[red]{match!r} is neither an .rrd file nor a match id")
-            raise typer.Exit(2)
+            raise _fail(f"{match!r} is neither an .rrd file nor a match id")
     from leaderboard.store import Store
 
     if not db.exists():
-        console.print(f"[red]no league database at {db}; run `arena tournament` first")
-        raise typer.Exit(2)
+        raise _fail(f"no league database at {db}; run `arena tournament` first")
     with Store(db) as store:
         recorded = [m for m in store.matches() if m.recording_path]
         if match is None:
             if not recorded:
-                console.print(
-                    f"[red]no recorded games in {db}; run `arena tournament --record all` "
-                    "(or finals)"
-                )
-                raise typer.Exit(2)
+                raise _fail(f"no recorded games in {db}; run `arena tournament --record all`")
             row = recorded[-1]
         else:
             try:
                 row = store.get_match(int(match))
             except KeyError:
-                console.print(f"[red]no match {match} in {db}" + _recorded_hint(recorded, db))
-                raise typer.Exit(2) from None
+                raise _fail(f"no match {match} in {db}" + _recorded_hint(recorded, db)) from None
             if not row.recording_path:
-                console.print(
-                    f"[red]match {match} was not recorded" + _recorded_hint(recorded, db),
-                    soft_wrap=True,
-                )
-                raise typer.Exit(2)
+                raise _fail(f"match {match} was not recorded" + _recorded_hint(recorded, db))
         names = {p.id: p.name for p in store.players()}
         what = f"match {row.id} ({names[row.red_id]} vs {names[row.blue_id]})"
         return store.recording_file(row), what, True
@@ -585,15 +580,13 @@ def replay_cmd(
     .rrd file. ``--list`` shows the recorded games (id, fighters, result, hits, file)."""
     if list_:
         if not db.exists():
-            console.print(f"[red]no league database at {db}; run `arena tournament` first")
-            raise typer.Exit(2)
+            raise _fail(f"no league database at {db}; run `arena tournament` first")
         _list_recorded(db)
         return
     path, what, from_db = _recording_of(match, db)
     if not path.exists():
         text = f"the recording of {what}, {path}," if from_db else f"recording {path}"
-        console.print(escape(f"{text} does not exist"), style="red")
-        raise typer.Exit(2)
+        raise _fail(f"{text} does not exist")
     binary = _rerun_binary()
     if web:
         cmd = [binary, str(path), "--serve-web", "--web-viewer-port", str(port)]
