@@ -558,6 +558,30 @@ def test_standing_stage_plays_its_own_opponent_then_the_pool(tmp_path):
     assert env.opponents == [LATEST]
 
 
+def test_drill_opponent_while_the_start_is_closer_than_the_envs(tmp_path):
+    cur = CurriculumConfig(stand_steps=10, drill_opponent="still")
+    assert cur.opponent(0, 1.5, 2.5) == "still"  # the standing stage comes first
+    assert cur.opponent(10, 1.5, 2.5) == "still" and cur.opponent(10, 2.5, 2.5) is None
+    assert CurriculumConfig(stand_steps=0).opponent(10, 1.5, 2.5) is None  # off by default
+    pool = OpponentPool(tmp_path)  # empty: the pool's draw is the latest learner
+    learner = agents.make("random", observation_space(SwordfightConfig()), SelfPlayEnv.ACTION_SPACE)
+    policy = learner.policy()
+    where = {"d": 1.5}
+    env = SelfPlayEnv(
+        2,
+        pool,
+        latest=lambda: policy,
+        curriculum=cur,
+        learner_steps=lambda: 20,
+        distance=lambda: where["d"],
+    )
+    env.reset()
+    assert env.opponents == ["still"] * 2
+    where["d"] = SwordfightConfig().start_distance  # the start has reached the env's own
+    env.reset()
+    assert env.opponents == [LATEST] * 2
+
+
 def test_selfplay_presets_reach_the_config_and_yield_to_overrides():
     assert load_config("ppo", None, []).agent == {"init_log_std": -3.0}
     assert load_config("ppo", None, ["agent.init_log_std=-1"]).agent["init_log_std"] == -1

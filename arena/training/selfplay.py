@@ -167,6 +167,10 @@ class CurriculumConfig:
     promote_at: float = 0.75  #: "wins": probe score (draws half) that moves the start out
     probe_every: int = 50_000  #: "wins": env steps between probes
     probe_games: int = 4  #: "wins": greedy games against `still` per probe
+    #: a drill before bouts: while the start is closer than the env's own (after the standing
+    #: stage), the opponent is this one instead of the pool's choice ("still": strike a standing
+    #: target, then step in to it as the start moves out); "" fights the pool all along
+    drill_opponent: str = ""
 
     def start_distance(self, step: int, target: float) -> float:
         """The "steps" rule's start distance at env step `step`, moving towards `target` (the
@@ -178,9 +182,15 @@ class CurriculumConfig:
         frac = min(1.0, max(0.0, (step - self.stand_steps) / max(self.distance_steps, 1)))
         return self.start_distance_from + frac * (target - self.start_distance_from)
 
-    def opponent(self, step: int) -> str | None:
-        """The fixed opponent in force at env step `step`, or None for the pool's choice."""
-        return (self.stand_opponent or None) if step < self.stand_steps else None
+    def opponent(
+        self, step: int, start_distance: float | None = None, target: float | None = None
+    ) -> str | None:
+        """The fixed opponent in force at env step `step` with the start at `start_distance`
+        metres (the env's own: `target`), or None for the pool's choice."""
+        if step < self.stand_steps:
+            return self.stand_opponent or None
+        closer = start_distance is not None and target is not None and start_distance < target
+        return (self.drill_opponent or None) if closer else None
 
     def rewards(self, step: int, base: RewardConfig) -> RewardConfig:
         """The reward weights in force at env step `step`."""
@@ -325,7 +335,9 @@ class SelfPlayEnv(EnvBase):
         latest = self.latest()
         stage_opponent = None  # the curriculum's fixed opponent of the current stage, if any
         if self.curriculum is not None and self.learner_steps is not None:
-            stage_opponent = self.curriculum.opponent(self.learner_steps())
+            stage_opponent = self.curriculum.opponent(
+                self.learner_steps(), self.start_distance, self.config.start_distance - 1e-6
+            )
         for i in np.arange(n) if mask is None else np.flatnonzero(mask):
             self.core.reset(int(i), int(self.rng.integers(2**31)), self.start_distance)
             self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
