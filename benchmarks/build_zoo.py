@@ -55,16 +55,19 @@ class Recipe:
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
-    # its trust region and fights that start at 1.5 m and move out to the env's 2.5 m over the
-    # first million steps after the standing stage, two collector processes; 1.4M env steps
-    # (about 1 CPU-hour here).
+    # its trust region, and a drill before bouts: fights start at 1.5 m against `still` (strike
+    # a standing target) and the start moves out 0.1 m each time the learner beats `still` in
+    # the trainer's probe games, every 25k steps; once the start is the env's own 2.5 m the
+    # opponents are the pool's. Two collector processes; 1.4M env steps (about 1 CPU-hour here).
     Recipe(
         "ppo",
         "ppo",
         overrides=(
             "agent.target_kl=0.02",
             "curriculum.start_distance_from=1.5",
-            "curriculum.distance_steps=1000000",
+            "curriculum.distance_rule=wins",
+            "curriculum.probe_every=25000",
+            "curriculum.drill_opponent=still",
             "eval.every=250000",
             "workers=2",
         ),
