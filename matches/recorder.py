@@ -6,7 +6,8 @@ without it still gets its cameras, rewards, score, events and actions recorded. 
 - ``/red/body/<part>``: the body's static shapes (Capsules3D / Boxes3D / Ellipsoids3D, in the
   body frame, logged once) and its world pose per step (Transform3D),
 - ``/red/camera``: the head camera image per step,
-- ``/score/red``, ``/reward/red/<term>``, ``/reward/red/total``, ``/action/red``: Scalars,
+- ``/score/red``, ``/reward/red/<term>``, ``/reward/red/total``, ``/action/red``: Scalars (the
+  score line in the fighter's colour, `SERIES_COLOUR`),
 - ``/events``: TextLog lines for hits, blocks and the result, naming the body part,
 - ``/contacts``: Points3D at the contact point of each hit (orange) and block (cyan), shown for
   `MARK_SECONDS` from the step it happened (events that carry a ``"pos"``),
@@ -15,10 +16,11 @@ without it still gets its cameras, rewards, score, events and actions recorded. 
 
 The file carries a default blueprint (`blueprint`): the 3D scene (its eye where the env's
 ``draw_eye`` puts it), both head cameras, the score and reward-term plots and the event log, on
-the ``time`` timeline. Timelines ``step`` (env steps; 0 is the state after reset) and ``time``
-(seconds, ``env.dt`` per step, 1 if the env has no ``dt``). Logging a whole match with
-`send_columns` costs about 120 us per frame against 1-5 ms per frame with one `log` call per step
-(DESIGN.md), hence the buffers.
+the ``time`` timeline, the blueprint and selection panels folded away
+(`tools/replay_screenshot.py` shows it in the web viewer). Timelines ``step`` (env steps; 0 is
+the state after reset) and ``time`` (seconds, ``env.dt`` per step, 1 if the env has no ``dt``).
+Logging a whole match with `send_columns` costs about 120 us per frame against 1-5 ms per frame
+with one `log` call per step (DESIGN.md), hence the buffers.
 Each recorder owns its own `rr.RecordingStream` writing to its file, so matches recorded in
 parallel worker processes never share a stream; the file appears atomically when complete.
 """
@@ -42,6 +44,8 @@ log = logging.getLogger(__name__)
 MARK_SECONDS = 0.5
 #: marker colour (RGB) and radius (metres) per event type
 MARK_STYLE = {"hit": ((255, 150, 0), 0.06), "block": ((60, 200, 255), 0.05)}
+#: score line colour (RGB) of the fighters named after a colour (else Rerun picks one)
+SERIES_COLOUR = {"red": (220, 60, 50), "blue": (60, 110, 230)}
 
 
 def _quat_xyzw(wxyz: np.ndarray) -> np.ndarray:
@@ -191,6 +195,8 @@ class MatchRecorder:
                     indexes=index(self.frame_steps[c]),
                     columns=rr.Image.columns(buffer=frames.reshape(len(frames), -1)),
                 )
+            if c in SERIES_COLOUR:
+                rec.log(f"/score/{c}", rr.SeriesLines(colors=SERIES_COLOUR[c]), static=True)
             rec.send_columns(
                 f"/score/{c}",
                 indexes=index(self.score_steps),
@@ -275,6 +281,9 @@ class MatchRecorder:
         return rrb.Blueprint(
             rrb.Horizontal(*columns, column_shares=[3, 2][-len(columns) :]),
             rrb.TimePanel(timeline="time"),
+            # the views get the window: the blueprint tree and the selection start folded away
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
         )
 
     def _write_marks(self, rec: Any, index: Any) -> None:
@@ -359,6 +368,7 @@ def _shape_archetypes(kinds: Mapping[str, list[ShapeLike]]) -> list[Any]:
                     colors=colors,
                     labels=labels,
                     show_labels=False,
+                    fill_mode="solid",  # Rerun's default draws capsules as wireframes
                 )
             )
         elif kind == "box":

@@ -6,6 +6,8 @@ import subprocess
 
 import numpy as np
 import pytest
+import rerun as rr
+import rerun.blueprint as rrb
 import toy_tag
 from rerun.chunk import RrdReader
 from test_matches import Chaser, Still
@@ -221,7 +223,15 @@ def test_swordfight_recording_draws_the_floor_and_walls_sized_from_the_config(tm
         "wall_py": pytest.approx([0.0, 2.05]),
         "wall_ny": pytest.approx([0.0, -2.05]),
     }
+    # what the web viewer's screenshot showed wrong (tools/replay_screenshot.py): limbs drawn as
+    # wireframes, score lines in Rerun's colours, side panels taking the views' room
+    solid = rr.components.FillMode.Solid.value
+    assert data["static:/red/body/torso"]["Capsules3D:fill_mode"] == [[solid]]
+    assert data["static:/score/red"]["SeriesLines:colors"] == [[0xDC3C32FF]]  # SERIES_COLOUR
     bp = read_blueprint(r.recording)
+    panels = {k: c["PanelBlueprint:state"] for k, c in bp.items() if "PanelBlueprint:state" in c}
+    collapsed = [[rrb.PanelState.Collapsed.value]]
+    assert panels == {"/blueprint_panel": collapsed, "/selection_panel": collapsed}
     v = views(bp)
     assert v["3D"] == ["/"] and sorted(v["2D"]) == ["/blue/camera", "/red/camera"]
     (eye,) = [c for k, c in bp.items() if k.endswith("/EyeControls3D")]
