@@ -19,7 +19,10 @@ a file becomes a `CheckpointError` naming it, never a bare torch traceback.
 
 The agent is rebuilt as ``agents.make(algorithm, obs_space, act_space, config=...)`` with its
 config decoded by `agents.codec.from_dict` into the agent class's ``config_class`` (lists become
-tuples, unknown keys and values of the wrong type a `CheckpointError` naming the file).
+tuples, unknown keys and values of the wrong type a `CheckpointError` naming the file). A field
+missing from a stored config takes the class's default, or, where the config class maps it in
+``legacy_values``, the value that reproduces what checkpoints written before the field existed
+hold (a new network layout stays loadable that way).
 """
 
 from __future__ import annotations
@@ -185,8 +188,9 @@ def load(
     if payload["config"] is not None:
         if cls.config_class is None:
             raise CheckpointError(f"{path}: agent {name!r} has a config but no config_class")
+        stored = {**getattr(cls.config_class, "legacy_values", {}), **payload["config"]}
         try:
-            kwargs["config"] = codec.from_dict(cls.config_class, payload["config"])
+            kwargs["config"] = codec.from_dict(cls.config_class, stored)
         except ConfigError as exc:
             raise CheckpointError(f"{path}: its {name} config does not fit: {exc}") from None
     stored_versions, here = payload.get("versions", {}), _versions()

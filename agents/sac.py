@@ -4,26 +4,39 @@ Haarnoja et al., "Soft Actor-Critic Algorithms and Applications" (2018): the v2 
 separate state-value network, clipped double-Q targets, and a temperature alpha tuned so that the
 policy entropy tracks ``target_entropy = -|A|`` (Sec. 5, Eq. 18).
 
-Read top to bottom: config -> networks -> agent. The replay buffer, warm-up, update schedule and
-Q critic are the same as DDPG's and come from `agents.off_policy`.
+Read top to bottom: config -> networks -> losses -> agent. The replay buffer, warm-up, update
+schedule and the normaliser sync are the same as DDPG's and come from `agents.off_policy`.
 
-Observations. The actor and each of the two critics own an `ObsEncoder`. torchrl's `SACLoss`
-stacks the critics' parameters (``qvalue_network_params`` has a leading dim of 2) and runs them
-with `vmap`; the critic encoders are trained by the critic loss only, the actor's by the actor
-loss only. The running normaliser lives in the actor's encoder and is copied into the stacked
-critic encoders and their targets after each collected batch
+Observations (``shared_encoder=True``, the default). One `ObsEncoder` serves the actor and both
+critics, as in DrQ-v2 (Yarats et al., 2021, Sec. 3): the critic loss trains it, the actor reads
+its features with the gradient stopped, and the target critics read the online encoder's
+features of s' (the encoder has no target copy). Per gradient step the encoder then runs twice
+(s with grad, s' without) instead of eight times with one encoder per network, and the update is
+written on plain tensors (`SharedEncoderSACLoss`): on the swordfight env's spaces it takes less
+than half the time of the layout below (``benchmarks/train_speed.py --update``).
+
+``shared_encoder=False`` is the layout before that field existed, kept so that its checkpoints
+load and resume (a stored config without the field means False, `SACConfig.legacy_values`): the
+actor and each critic own an encoder, and torchrl's `SACLoss` stacks the critics' parameters and
+runs them with `vmap`. The running normaliser lives in the actor's encoder and is copied into the
+stacked critic encoders and their targets after each collected batch
 (`agents.off_policy.sync_obs_stats`).
 
 Bootstrapping. The soft target is
 ``r + gamma * (1 - terminated) * (min_i Q'_i(s', a') - alpha * log pi(a'|s'))``, ``a' ~ pi(s')``.
 A truncated transition bootstraps; only ``("next", "terminated")`` stops it (torchrl's TD(0)
-estimator reads that key, falling back to ``("next", "done")`` only when it is absent).
+estimator reads that key, falling back to ``("next", "done")`` only when it is absent; the shared
+layout reads it directly).
 """
 
 from __future__ import annotations
 
+import copy
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from types import MappingProxyType
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import torch
@@ -56,13 +69,19 @@ class SACConfig(OffPolicyConfig):
     off-policy fields are `agents.off_policy.OffPolicyConfig`'s."""
 
     critic_lr: float = 1e-3
-    """Adam learning rate of the twin critics."""
+    """Adam learning rate of the twin critics (and of the shared encoder)."""
     alpha_lr: float = 1e-3
     """Adam learning rate of log(alpha), the entropy temperature."""
     alpha_init: float = 1.0
     """Initial entropy temperature alpha."""
     target_entropy: float | None = None
     """Entropy alpha is tuned toward; None means ``-|A|`` (the paper's heuristic)."""
+    shared_encoder: bool = True
+    """One encoder for the actor and both critics, trained by the critic loss (DrQ-v2); False:
+    one encoder per network on torchrl's `SACLoss` (the layout of older checkpoints)."""
+
+    #: What a stored config that predates a field means by its absence (`agents.checkpoint`).
+    legacy_values: ClassVar[Mapping[str, Any]] = MappingProxyType({"shared_encoder": False})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -73,15 +92,19 @@ class SACConfig(OffPolicyConfig):
 class GaussianActorNet(nn.Module):
     """``s -> (loc, scale)`` of the pre-tanh Gaussian: encoder -> MLP -> softplus scale."""
 
-    def __init__(self, observation_space: gym.Space, action_dim: int, config: SACConfig):
+    def __init__(self, encoder: ObsEncoder, action_dim: int, hidden: tuple[int, ...]):
         super().__init__()
-        self.encoder = ObsEncoder(observation_space, config.encoder_dim, config.normalize_obs)
-        self.head = mlp(self.encoder.out_dim, 2 * action_dim, config.hidden)
+        self.encoder = encoder
+        self.head = mlp(encoder.out_dim, 2 * action_dim, hidden)
         # Splits the last dim in two; scale = softplus(x + bias) + 1e-4, 1.0 at x == 0.
         self.extract = NormalParamExtractor(scale_lb=1e-4)
 
     def forward(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.extract(self.head(self.encoder(obs)))  # (*B, A), (*B, A)
+        return self.from_features(self.encoder(obs))  # (*B, A), (*B, A)
+
+    def from_features(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The head alone, on encoder features ``(*B, F)``."""
+        return self.extract(self.head(features))
 
 
 def make_actor(net: GaussianActorNet) -> ProbabilisticActor:
@@ -96,14 +119,123 @@ def make_actor(net: GaussianActorNet) -> ProbabilisticActor:
     )
 
 
+class TwinQ(nn.Module):
+    """``(features, a) -> (Q_1, Q_2)``: two independently initialised MLP heads on one set of
+    encoder features."""
+
+    def __init__(self, feature_dim: int, action_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.heads = nn.ModuleList(mlp(feature_dim + action_dim, 1, hidden) for _ in range(2))
+
+    def forward(
+        self, features: torch.Tensor, action: torch.Tensor, *, frozen: bool = False
+    ) -> torch.Tensor:
+        """``(2, B)`` values; ``frozen``: through detached weights, so that gradients reach
+        the inputs (the actor's action) and not the critics."""
+        x = torch.cat([features, action], dim=-1)  # (B, F + A)
+        qs = []
+        for head in self.heads:
+            h = x
+            for layer in head:
+                if frozen and isinstance(layer, nn.Linear):
+                    h = nn.functional.linear(h, layer.weight.detach(), layer.bias.detach())
+                else:
+                    h = layer(h)
+            qs.append(h)
+        return torch.cat(qs, dim=-1).T  # (2, B)
+
+
+# ----------------------------------------------------------------------------------------------
+# Losses
+# ----------------------------------------------------------------------------------------------
+
+
+class SharedEncoderSACLoss(nn.Module):
+    """The shared-encoder layout's networks and SAC's three losses, on plain tensors.
+
+    Holds the actor (whose `encoder` is the one every network reads), the twin critics, their
+    Polyak target heads and ``log_alpha``. ``forward(sample)`` returns the same named terms as
+    torchrl's `SACLoss`: ``loss_qvalue`` (``sum_i mean_b (Q_i(s, a) - y)^2``), ``loss_actor``
+    (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``), ``loss_alpha``
+    (``-mean_b log_alpha * (log pi + target_entropy)``), ``alpha`` and ``entropy``. The three
+    losses touch disjoint parameters, so one backward pass on their sum trains each part.
+    """
+
+    def __init__(
+        self,
+        actor: GaussianActorNet,
+        critic: TwinQ,
+        *,
+        alpha_init: float,
+        gamma: float,
+        target_entropy: float,
+    ):
+        super().__init__()
+        self.actor, self.critic = actor, critic
+        self.critic_target = copy.deepcopy(critic).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(alpha_init)))
+        self.gamma, self.target_entropy = gamma, target_entropy
+
+    @property
+    def encoder(self) -> ObsEncoder:
+        """The encoder every network reads (the critic loss trains it)."""
+        return self.actor.encoder
+
+    def sample_action(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``a ~ pi(.|s)`` and ``log pi(a|s)`` from features ``(B, F)``: ``(B, A)``, ``(B,)``.
+        One draw scored on its pre-tanh value (what torchrl's loss does; inverting tanh is not).
+        """
+        loc, scale = self.actor.from_features(features)
+        return TanhNormal(loc, scale, low=-1.0, high=1.0).rsample_and_log_prob()
+
+    @torch.no_grad()
+    def target(self, next_features: torch.Tensor, reward: torch.Tensor, terminated: torch.Tensor):
+        """``y = r + gamma * (1 - terminated) * min_i (Q'_i(s', a') - alpha * log pi(a'|s'))``
+        from s' features ``(B, F)``, rewards and flags ``(B,)``: ``(B,)``. A truncated
+        transition bootstraps; only termination stops it."""
+        a_next, log_pi = self.sample_action(next_features)  # (B, A), (B,)
+        q_next = self.critic_target(next_features, a_next).min(0).values  # (B,)
+        v_next = q_next - self.log_alpha.exp() * log_pi
+        return reward + self.gamma * (~terminated).to(reward.dtype) * v_next
+
+    def forward(self, sample: TensorDictBase) -> dict[str, torch.Tensor]:
+        nxt = sample.get("next")
+        features = self.encoder(sample.get("observation"))  # (B, F): grad from the critic only
+        with torch.no_grad():
+            next_features = self.encoder(nxt.get("observation"))  # (B, F)
+        y = self.target(next_features, nxt.get("reward")[..., 0], nxt.get("terminated")[..., 0])
+        loss_q = (self.critic(features, sample.get("action")) - y).square().sum(0).mean()
+
+        detached = features.detach()  # the actor loss stops at the encoder
+        action, log_pi = self.sample_action(detached)  # (B, A), (B,)
+        q_pi = self.critic(detached, action, frozen=True).min(0).values  # (B,)
+        alpha = self.log_alpha.exp().detach()
+        loss_actor = (alpha * log_pi - q_pi).mean()
+        log_pi = log_pi.detach()
+        loss_alpha = -(self.log_alpha * (log_pi + self.target_entropy)).mean()
+        return {
+            "loss_qvalue": loss_q,
+            "loss_actor": loss_actor,
+            "loss_alpha": loss_alpha,
+            "alpha": alpha,
+            "entropy": -log_pi.mean(),
+        }
+
+    @torch.no_grad()
+    def update_targets(self, tau: float) -> None:
+        """Polyak step of the target critics: ``target <- (1 - tau) * target + tau * online``."""
+        online, target = list(self.critic.parameters()), list(self.critic_target.parameters())
+        torch._foreach_lerp_(target, online, tau)
+
+
 # ----------------------------------------------------------------------------------------------
 # Agent
 # ----------------------------------------------------------------------------------------------
 
 
 class SACAgent(OffPolicyAgent):
-    """SAC on torchrl's `SACLoss` (v2, two Q nets) + `SoftUpdate`; replay and scheduling from
-    `OffPolicyAgent`."""
+    """SAC with a shared encoder on `SharedEncoderSACLoss`, or one encoder per network on
+    torchrl's `SACLoss` + `SoftUpdate`; replay and scheduling from `OffPolicyAgent`."""
 
     name = "sac"
     description = "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy)."
@@ -123,35 +255,61 @@ class SACAgent(OffPolicyAgent):
         act_dim = action_dim_of(action_space)
         target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
 
+        def encoder() -> ObsEncoder:
+            return ObsEncoder(observation_space, cfg.encoder_dim, cfg.normalize_obs)
+
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            actor_net = GaussianActorNet(observation_space, act_dim, cfg).to(self.device)
-            q_nets = [QNetwork(observation_space, act_dim, cfg).to(self.device) for _ in range(2)]
+            actor_net = GaussianActorNet(encoder(), act_dim, cfg.hidden).to(self.device)
+            if cfg.shared_encoder:
+                twin = TwinQ(cfg.encoder_dim, act_dim, cfg.hidden).to(self.device)
+            else:
+                q_nets = [QNetwork(observation_space, act_dim, cfg).to(self.device) for _ in "12"]
         self.actor_encoder = actor_net.encoder  # owns the normaliser statistics
         self.actor = make_actor(actor_net)
-        # Two independently initialised critics; SACLoss stacks them into one parameter set.
+        if cfg.shared_encoder:
+            self.loss_module = SharedEncoderSACLoss(
+                actor_net,
+                twin,
+                alpha_init=cfg.alpha_init,
+                gamma=cfg.gamma,
+                target_entropy=target_entropy,
+            )
+            lm = self.loss_module
+            actor_params = list(actor_net.head.parameters())
+            critic_params = [*actor_net.encoder.parameters(), *twin.parameters()]
+            self._update_targets = lambda: lm.update_targets(cfg.tau)
+        else:
+            self.loss_module = self._legacy_loss(actor_net, q_nets, target_entropy)
+            actor_params = trainable(self.loss_module.actor_network_params)
+            critic_params = trainable(self.loss_module.qvalue_network_params)
+            self._update_targets = SoftUpdate(self.loss_module, tau=cfg.tau).step
+        # fused: one kernel per optimiser step instead of a dozen per parameter (the layout
+        # of older checkpoints keeps its per-parameter Adam, whose state they hold).
+        fused = {"fused": True} if cfg.shared_encoder else {}
+        self.actor_optim = torch.optim.Adam(actor_params, lr=cfg.actor_lr, **fused)
+        self.critic_optim = torch.optim.Adam(critic_params, lr=cfg.critic_lr, **fused)
+        self.alpha_optim = torch.optim.Adam([self.loss_module.log_alpha], lr=cfg.alpha_lr)
+
+    def _legacy_loss(
+        self, actor_net: GaussianActorNet, q_nets: list[QNetwork], target_entropy: float
+    ) -> SACLoss:
+        """torchrl's `SACLoss` over the actor and two critics with their own encoders."""
         critics = [
             TensorDictModule(q, in_keys=["observation", "action"], out_keys=["state_action_value"])
             for q in q_nets
         ]
-        self.loss_module = SACLoss(
+        loss = SACLoss(
             self.actor,
-            critics,
+            critics,  # two independently initialised critics, stacked into one parameter set
             num_qvalue_nets=2,
             loss_function="l2",
-            alpha_init=cfg.alpha_init,
+            alpha_init=self.config.alpha_init,
             target_entropy=target_entropy,
         )
-        self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
-        self.loss_module.target_entropy  # noqa: B018 - materialises the buffer before any load
-        self.target_updater = SoftUpdate(self.loss_module, tau=cfg.tau)
-        self.actor_optim = torch.optim.Adam(
-            trainable(self.loss_module.actor_network_params), lr=cfg.actor_lr
-        )
-        self.critic_optim = torch.optim.Adam(
-            trainable(self.loss_module.qvalue_network_params), lr=cfg.critic_lr
-        )
-        self.alpha_optim = torch.optim.Adam([self.loss_module.log_alpha], lr=cfg.alpha_lr)
+        loss.make_value_estimator(ValueEstimators.TD0, gamma=self.config.gamma)
+        loss.target_entropy  # noqa: B018 - materialises the buffer before any load
+        return loss
 
     # -- acting --------------------------------------------------------------------------------
 
@@ -163,10 +321,14 @@ class SACAgent(OffPolicyAgent):
 
     @torch.no_grad()
     def critic_target(self, batch: TensorDictBase) -> torch.Tensor:
-        """The soft TD(0) target of each transition, as `SACLoss` computes it for its critic
+        """The soft TD(0) target of each transition, as the loss computes it for its critic
         loss: ``r + gamma * (1 - terminated) * min_i (Q'_i(s', a') - alpha * log pi(a'|s'))``,
         ``a' ~ pi(s')`` (one draw from torch's global RNG, shared by both critics)."""
         lm = self.loss_module
+        if isinstance(lm, SharedEncoderSACLoss):
+            nxt = batch.get("next")
+            features = lm.encoder(nxt.get("observation"))
+            return lm.target(features, nxt.get("reward")[..., 0], nxt.get("terminated")[..., 0])
         td = batch.clone(False)
         s_next = td.get("next").copy()
         with set_exploration_type(ExplorationType.RANDOM):
@@ -184,7 +346,10 @@ class SACAgent(OffPolicyAgent):
         return lm.value_estimator.value_estimate(td).squeeze(-1)  # (B,)
 
     def _encoder_copies(self) -> tuple[TensorDictBase, ...]:
-        return self.loss_module.qvalue_network_params, self.loss_module.target_qvalue_network_params
+        lm = self.loss_module
+        if isinstance(lm, SharedEncoderSACLoss):
+            return ()  # one encoder, no copies
+        return lm.qvalue_network_params, lm.target_qvalue_network_params
 
     def _gradient_step(self, sample: TensorDictBase) -> dict[str, float]:
         cfg = self.config
@@ -199,14 +364,11 @@ class SACAgent(OffPolicyAgent):
         clip_and_step(self.critic_optim, cfg.max_grad_norm)
         clip_and_step(self.actor_optim, cfg.max_grad_norm)
         self.alpha_optim.step()
-        self.target_updater.step()
-        return {
-            "loss/critic": out["loss_qvalue"].item(),
-            "loss/actor": out["loss_actor"].item(),
-            "loss/alpha": out["loss_alpha"].item(),
-            "train/alpha": out["alpha"].item(),
-            "train/entropy": out["entropy"].item(),
-        }
+        self._update_targets()
+        keys = ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy")
+        values = torch.stack([out[k].detach().reshape(()) for k in keys]).tolist()  # one sync
+        names = ("loss/critic", "loss/actor", "loss/alpha", "train/alpha", "train/entropy")
+        return dict(zip(names, values, strict=True))
 
     # -- checkpoints ---------------------------------------------------------------------------
 

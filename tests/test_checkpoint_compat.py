@@ -43,3 +43,12 @@ def test_old_checkpoint_state_dict_keys_unchanged(name):
     stored = torch.load(DATA / f"{name}.pt", map_location="cpu", weights_only=True)["state_dict"]
     agent = agents.load(DATA / f"{name}.pt", device="cpu")
     assert set(agent.state_dict()) == set(stored)
+
+
+def test_a_config_field_added_later_takes_its_legacy_value():
+    # sac.pt predates `shared_encoder`: its networks are one encoder per network, so the
+    # missing field must mean False there, while a new agent defaults to True.
+    stored = torch.load(DATA / "sac.pt", map_location="cpu", weights_only=True)["config"]
+    assert "shared_encoder" not in stored
+    assert agents.load(DATA / "sac.pt", device="cpu").config.shared_encoder is False
+    assert agents.registry.factory("sac").config_class().shared_encoder is True

@@ -11,14 +11,25 @@ import agents
 from agents.ddpg import DDPGAgent, DDPGConfig
 from agents.off_policy import to_replay
 from agents.sac import SACAgent, SACConfig
-from agents.toy import COMPETENT_RETURN, RANDOM_RETURN, SPEED, ReachEnv
+from agents.toy import (
+    COMPETENT_PROGRESS,
+    COMPETENT_RETURN,
+    RANDOM_RETURN,
+    SPEED,
+    ReachEnv,
+    blind_return,
+)
 from agents.training import evaluate, train
 
 SMALL = dict(hidden=(32, 32), encoder_dim=32, batch_size=32, buffer_size=4096, warmup_steps=0)
 ALGOS = {"ddpg": (DDPGAgent, DDPGConfig), "sac": (SACAgent, SACConfig)}
+#: Every network layout: the registry names, and SAC's older one-encoder-per-network layout.
+LAYOUTS = [*ALGOS, "sac-separate"]
 
 
 def make_agent(algo: str, env: ReachEnv, seed: int = 0, **overrides):
+    if algo == "sac-separate":
+        algo, overrides = "sac", {"shared_encoder": False, **overrides}
     cls, config_cls = ALGOS[algo]
     return cls(
         env.observation_space,
@@ -36,13 +47,22 @@ def collect(agent, env: ReachEnv, steps: int = 8):
 
 
 def critic_params(agent) -> list[torch.Tensor]:
-    lm = agent.loss_module
-    params = lm.value_network_params if isinstance(agent, DDPGAgent) else lm.qvalue_network_params
-    return [p for p in params.values(True, True) if p.requires_grad]
+    """What the critic optimiser trains (SAC's shared encoder included)."""
+    return [p for group in agent.critic_optim.param_groups for p in group["params"]]
 
 
 def actor_params(agent) -> list[torch.Tensor]:
-    return [p for p in agent.loss_module.actor_network_params.values(True, True) if p.requires_grad]
+    return [p for group in agent.actor_optim.param_groups for p in group["params"]]
+
+
+def actor_and_critic_losses(agent, sample) -> tuple[torch.Tensor, torch.Tensor]:
+    lm = agent.loss_module
+    if isinstance(agent, DDPGAgent):
+        return lm.loss_actor(sample)[0], lm.loss_value(sample)[0]
+    if not agent.config.shared_encoder:
+        return lm.actor_loss(sample)[0], lm.qvalue_v2_loss(sample)[0]
+    out = lm(sample)
+    return out["loss_actor"], out["loss_qvalue"]
 
 
 def no_grad_on(params: list[torch.Tensor]) -> bool:
@@ -94,7 +114,7 @@ def test_warmup_acts_uniformly_then_hands_over(algo):
 
 
 @pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", LAYOUTS)
 def test_update_finite_and_actor_loss_leaves_critic_alone(algo, image):
     env = ReachEnv(num_envs=4, image=image)
     agent = make_agent(algo, env)
@@ -103,11 +123,11 @@ def test_update_finite_and_actor_loss_leaves_critic_alone(algo, image):
     assert all(np.isfinite(v) for v in metrics.values()), metrics
 
     sample = agent.replay.sample()
-    lm = agent.loss_module
     for p in actor_params(agent) + critic_params(agent):
         p.grad = None  # update() left its last gradients there
-    # Actor loss -> actor grads only (torchrl detaches the critic parameters in it).
-    loss_actor = lm.loss_actor(sample)[0] if algo == "ddpg" else lm.actor_loss(sample)[0]
+    # Actor loss -> actor grads only (the critic parameters, and SAC's shared encoder, are
+    # detached in it).
+    loss_actor, _ = actor_and_critic_losses(agent, sample)
     loss_actor.backward()
     assert torch.isfinite(loss_actor)
     assert no_grad_on(critic_params(agent))
@@ -115,13 +135,13 @@ def test_update_finite_and_actor_loss_leaves_critic_alone(algo, image):
     # Critic loss -> critic grads only (the target is computed without grad).
     for p in actor_params(agent) + critic_params(agent):
         p.grad = None
-    loss_critic = lm.loss_value(sample)[0] if algo == "ddpg" else lm.qvalue_v2_loss(sample)[0]
+    _, loss_critic = actor_and_critic_losses(agent, sample)
     loss_critic.backward()
     assert no_grad_on(actor_params(agent))
     assert not no_grad_on(critic_params(agent))
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", LAYOUTS)
 def test_normaliser_stats_reach_every_encoder_copy(algo):
     env = ReachEnv(num_envs=4)
     agent = make_agent(algo, env, warmup_steps=10**6)  # no gradient steps: stats only
@@ -131,7 +151,8 @@ def test_normaliser_stats_reach_every_encoder_copy(algo):
     copies = [
         v for k, v in agent.loss_module.state_dict().items() if k.endswith("norms.observation.mean")
     ]
-    assert len(copies) == (4 if algo == "ddpg" else 3)  # online/target actor+critic; actor+2 stacks
+    # DDPG: online and target actor and critic; SAC: the shared encoder, or actor + 2 stacks.
+    assert len(copies) == {"ddpg": 4, "sac": 1, "sac-separate": 3}[algo]
     for copy in copies:
         torch.testing.assert_close(copy, mean.expand_as(copy))
 
@@ -156,7 +177,7 @@ def one_transition(terminated: bool, truncated: bool) -> TensorDict:
     )
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", LAYOUTS)
 def test_truncation_bootstraps_termination_does_not(algo):
     env = ReachEnv(num_envs=4)
     agent = make_agent(algo, env, gamma=0.9)
@@ -178,24 +199,31 @@ def test_truncation_bootstraps_termination_does_not(algo):
         torch.testing.assert_close(truncated, reward + gamma * q_next)
 
 
+@pytest.mark.parametrize("shared", [True, False], ids=["shared", "separate"])
 @pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
-def test_sac_critic_target_is_the_one_its_critic_loss_regresses_on(image):
-    # critic_target rebuilds SACLoss's soft target from its public parts; the loss's own
-    # (private) computation must agree: loss_qvalue = mean_b sum_i (Q_i(s, a) - y)^2.
+def test_sac_critic_target_is_the_one_its_critic_loss_regresses_on(image, shared):
+    # critic_target rebuilds the loss's soft target from its public parts; the loss's own
+    # computation must agree: loss_qvalue = mean_b sum_i (Q_i(s, a) - y)^2.
     env = ReachEnv(num_envs=4, image=image)
-    agent = make_agent("sac", env)
+    agent = make_agent("sac", env, shared_encoder=shared)
     agent.update(collect(agent, env))  # the targets have moved off the online critics
     sample, lm = agent.replay.sample(), agent.loss_module
     torch.manual_seed(0)
     y = agent.critic_target(sample)  # (B,)
-    torch.manual_seed(0)
+    torch.manual_seed(0)  # the target's draw a' ~ pi(s') comes first in both losses
     with torch.no_grad():
-        loss, _ = lm.qvalue_v2_loss(sample.clone())
-        q = []
-        for params in lm.qvalue_network_params.unbind(0):
-            with params.to_module(lm.qvalue_network):
-                q.append(lm.qvalue_network(sample.clone())["state_action_value"].squeeze(-1))
-    torch.testing.assert_close(loss, (torch.stack(q) - y).square().sum(0).mean())
+        if shared:
+            loss = lm(sample.clone())["loss_qvalue"]
+            q = lm.critic(lm.encoder(sample["observation"]), sample["action"])  # (2, B)
+        else:
+            loss, _ = lm.qvalue_v2_loss(sample.clone())
+            q = []
+            for params in lm.qvalue_network_params.unbind(0):
+                with params.to_module(lm.qvalue_network):
+                    value = lm.qvalue_network(sample.clone())["state_action_value"]
+                    q.append(value.squeeze(-1))
+            q = torch.stack(q)
+    torch.testing.assert_close(loss, (q - y).square().sum(0).mean())
 
 
 def test_replay_needs_terminated():
@@ -276,20 +304,51 @@ def test_sac_learns_reach():
     assert ret > COMPETENT_RETURN, f"SAC return {ret:.1f} (random {RANDOM_RETURN})"
 
 
+@pytest.mark.slow
+def test_sac_learns_reach_from_pixels():
+    """The target is only in the image, so beating the best blind policy needs the shared
+    encoder, which only the critic loss trains (the actor reads it with the gradient stopped).
+
+    Progress reward, random about 0.01, blind about 0.30, optimal about 0.97; this config
+    reached 0.80-0.89 for seeds 0-2 (the one-encoder-per-network layout 0.85 for seed 0, in
+    3.5 times the time), about 40 s on a shared core.
+    """
+    kw = {"image": True, "reward": "progress"}
+    env = ReachEnv(num_envs=16, seed=0, **kw)
+    agent = make_agent(
+        "sac",
+        env,
+        hidden=(64, 64),
+        encoder_dim=64,
+        batch_size=128,
+        buffer_size=20_000,
+        warmup_steps=1000,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        utd_ratio=0.5,
+        alpha_init=0.1,
+    )
+    train(agent, env, total_frames=4000, frames_per_batch=160, seed=0)
+    score = evaluate(agent, ReachEnv(num_envs=64, seed=1, **kw), episodes=128)
+    blind = blind_return(episodes=128, num_envs=64, seed=1, **kw)  # about 0.30
+    assert blind < COMPETENT_PROGRESS - 0.2
+    assert score > COMPETENT_PROGRESS, (score, blind)
+
+
 # -- checkpoints -----------------------------------------------------------------------------
 
 
 # image=True also guards the Dict key order: a checkpoint rebuilds the space from a plain dict,
 # which gymnasium sorts ("proprio", "vision") where ReachEnv has ("vision", "proprio").
 @pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", LAYOUTS)
 def test_save_load_same_actions_and_counters(algo, image, tmp_path):
     checkpoint = pytest.importorskip("agents.checkpoint")
     env = ReachEnv(num_envs=4, image=image)
     agent = make_agent(algo, env)
     agent.update(collect(agent, env))
     agent.steps = 32
-    path = checkpoint.save(agent, tmp_path / f"{algo}.pt")
+    path = checkpoint.save(agent, tmp_path / f"{agent.name}.pt")
     loaded = checkpoint.load(path, device="cpu")
     assert type(loaded) is type(agent) and loaded.config == agent.config
     assert (loaded.steps, loaded.updates, loaded.frames_stored) == (32, 32, 32)
