@@ -15,7 +15,9 @@ the normaliser sync, and the counters a checkpoint resumes from. An algorithm (`
 Replay. A collected batch in torchrl's layout is flattened to transitions and cut down to
 `REPLAY_KEYS` (`to_replay`). ``("next", "terminated")`` must be there: the TD(0) estimators of
 torchrl's losses stop bootstrapping on it and fall back to ``("next", "done")`` when it is
-missing, which would also stop them at time limits.
+missing, which would also stop them at time limits. `FrameReplay` stores each observation once
+and rebuilds s' from the next row's s when sampling (about 0.6 of the memory of storing both:
+213 MiB for 300k swordfight transitions against 351 MiB).
 
 Observations. The actor's `ObsEncoder` owns the running normaliser. Each `update` folds the new
 observations into it *before* they are stored, then copies the statistics into every encoder
@@ -25,16 +27,16 @@ copy of the loss module, so all networks see one normalisation during the gradie
 from __future__ import annotations
 
 import abc
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
-from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from agents.base import Agent, Policy
 from agents.nets import FixedExploration, ObsEncoder, mlp
@@ -59,14 +61,136 @@ REPLAY_KEYS = (
 OPTIONAL_REPLAY_KEYS = (("next", "truncated"),)
 
 
+class FrameReplay:
+    """Uniform replay of transitions whose observations are stored once, as frames.
+
+    A collected batch, flattened env by env, holds s and s' on every row, and a row's s' is the
+    next row's s wherever its episode goes on inside the batch. So each row's s becomes a frame,
+    and its s' is the next row's frame where the two are equal (compared, not assumed), else a
+    frame of its own: at an episode's end and at each env's last step in the batch. With T steps
+    per env in a batch that is about ``1 + 1/T`` frames per transition (1.06 at T = 16) instead
+    of 2; images stay in their own dtype (uint8). A sample gathers both frames back, so it has
+    the keys of the batch (`REPLAY_KEYS`).
+
+    Transitions live in a ring of `capacity`, frames in a ring of `frame_capacity` (default an
+    eighth more). A transition whose frames were overwritten is no longer sampled: `len` counts
+    the newest transitions that have all their frames, `capacity` at most.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        batch_size: int,
+        device: torch.device,
+        generator: torch.Generator,
+        frame_capacity: int | None = None,
+    ):
+        self.capacity, self.batch_size, self.device = int(capacity), int(batch_size), device
+        self.frame_capacity = int(frame_capacity or capacity + -(-capacity // 8))
+        self.generator = generator
+        self._rows: TensorDictBase | None = None  # (capacity,) action, ("next", ...), "frames"
+        self._frames: TensorDictBase | None = None  # (frame_capacity,) "observation"
+        self._written = 0  # transitions ever added
+        self._frames_written = 0  # frames ever added
+        # (first transition, first frame, rows) of each batch that may still be sampled: row r of
+        # a batch has its s in frame first + r, and its s' in a later frame.
+        self._batches: deque[tuple[int, int, int]] = deque()
+
+    def extend(self, data: TensorDictBase) -> None:
+        """Add flat transitions (`to_replay`'s output, consecutive rows in time order)."""
+        n = data.shape[0]
+        obs = TensorDict({"observation": data.get("observation")}, [n])
+        nxt = TensorDict({"observation": data.get(("next", "observation"))}, [n])
+        same = torch.zeros(n, dtype=torch.bool, device=data.device)
+        if n > 1:  # s' of row r is s of row r + 1 (a step inside an episode)
+            same[:-1] = _rows_equal(nxt[:-1], obs[1:])
+        extra = (~same).nonzero().squeeze(-1)  # rows whose s' needs a frame of its own
+        if n > self.capacity or n + len(extra) > self.frame_capacity:
+            raise ValueError(f"a batch of {n} transitions does not fit the replay buffer")
+        f0 = self._frames_written
+        next_frame = torch.arange(f0 + 1, f0 + n + 1, device=data.device)
+        next_frame[extra] = f0 + n + torch.arange(len(extra), device=data.device)
+        frames = torch.stack([torch.arange(f0, f0 + n, device=data.device), next_frame], -1)
+        rows = data.exclude("observation", ("next", "observation"))
+        rows.set("frames", frames)
+        new_frames = torch.cat([obs, nxt[extra]])  # (n + extra,)
+        if self._rows is None:  # allocate on the first batch, with its keys and dtypes
+            self._rows = rows[:1].expand(self.capacity).clone().to(self.device)
+            self._frames = new_frames[:1].expand(self.frame_capacity).clone().to(self.device)
+        t_idx = torch.arange(self._written, self._written + n) % self.capacity
+        f_idx = torch.arange(f0, f0 + len(new_frames)) % self.frame_capacity
+        self._rows[t_idx.to(self.device)] = rows.to(self.device)
+        self._frames[f_idx.to(self.device)] = new_frames.to(self.device)
+        self._batches.append((self._written, f0, n))
+        self._written += n
+        self._frames_written += len(new_frames)
+
+    def _window(self) -> tuple[int, int]:
+        """The transitions ``[lo, hi)`` (numbered from the first ever added) with all frames."""
+        lo = max(0, self._written - self.capacity)
+        oldest_frame = max(0, self._frames_written - self.frame_capacity)
+        while self._batches:
+            t0, f0, n = self._batches[0]
+            if t0 + n <= lo or f0 + n <= oldest_frame:  # every row overwritten
+                self._batches.popleft()
+                continue
+            lo = max(lo, t0 + max(0, oldest_frame - f0))
+            break
+        return lo, self._written
+
+    def __len__(self) -> int:
+        lo, hi = self._window()
+        return hi - lo
+
+    @property
+    def frames_stored(self) -> int:
+        """Frames ever written (each observation once, plus the s' that no next row holds)."""
+        return self._frames_written
+
+    def nbytes(self) -> int:
+        """Bytes the two rings hold (0 before the first batch allocates them)."""
+        rings = [r for r in (self._rows, self._frames) if r is not None]
+        return sum(x.numel() * x.element_size() for r in rings for x in r.values(True, True))
+
+    def _gather(self, numbers: torch.Tensor) -> TensorDictBase:
+        assert self._rows is not None and self._frames is not None
+        rows = self._rows[(numbers % self.capacity).to(self.device)]
+        frames = rows.pop("frames") % self.frame_capacity  # (B, 2)
+        rows.set("observation", self._frames.get("observation")[frames[:, 0]])
+        rows.set(("next", "observation"), self._frames.get("observation")[frames[:, 1]])
+        return rows
+
+    def sample(self, batch_size: int | None = None) -> TensorDictBase:
+        """`batch_size` transitions drawn uniformly (with replacement) by `generator`."""
+        lo, hi = self._window()
+        if hi == lo:
+            raise RuntimeError("the replay buffer is empty")
+        size = (batch_size or self.batch_size,)
+        gen = self.generator
+        return self._gather(lo + torch.randint(hi - lo, size, generator=gen, device=gen.device))
+
+    def __getitem__(self, index) -> TensorDictBase:
+        """Transitions by position among the sampleable ones, oldest first (``replay[:]``)."""
+        lo, hi = self._window()
+        return self._gather(torch.arange(lo, hi)[index].reshape(-1))
+
+
+def _rows_equal(a: TensorDictBase, b: TensorDictBase) -> torch.Tensor:
+    """``(N,)``: row i of every entry of `a` equals row i of `b` (``==``, element by element)."""
+    out = torch.ones(a.shape[0], dtype=torch.bool, device=a.device)
+    for key in a.keys(True, True):
+        x, y = a.get(key), b.get(key)
+        out &= (x == y).reshape(len(x), -1).all(-1)
+    return out
+
+
 def make_replay_buffer(
     capacity: int, batch_size: int, device: torch.device, seed: int
-) -> tuple[ReplayBuffer, torch.Generator]:
+) -> tuple[FrameReplay, torch.Generator]:
     """Uniform replay (torchrl's prioritized buffer needs the C++ extension, absent here) and the
     generator its sampler draws from (on the storage's device, as `torch.randint` requires)."""
     rng = torch.Generator(device=device).manual_seed(seed)
-    storage = LazyTensorStorage(capacity, device=device)
-    return ReplayBuffer(storage=storage, batch_size=batch_size, generator=rng), rng
+    return FrameReplay(capacity, batch_size, device, rng), rng
 
 
 def to_replay(batch: TensorDictBase, device: torch.device) -> TensorDictBase:
@@ -188,7 +312,8 @@ class OffPolicyConfig:
     batch_size: int = 256
     """Transitions per gradient step."""
     buffer_size: int = 300_000
-    """Replay capacity in transitions (allocated in full at the first `update`)."""
+    """Replay capacity in transitions (allocated in full at the first `update`, with frames for
+    an eighth more observations, see `FrameReplay`)."""
     hidden: tuple[int, ...] = (256, 256)
     """Hidden layer sizes of the actor and critic heads (after the encoders)."""
     encoder_dim: int = 256

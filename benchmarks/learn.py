@@ -403,7 +403,7 @@ def write_sac_dataset(agent: SACAgent, ckpt_dir: Path, path: Path, args) -> dict
     n = len(agent.replay)
     if n != agent.frames_stored:
         raise RuntimeError("the replay buffer wrapped around; its episodes are out of order")
-    rows = agent.replay.storage[0:n]  # (n,), in collection order (one env)
+    rows = agent.replay[0:n]  # (n,), in collection order (one env)
     done = rows["next", "done"].reshape(-1)
     ends = done.nonzero().flatten().tolist()
     counts = {"replay": 0, "snapshots": 0}

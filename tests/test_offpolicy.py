@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 import agents
 from agents.ddpg import DDPGAgent, DDPGConfig
-from agents.off_policy import to_replay
+from agents.off_policy import FrameReplay, to_replay
 from agents.sac import SACAgent, SACConfig
 from agents.toy import (
     COMPETENT_PROGRESS,
@@ -256,6 +256,74 @@ def test_replay_next_obs_is_the_env_transition(algo, image):
     expected = (pos + SPEED * data["action"].clamp(-1, 1)).clamp(-1, 1)
     torch.testing.assert_close(next_pos, expected)  # s' = f(s, a), also on done rows
     assert data["next", "done"].any() and data["next", "truncated"].any()
+
+
+def flat_batches(image: bool, count: int, steps: int = 10, horizon: int = 5):
+    """`count` consecutive collected batches of ReachEnv(num_envs=4), flattened as `update` does."""
+    env = ReachEnv(num_envs=4, image=image, horizon=horizon, seed=2)
+    agent = make_agent("sac", env, warmup_steps=10**6)
+    policy = agent.collector_policy(explore=True)
+    with torch.no_grad():
+        rollout = env.rollout(steps * count, policy, break_when_any_done=False)  # (4, T)
+    return [to_replay(b, torch.device("cpu")) for b in rollout.split(steps, dim=1)]
+
+
+def test_replay_stores_each_observation_once():
+    (batch,) = flat_batches(image=True, count=1)  # 4 envs x 10 steps, episodes of 5
+    replay = FrameReplay(1024, 32, torch.device("cpu"), torch.Generator().manual_seed(0))
+    replay.extend(batch)
+    done = batch["next", "done"].reshape(4, 10)
+    # One frame per row, plus s' where no next row holds it: episode ends, each env's last step.
+    assert replay.frames_stored == 40 + int(done[:, :-1].sum()) + 4
+    assert replay._frames["observation", "vision"].dtype == torch.uint8
+    assert (replay[:] == batch).all()  # every key of every transition comes back
+
+
+@pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
+def test_replay_wraps_around_to_the_newest_transitions(image):
+    batches = flat_batches(image=image, count=12)  # 480 transitions through 100 slots
+    replay = FrameReplay(100, 32, torch.device("cpu"), torch.Generator().manual_seed(0))
+    for batch in batches:
+        replay.extend(batch)
+    stream = torch.cat(batches)
+    n = len(replay)
+    assert 80 <= n <= 100  # transitions whose frames were overwritten are dropped
+    assert (replay[:] == stream[-n:]).all()
+    sample = replay.sample()
+    rows = [(stream[-n:]["action"] == a).all(-1).nonzero() for a in sample["action"]]
+    assert all(len(r) == 1 for r in rows)  # every sample is one of the window's transitions
+    picked = stream[-n:][torch.cat(rows).squeeze(-1)]
+    assert (sample == picked).all()
+
+
+def test_300k_image_transitions_fit_in_2_gib():
+    # The swordfight env's observation: a 10x10 uint8 camera and 67 proprio floats, 21 actions.
+    n, cap = 64, 3000
+    gen = torch.Generator().manual_seed(0)
+    seq = TensorDict(
+        vision=torch.randint(0, 256, (n + 1, 10, 10, 3), dtype=torch.uint8, generator=gen),
+        proprio=torch.randn(n + 1, 67, generator=gen),
+        batch_size=[n + 1],
+    )
+    flag = torch.zeros(n, 1, dtype=torch.bool)
+    batch = TensorDict(
+        {
+            "observation": seq[:-1],
+            "action": torch.rand(n, 21),
+            ("next", "observation"): seq[1:],
+            ("next", "reward"): torch.zeros(n, 1),
+            ("next", "done"): flag,
+            ("next", "terminated"): flag,
+            ("next", "truncated"): flag,
+        },
+        batch_size=[n],
+    )
+    replay = FrameReplay(cap, 32, torch.device("cpu"), torch.Generator())
+    replay.extend(batch)
+    per_transition = replay.nbytes() / cap
+    obs_bytes = 10 * 10 * 3 + 67 * 4
+    assert per_transition < 1.2 * obs_bytes + 21 * 4 + 32  # s once (+ ring slack), not twice
+    assert per_transition * 300_000 < 2 * 2**30
 
 
 # -- learning --------------------------------------------------------------------------------
