@@ -97,16 +97,20 @@ class FrameReplay:
         self._batches: deque[tuple[int, int, int]] = deque()
 
     def extend(self, data: TensorDictBase) -> None:
-        """Add flat transitions (`to_replay`'s output, consecutive rows in time order)."""
+        """Add flat transitions (`to_replay`'s output, consecutive rows in time order). Of a
+        batch larger than the rings, the newest rows that fit are kept."""
         n = data.shape[0]
         obs = TensorDict({"observation": data.get("observation")}, [n])
         nxt = TensorDict({"observation": data.get(("next", "observation"))}, [n])
         same = torch.zeros(n, dtype=torch.bool, device=data.device)
         if n > 1:  # s' of row r is s of row r + 1 (a step inside an episode)
             same[:-1] = _rows_equal(nxt[:-1], obs[1:])
+        # Frames that rows r.. need, non-increasing in r: drop the oldest rows that do not fit.
+        need = (2 - same.long()).flip(0).cumsum(0).flip(0)
+        drop = max(n - self.capacity, int((need > self.frame_capacity).sum()))
+        if drop:
+            data, obs, nxt, same, n = data[drop:], obs[drop:], nxt[drop:], same[drop:], n - drop
         extra = (~same).nonzero().squeeze(-1)  # rows whose s' needs a frame of its own
-        if n > self.capacity or n + len(extra) > self.frame_capacity:
-            raise ValueError(f"a batch of {n} transitions does not fit the replay buffer")
         f0 = self._frames_written
         next_frame = torch.arange(f0 + 1, f0 + n + 1, device=data.device)
         next_frame[extra] = f0 + n + torch.arange(len(extra), device=data.device)

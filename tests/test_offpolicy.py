@@ -296,6 +296,14 @@ def test_replay_wraps_around_to_the_newest_transitions(image):
     assert (sample == picked).all()
 
 
+def test_replay_keeps_the_newest_rows_of_a_batch_too_large_for_it():
+    (batch,) = flat_batches(image=False, count=1, steps=40)  # 160 transitions
+    replay = FrameReplay(100, 32, torch.device("cpu"), torch.Generator().manual_seed(0))
+    replay.extend(batch)
+    assert 80 <= len(replay) <= 100
+    assert (replay[:] == batch[-len(replay) :]).all()
+
+
 def test_300k_image_transitions_fit_in_2_gib():
     # The swordfight env's observation: a 10x10 uint8 camera and 67 proprio floats, 21 actions.
     n, cap = 64, 3000
