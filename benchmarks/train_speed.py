@@ -1,6 +1,7 @@
 """Self-play training throughput: env steps/s inside the training loop vs the env on its own.
 
     python benchmarks/train_speed.py [--algos ppo,sac] [--frames 8192] [--num-envs 16]
+    python benchmarks/train_speed.py --update [--rounds 5]
 
 For each algorithm, measured back to back in one run, interleaved over ``--rounds`` rounds with
 the best of each kept (wall time; run it on a quiet machine):
@@ -13,6 +14,12 @@ the best of each kept (wall time; run it on a quiet machine):
 
 Prints steps/s and the ratio training / env alone (target >= 0.6 for PPO). Evaluation games and
 snapshots are switched off so the loop measured is collection + learning.
+
+``--update`` times one SAC gradient step instead (batch 256, default nets, the swordfight env's
+spaces, a replay of random transitions), for each network layout alternately in this process
+(``shared_encoder`` True, the default, and False, the older one), and prints the best ms per
+step of each, their ratio, and the env steps/s that the step alone allows at 0.25 updates per
+env step.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from arena.training.trainer import Trainer
 
 AGENT_SETTINGS = {
     "ppo": ["frames_per_batch=2048"],
-    "sac": ["frames_per_batch=256", "agent.warmup_steps=1024", "agent.utd_ratio=0.5"],
+    "sac": ["frames_per_batch=256", "agent.warmup_steps=1024", "agent.utd_ratio=0.25"],
     "ddpg": ["frames_per_batch=256", "agent.warmup_steps=1024", "agent.utd_ratio=0.5"],
 }
 
@@ -73,6 +80,53 @@ def training(algo: str, num_envs: int, frames: int, workers: int) -> float:
     return (s1 - s0) / (t1 - t0)
 
 
+def update_times(rounds: int, steps: int = 10) -> dict[str, float]:
+    """Best seconds per SAC gradient step of each layout, timed alternately."""
+    from tensordict import TensorDict
+
+    from arena.env.core import SwordfightConfig
+    from arena.env.swordfight_v0 import observation_space
+
+    obs_space, act_space = observation_space(SwordfightConfig()), SelfPlayEnv.ACTION_SPACE
+    n, gen = 4096, torch.Generator().manual_seed(0)
+
+    def obs() -> TensorDict:
+        shape = obs_space["vision"].shape
+        vision = torch.randint(0, 256, (n, *shape), dtype=torch.uint8, generator=gen)
+        proprio = torch.randn(n, *obs_space["proprio"].shape, generator=gen)
+        return TensorDict(vision=vision, proprio=proprio, batch_size=[n])
+
+    flag = torch.zeros(n, 1, dtype=torch.bool)
+    batch = TensorDict(
+        {
+            "observation": obs(),
+            "action": torch.rand(n, *act_space.shape, generator=gen) * 2 - 1,
+            ("next", "observation"): obs(),
+            ("next", "reward"): torch.randn(n, 1, generator=gen),
+            ("next", "done"): flag,
+            ("next", "terminated"): flag,
+        },
+        batch_size=[n],
+    )
+    layouts = {"shared": True, "separate": False}
+    learners = {}
+    for name, shared in layouts.items():
+        config = agents.registry.factory("sac").config_class(
+            shared_encoder=shared, warmup_steps=10**9, buffer_size=3 * n
+        )
+        learners[name] = agents.make("sac", obs_space, act_space, config=config, device="cpu")
+        learners[name].update(batch)  # fills the replay, takes no step
+    best = dict.fromkeys(layouts, float("inf"))
+    for _ in range(rounds):
+        for name, agent in learners.items():
+            agent._gradient_step(agent.replay.sample())  # warm
+            t = time.perf_counter()
+            for _ in range(steps):
+                agent._gradient_step(agent.replay.sample())
+            best[name] = min(best[name], (time.perf_counter() - t) / steps)
+    return best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--algos", default="ppo,sac")
@@ -80,8 +134,15 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--workers", default="0,1", help="collector processes to measure")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds; best kept")
+    parser.add_argument("--update", action="store_true", help="time SAC's gradient step only")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.update:
+        best = update_times(args.rounds)
+        for name, seconds in best.items():
+            print(f"sac {name:8s} {seconds * 1e3:7.1f} ms/update  <= {4 / seconds:5.0f} steps/s")
+        print(f"separate / shared: {best['separate'] / best['shared']:.2f}")
+        return
     workers = [int(w) for w in args.workers.split(",")]
     print(
         f"{'algo':6s} {'env alone':>10s}"
