@@ -4,7 +4,16 @@ One file holds the whole league. Open it with ``Store(path)`` in every process t
 `Store` is one connection: never share it between processes or threads; pass the *path* to
 workers). Two processes may write at once: each write is one ``BEGIN IMMEDIATE`` transaction,
 which takes SQLite's write lock up front, and a writer that finds the lock taken waits up to
-``busy_timeout_s`` (30 s) for it. The database runs in WAL mode, so readers never block writers.
+``busy_timeout_s`` (30 s) for it. The database runs in WAL mode, so readers never block writers;
+the switch to WAL is retried while another connection holds the file, so processes opening a new
+database together all succeed.
+
+Whose file it is: ``Store(path)`` writes only into a new or empty file or an arena store (marked
+by ``PRAGMA application_id`` `APPLICATION_ID`; a store from before that mark by its schema
+version and tables). Any other SQLite file is refused untouched (no schema added, no switch to
+WAL). ``Store(path, readonly=True)`` never writes (SQLite's ``mode=ro``): it reads a store on a
+read-only file or file system, and refuses a missing, empty or foreign file (an arena store of an
+older schema version it first migrates, where the file can be written).
 
 Tables::
 
@@ -62,6 +71,7 @@ import json
 import logging
 import os
 import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -75,6 +85,10 @@ from .errors import ConflictError, DuplicateMatchError, StoreError
 log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 2
+#: ``PRAGMA application_id`` of an arena store ("ARNA"): what marks a file as arena's
+APPLICATION_ID = 0x41524E41
+#: the tables every arena store has (a store written before the application id is known by them)
+_ARENA_TABLES = frozenset({"players", "tournaments", "matches", "rating_history"})
 Result = Literal["red", "blue", "draw"]
 TournamentStatus = Literal["running", "finished", "aborted"]
 
@@ -158,6 +172,53 @@ def _execute_script(c: sqlite3.Connection, script: str) -> None:
     for statement in script.split(";"):
         if statement.strip():
             c.execute(statement)
+
+
+@dataclass(frozen=True)
+class _FileKind:
+    """What an SQLite file holds, read from its header and schema (`_inspect`)."""
+
+    application_id: int
+    user_version: int
+    tables: tuple[str, ...]  #: its tables and views (SQLite's own left out)
+    objects: int  #: everything in ``sqlite_master`` (tables, views, indexes, triggers)
+
+    @property
+    def empty(self) -> bool:
+        """A new or empty file: nothing in it yet, no header marks."""
+        return self.objects == 0 and self.user_version == 0 and self.application_id == 0
+
+    @property
+    def arena(self) -> bool:
+        """Arena's store: its application id, or (a store from before the id was written) a
+        schema version and arena's tables."""
+        if self.application_id == APPLICATION_ID:
+            return True
+        return (
+            self.application_id == 0
+            and self.user_version >= 1
+            and _ARENA_TABLES <= set(self.tables)
+        )
+
+
+def _inspect(c: sqlite3.Connection) -> _FileKind:
+    """Read what the file is without writing anything, in one read transaction (so that another
+    process creating the schema meanwhile is seen whole or not at all); raises
+    `sqlite3.DatabaseError` for a file that is not SQLite."""
+    own = not c.in_transaction
+    if own:
+        c.execute("BEGIN")
+    try:
+        rows = c.execute("SELECT type, name FROM sqlite_master").fetchall()
+        application_id = c.execute("PRAGMA application_id").fetchone()[0]
+        user_version = c.execute("PRAGMA user_version").fetchone()[0]
+    finally:
+        if own:
+            c.execute("COMMIT")
+    tables = sorted(
+        name for kind, name in rows if kind in ("table", "view") and not name.startswith("sqlite_")
+    )
+    return _FileKind(application_id, user_version, tuple(tables), len(rows))
 
 
 @dataclass(frozen=True)
@@ -336,32 +397,54 @@ class Store:
         k: float = DEFAULT_K,
         initial_rating: float = INITIAL_RATING,
         busy_timeout_s: float = 30.0,
+        readonly: bool = False,
     ) -> None:
         self.path = Path(path)
         self.k = float(k)
         self.initial_rating = float(initial_rating)
+        self.readonly = bool(readonly)
+        self._busy_timeout_s = float(busy_timeout_s)
+        if readonly:
+            self._open_readonly()
+        else:
+            self._open_writable()
+
+    def _connect(self, target: str | Path, *, uri: bool = False) -> sqlite3.Connection:
+        conn = sqlite3.connect(
+            target,
+            timeout=self._busy_timeout_s,
+            isolation_level=None,
+            check_same_thread=True,
+            uri=uri,
+        )
+        conn.row_factory = sqlite3.Row
+        # Before any other statement, so that every lock this connection waits for (the schema
+        # read, the journal-mode switch, the first transaction) waits up to the timeout.
+        conn.execute(f"PRAGMA busy_timeout = {int(self._busy_timeout_s * 1000)}")
+        return conn
+
+    def _open_writable(self) -> None:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._conn = sqlite3.connect(
-                self.path, timeout=busy_timeout_s, isolation_level=None, check_same_thread=True
-            )
+            self._conn = self._connect(self.path)
         except (OSError, sqlite3.Error) as e:
             raise StoreError(
-                path, f"cannot create or open the database file; is its folder writable? ({e})"
+                self.path,
+                f"cannot create or open the database file; is its folder writable? ({e})",
             ) from e
         try:
-            self._conn.row_factory = sqlite3.Row
-            self._conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
+            # What the file is decides whether arena may write into it at all: nothing is
+            # written (not even the switch to WAL) into an SQLite file that is not arena's.
+            self._check_arena_file(_inspect(self._conn))
             self._conn.execute("PRAGMA foreign_keys = ON")
-            mode = self._conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
-            if mode.lower() != "wal":
-                log.warning("%s: journal mode is %s, not WAL", self.path, mode)
+            self._use_wal()
             self._conn.execute("PRAGMA synchronous = NORMAL")  # safe with WAL, much faster
             with self._transaction() as c:
-                version = c.execute("PRAGMA user_version").fetchone()[0]
-                if version > SCHEMA_VERSION:
-                    raise StoreError(path, f"schema version {version} is newer than this code's")
-                fresh = version == 0
+                # Read again under the write lock: another process may have created it since.
+                found = _inspect(c)
+                self._check_arena_file(found)
+                version = found.user_version
+                fresh = found.empty
                 if fresh:  # a new file: create version 1, then migrate like any other
                     _execute_script(c, _SCHEMA)
                     version = 1
@@ -370,12 +453,94 @@ class Store:
                     if not fresh:
                         log.info("%s: migrated the schema to version %d", self.path, v)
                 c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                c.execute(f"PRAGMA application_id = {APPLICATION_ID}")
         except StoreError:
             self._conn.close()
             raise
         except sqlite3.Error as e:
             self._conn.close()
-            raise StoreError(path, f"not a usable arena database ({e})") from e
+            raise StoreError(self.path, f"not a usable arena database ({e})") from e
+
+    def _open_readonly(self) -> None:
+        """Open for reading only (``mode=ro``): nothing is ever written, so it works on a file or
+        folder this process cannot write. A read-only folder without the WAL index (``-shm``)
+        is read as an immutable file, since no one can be writing it."""
+        if self.path.is_dir():
+            raise StoreError(self.path, "is a directory, not a database file")
+        if not self.path.is_file():
+            raise StoreError(self.path, "does not exist")
+        target = Path(os.path.abspath(self.path)).as_uri()
+        try:
+            try:
+                self._conn = self._connect(f"{target}?mode=ro", uri=True)
+                found = _inspect(self._conn)
+            except sqlite3.OperationalError as e:
+                if "unable to open" not in str(e):
+                    raise
+                self._conn.close()
+                self._conn = self._connect(f"{target}?mode=ro&immutable=1", uri=True)
+                found = _inspect(self._conn)
+        except sqlite3.Error as e:
+            raise StoreError(self.path, f"not a usable arena database ({e})") from e
+        try:
+            if found.empty:
+                raise StoreError(self.path, "is empty: no league has been stored in it yet")
+            self._check_arena_file(found)
+            old = found.user_version < SCHEMA_VERSION
+            if old and not (os.access(self.path, os.W_OK) and os.access(self.path.parent, os.W_OK)):
+                raise StoreError(
+                    self.path,
+                    f"has schema version {found.user_version}, older than this code's "
+                    f"({SCHEMA_VERSION}), and cannot be migrated here: it is not writable",
+                )
+            self._conn.execute("PRAGMA query_only = ON")
+        except BaseException:
+            self._conn.close()
+            raise
+        if old:  # arena's own store, just older: migrate it as any writer would, then read
+            self._conn.close()
+            Store(self.path, busy_timeout_s=self._busy_timeout_s).close()
+            self._open_readonly()
+
+    def _check_arena_file(self, found: _FileKind) -> None:
+        """Raise `StoreError` unless the file is new, empty or an arena store of a known
+        version (see `_inspect`)."""
+        if found.empty:
+            return
+        if not found.arena:
+            tables = ", ".join(found.tables) or "no tables"
+            raise StoreError(
+                self.path,
+                f"is an SQLite database but not an arena store (application id "
+                f"{found.application_id}, user_version {found.user_version}, holds {tables}); "
+                "arena uses only new or empty files and its own stores",
+            )
+        if found.user_version > SCHEMA_VERSION:
+            raise StoreError(
+                self.path, f"schema version {found.user_version} is newer than this code's"
+            )
+
+    def _use_wal(self) -> None:
+        """Switch to WAL unless the file already is. The switch takes an exclusive lock, and
+        SQLite reports a competing lock at once instead of calling the busy handler (it would
+        deadlock otherwise), so several processes opening a new file together must retry it."""
+        deadline = time.monotonic() + self._busy_timeout_s
+        delay = 0.005
+        while True:
+            try:
+                mode = self._conn.execute("PRAGMA journal_mode").fetchone()[0]
+                if mode.lower() != "wal":
+                    mode = self._conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+                break
+            except sqlite3.OperationalError as e:
+                if "locked" not in str(e) and "busy" not in str(e):
+                    raise
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(delay)
+                delay = min(2 * delay, 0.2)
+        if mode.lower() != "wal":
+            log.warning("%s: journal mode is %s, not WAL", self.path, mode)
 
     # ---------------------------------------------------------------- plumbing
     def close(self) -> None:

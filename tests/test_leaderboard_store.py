@@ -5,12 +5,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import sqlite3
+import threading
 from pathlib import Path
 
 import pytest
 
 from leaderboard.elo import update
-from leaderboard.store import DuplicateMatchError, Store, StoreError
+from leaderboard.store import APPLICATION_ID, DuplicateMatchError, Store, StoreError
 
 
 @pytest.fixture
@@ -308,3 +309,108 @@ def test_read_only_folder_is_a_clear_error(tmp_path: Path) -> None:
             Store(folder / "league.db")
     finally:
         folder.chmod(0o755)
+
+
+def _open_together(paths: list[Path], threads: int) -> list[Exception]:
+    """Open each new file from `threads` threads released at once; the errors they met."""
+    errors: list[Exception] = []
+
+    def open_one(path: Path, barrier: threading.Barrier) -> None:
+        barrier.wait(timeout=30)
+        try:
+            Store(path).close()
+        except Exception as exc:  # reported by the caller
+            errors.append(exc)
+
+    for path in paths:
+        barrier = threading.Barrier(threads)
+        pool = [threading.Thread(target=open_one, args=(path, barrier)) for _ in range(threads)]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join()
+    return errors
+
+
+def _open_in_lockstep(folder: str, n: int, barrier) -> None:
+    for i in range(n):
+        barrier.wait(timeout=60)
+        Store(Path(folder) / f"p{i}.db").close()
+
+
+def test_many_connections_opening_a_new_file_at_once_all_succeed(tmp_path: Path) -> None:
+    """A flaky race: several tournaments opening a *new* database together could fail with
+    "database is locked" at the switch to WAL (which SQLite does not retry on its own)."""
+    errors = _open_together([tmp_path / f"t{i}.db" for i in range(60)], threads=8)
+    assert not errors, f"{len(errors)} of 480 opens failed, e.g. {errors[0]}"
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Barrier(3)
+    args = (str(tmp_path), 20, barrier)
+    procs = [ctx.Process(target=_open_in_lockstep, args=args) for _ in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=120)
+    assert [p.exitcode for p in procs] == [0, 0, 0]
+    for i in (0, 19):
+        with Store(tmp_path / f"p{i}.db", readonly=True) as s:
+            assert s.players() == []
+            assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def _foreign(path: Path, sql: str) -> bytes:
+    c = sqlite3.connect(path)
+    c.executescript(sql)
+    c.close()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(
+    "sql",
+    [
+        "CREATE TABLE notes (id INTEGER PRIMARY KEY, t TEXT); INSERT INTO notes VALUES (1, 'x');",
+        "CREATE TABLE players (id INTEGER PRIMARY KEY, nick TEXT);",  # a conflicting schema
+        "PRAGMA user_version = 7;",  # no tables, but someone's version mark
+        "PRAGMA application_id = 1234; CREATE TABLE t (x);",
+    ],
+    ids=["foreign", "conflicting", "versioned", "other-app"],
+)
+def test_a_database_that_is_not_arena_s_is_refused_and_left_untouched(tmp_path, sql) -> None:
+    path = tmp_path / "theirs.db"
+    before = _foreign(path, sql)
+    for readonly in (False, True):
+        with pytest.raises(StoreError, match="not an arena store"):
+            Store(path, readonly=readonly)
+    assert path.read_bytes() == before  # no schema added, not switched to WAL
+    assert not Path(f"{path}-wal").exists()
+
+
+def test_an_empty_file_becomes_a_store_and_arena_stores_are_marked(tmp_path: Path) -> None:
+    path = tmp_path / "empty.db"
+    path.write_bytes(b"")
+    with pytest.raises(StoreError, match="empty"):  # reading creates nothing
+        Store(path, readonly=True)
+    assert path.read_bytes() == b""
+    with Store(path) as s:
+        assert s._conn.execute("PRAGMA application_id").fetchone()[0] == APPLICATION_ID
+        s.add_player("a")
+    with Store(path, readonly=True) as s:
+        assert [p.name for p in s.players()] == ["a"]
+
+
+def test_a_read_only_store_writes_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "league.db"
+    with Store(path) as s:
+        a, b = two_players(s)
+        s.record_match(red_id=a, blue_id=b, result="red")
+    before = path.read_bytes()
+    with Store(path, readonly=True) as s:
+        assert len(s.matches()) == 1 and s.standings(n_bootstrap=0)[0].name == "alice"
+        with pytest.raises(StoreError, match="readonly"):
+            s.add_player("carol")
+    assert path.read_bytes() == before
+    with pytest.raises(StoreError, match="directory"):
+        Store(tmp_path, readonly=True)
+    with pytest.raises(StoreError, match="does not exist"):
+        Store(tmp_path / "missing.db", readonly=True)
+    assert not (tmp_path / "missing.db").exists()

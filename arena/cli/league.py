@@ -196,7 +196,7 @@ def tournament_cmd(
     )
     from leaderboard.store import Store
 
-    with Store(config.db) as store:
+    with Store(config.db, readonly=True) as store:
         stats = store.fight_stats(summary.tournament_id)
     records = {r["player"]: r for r in _standings_records(summary.standings, stats)}
     head = ["place", STANDINGS_HEAD[0], "pairing points", *STANDINGS_HEAD[1:]]
@@ -216,7 +216,7 @@ def _best_recorded(db: str, summary) -> int | None:
     one the winner played, decisive rather than drawn, with the most hits, the latest first."""
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         names = {p.id: p.name for p in store.players()}
         recorded = [m for m in store.matches(summary.tournament_id) if m.recording_path]
     if not recorded:
@@ -337,7 +337,7 @@ def leaderboard_cmd(
         raise typer.Exit(2)
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         records = _standings_records(store.standings(), store.fight_stats())
     if format == "json":
         typer.echo(json.dumps(records, indent=1))
@@ -362,12 +362,14 @@ def leaderboard_cmd(
     else:
         console.print(f"[red]unknown format {format!r}; choose table, json, csv or markdown")
         raise typer.Exit(2)
-    if plot is not None:
-        _plot(db, plot)
-        console.print(f"wrote {plot}", style="dim") if format == "table" else None
-    if rrd is not None:
-        _elo_rrd(db, rrd)
-        console.print(f"wrote {rrd}", style="dim") if format == "table" else None
+    for path, write in ((plot, _plot), (rrd, _elo_rrd)):
+        if path is None:
+            continue
+        try:
+            write(db, path)
+        except OSError as exc:
+            raise _fail(f"cannot write {path}: {exc.strerror or exc}") from None
+        console.print(f"wrote {path}", style="dim") if format == "table" else None
 
 
 def _elo_series(store) -> dict[str, list[tuple[int, float]]]:
@@ -391,7 +393,7 @@ def _plot(db: Path, path: Path) -> None:
 
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         series = _elo_series(store)
         order = [(r.player_id, r.name) for r in store.standings(n_bootstrap=0)]
         h2h = store.head_to_head()
@@ -438,7 +440,7 @@ def _elo_rrd(db: Path, path: Path) -> None:
 
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         series = _elo_series(store)
     rec = rr.RecordingStream("arena-leaderboard")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -485,7 +487,7 @@ def _list_recorded(db: Path) -> None:
     """The recorded games of `db` as a table, oldest first."""
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         names = {p.id: p.name for p in store.players()}
         rows = [(m, store.recording_file(m)) for m in store.matches() if m.recording_path]
     if not rows:
@@ -527,7 +529,7 @@ def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
 
     if not db.exists():
         raise _fail(f"no league database at {db}; run `arena tournament` first")
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         recorded = [m for m in store.matches() if m.recording_path]
         if match is None:
             if not recorded:
