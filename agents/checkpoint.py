@@ -17,6 +17,11 @@ A checkpoint is ``torch.save`` of a plain dict (tensors and primitives only)::
 any global that is not a tensor/primitive, so a crafted file cannot run code. Every failure to read
 a file becomes a `CheckpointError` naming it, never a bare torch traceback.
 
+Loading is strict: the agent is built from the stored algorithm and config, then takes the stored
+weights only if they fit it exactly (the same entries, every tensor present and of its shape), so
+a file that unpickles but is broken (a changed shape, a missing tensor, an unknown config key,
+metadata naming another algorithm) is a `CheckpointError` too, never an agent that half works.
+
 The agent is rebuilt as ``agents.make(algorithm, obs_space, act_space, config=...)`` with its
 config decoded by `agents.codec.from_dict` into the agent class's ``config_class`` (lists become
 tuples, unknown keys and values of the wrong type a `CheckpointError` naming the file). A field
@@ -41,7 +46,7 @@ import torch
 
 from agents import codec
 from agents.base import Agent
-from agents.errors import CheckpointError, ConfigError
+from agents.errors import ArenaError, CheckpointError, ConfigError
 from agents.registry import factory, make
 from agents.spaces import space_from_dict, space_to_dict
 
@@ -123,9 +128,8 @@ def read(path: str | os.PathLike) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, foreign pickle, forbidden global, ...
-        reason = str(exc).strip().split("\n")[0][:200]
         raise CheckpointError(
-            f"{path} is not a readable arena checkpoint ({type(exc).__name__}: {reason})"
+            f"{path} is not a readable arena checkpoint ({_load_failure(exc)})"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an arena checkpoint (no {FORMAT!r} format tag)")
@@ -139,6 +143,49 @@ def read(path: str | os.PathLike) -> dict[str, Any]:
     if missing:
         raise CheckpointError(f"{path} is missing {sorted(missing)}")
     return payload
+
+
+def _load_failure(exc: Exception) -> str:
+    """Why ``torch.load`` failed, on one line. Its weights-only refusal opens with a paragraph on
+    PyTorch 2.6 (and a hint to load with ``weights_only=False``, which arena never does); the
+    reason (``unsupported GLOBAL posix.system ...``) is in the paragraph after it."""
+    text = str(exc).strip()
+    paragraphs = [" ".join(p.split()) for p in text.split("\n\n") if p.strip()]
+    if paragraphs and paragraphs[0].startswith("Weights only load failed"):
+        reasons = [p for p in paragraphs[1:] if not p.startswith("Check the documentation")]
+        if reasons:
+            return f"refused by the weights-only unpickler: {reasons[0][:300]}"
+    return f"{type(exc).__name__}: {' '.join(text.split())[:300]}"
+
+
+def _one_line(exc: Exception, limit: int = 400) -> str:
+    """An exception's message on one line, cut at `limit` characters."""
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    text = "; ".join(lines).replace(":; ", ": ") or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _load_weights(path: Path, agent: Agent, state: Any) -> None:
+    """`agent.load_state_dict(state)`, strictly: the same top-level entries as the freshly built
+    agent has (so a file whose metadata names another algorithm, e.g. a PPO file claiming
+    ``random``, is refused rather than played as that algorithm), and every tensor in place and of
+    its shape (torch's strict loading); any failure a `CheckpointError` naming the file."""
+    what = f"{path}: its weights do not fit a {agent.name!r} agent"
+    if not isinstance(state, Mapping):
+        raise CheckpointError(f"{what} (state_dict is a {type(state).__name__}, not a dict)")
+    expected, given = set(agent.state_dict()), set(state)
+    if expected != given:
+        parts = []
+        if expected - given:
+            parts.append(f"missing {sorted(expected - given)}")
+        if given - expected:
+            parts.append(f"unexpected {sorted(map(str, given - expected))}")
+        hint = "; was it saved by another algorithm?" if given - expected else ""
+        raise CheckpointError(f"{what} ({'; '.join(parts)}){hint}")
+    try:
+        agent.load_state_dict(dict(state))
+    except Exception as exc:  # a changed or missing tensor, an optimiser of another shape, ...
+        raise CheckpointError(f"{what} ({_one_line(exc)})") from None
 
 
 def metadata_of(path: str | os.PathLike) -> dict[str, Any]:
@@ -196,7 +243,13 @@ def load(
     stored_versions, here = payload.get("versions", {}), _versions()
     if stored_versions.get("torchrl") != here["torchrl"]:
         log.warning("%s was saved with torchrl %s, running %s", path, stored_versions, here)
-    agent = make(name, obs_space, act_space, **kwargs)
-    agent.load_state_dict(payload["state_dict"])
-    agent.steps = int(payload.get("steps", 0))
+    try:
+        agent = make(name, obs_space, act_space, **kwargs)
+    except (ArenaError, RuntimeError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: cannot build its {name} agent ({_one_line(exc)})") from None
+    _load_weights(path, agent, payload["state_dict"])
+    try:
+        agent.steps = int(payload.get("steps", 0))
+    except (TypeError, ValueError):
+        raise CheckpointError(f"{path}: steps is {payload.get('steps')!r}, not a count") from None
     return agent

@@ -49,6 +49,7 @@ from matches.match import (
     EnvSpec,
     MatchJob,
     MatchResult,
+    load_policy,
     pairing_jobs,
     run_job,
 )
@@ -158,7 +159,12 @@ def _spaces(env: EnvSpec) -> tuple[Any, Any]:
 
 def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[Entrant]:
     """Parse and check every entrant against `env`; raise one `TournamentError` listing each bad
-    entrant and why (unknown agent, missing / corrupt / mismatched checkpoint, duplicate name)."""
+    entrant and why (unknown agent, missing / corrupt / mismatched checkpoint, duplicate name).
+
+    Each entrant is built as a game would build it (`load_policy`: a checkpoint's weights loaded
+    strictly), so a checkpoint that reads but does not load (a changed tensor shape, a missing
+    tensor, metadata naming another algorithm) stops the tournament here, naming the file, and is
+    never played as a forfeit that moves the ratings."""
     parsed = [e if isinstance(e, Entrant) else Entrant.parse(e) for e in entrants]
     problems: list[str] = []
     if len(parsed) < 2:
@@ -187,6 +193,8 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
                     f"{e.name}: unknown agent {e.ref!r} (available: {', '.join(available)}; "
                     "a checkpoint must be a path)"
                 )
+            else:
+                problems += _build_problems(e, obs_space, act_space)
             continue
         path = Path(e.ref)
         if not path.is_file():
@@ -208,9 +216,24 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
                     f"{e.name}: checkpoint {e.ref} was saved for {what} space {stored}, "
                     f"but this env has {want}"
                 )
+                break
+        else:
+            problems += _build_problems(e, obs_space, act_space)
     if problems:
         raise TournamentError(problems)
     return parsed
+
+
+def _build_problems(e: Entrant, obs_space: Any, act_space: Any) -> list[str]:
+    """What stops `e` from being built for a game (`load_policy`), as problem lines (none: it
+    builds)."""
+    try:
+        load_policy(e, obs_space, act_space, seed=0)
+    except Exception as exc:
+        reason = str(exc).removeprefix(f"{e.ref}: ").removeprefix(f"{Path(e.ref)}: ")
+        what = f"checkpoint {e.ref} does not load" if e.kind == "checkpoint" else "cannot build"
+        return [f"{e.name}: {what}: {' '.join(reason.split())}"]
+    return []
 
 
 def _check_writable_dir(folder: Path, what: str) -> str | None:
