@@ -32,8 +32,10 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import select
 import signal
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
@@ -58,19 +60,55 @@ from matches.series import game_seed, one_torch_thread
 log = logging.getLogger(__name__)
 
 
-def _worker_init() -> None:
+def _worker_init(owner_pid: int | None = None) -> None:
     # One thread per worker: workers are the parallelism, and torch's default of one thread per
     # core would oversubscribe (N workers x N threads). Ctrl-C is handled by the parent, which
     # shuts the pool down; a worker dying of KeyboardInterrupt would only add tracebacks.
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ["MKL_NUM_THREADS"] = "1"
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if owner_pid is not None:
+        watch = threading.Thread(
+            target=_exit_with, args=(owner_pid,), name="arena-owner-watch", daemon=True
+        )
+        watch.start()
     try:
         import torch
 
         torch.set_num_threads(1)
     except ImportError:
         pass
+
+
+def _exit_with(pid: int) -> None:
+    """Exit this worker as soon as process `pid` (the one that owns the pool) is gone.
+
+    A SIGKILLed tournament cannot shut its pool down, and its workers would wait for jobs
+    forever (holding the fork server and the resource tracker alive with them). The watch is
+    here, not ``PR_SET_PDEATHSIG``: a worker's parent is the fork server, not the tournament.
+    A pidfd becomes readable when the process exits; without one, poll."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:  # gone already
+        os._exit(1)
+    except (AttributeError, OSError):  # no pidfd here (not Linux, old kernel): poll
+        fd = None
+    if fd is not None:
+        select.select([fd], [], [])
+    else:
+        while _alive(pid):
+            time.sleep(0.5)
+    os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process under that pid: ours is gone
+        return False
+    return True
 
 
 class MatchRunner:
@@ -91,7 +129,9 @@ class MatchRunner:
             if method == "forkserver":
                 # Import the heavy modules once in the fork server, not in every worker.
                 ctx.set_forkserver_preload(["matches.match", "agents"])
-            executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init)
+            executor = ProcessPoolExecutor(
+                self.workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+            )
         self.executor = executor
 
     def run(self, jobs: Iterable[MatchJob]) -> Iterator[MatchResult]:
@@ -124,8 +164,21 @@ class MatchRunner:
                 f.cancel()
 
     def close(self) -> None:
+        """Shut the pool down, letting running jobs finish."""
         if self._own and self.executor is not None:
             self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+    def abort(self) -> None:
+        """Stop now (Ctrl-C, SIGTERM): drop queued jobs and terminate the workers, whose running
+        games are lost (none of them was stored) rather than waited for."""
+        if self._own and self.executor is not None:
+            workers = list((getattr(self.executor, "_processes", None) or {}).values())
+            self.executor.shutdown(wait=False, cancel_futures=True)
+            for p in workers:
+                p.terminate()
+            for p in workers:
+                p.join(timeout=10)
             self.executor = None
 
     def __enter__(self) -> MatchRunner:
@@ -636,8 +689,10 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
                     progress(done, max(total, done), result)
             for p in pairings:
                 bracket.report(p, _pairing_winner(bracket, p, games[p.index]))
-    except BaseException:
+    except BaseException as exc:
         store.set_tournament_status(t.id, "aborted")
+        if own_runner and isinstance(exc, KeyboardInterrupt):
+            runner.abort()
         raise
     finally:
         if own_runner:

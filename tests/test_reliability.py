@@ -6,6 +6,11 @@ table at the end runs every bad input and wants one line, a non-zero exit and no
 from __future__ import annotations
 
 import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +21,7 @@ from agents.errors import CheckpointError
 from matches.match import EnvSpec
 from matches.tournament import TournamentConfig, TournamentError, run_tournament
 
+TESTS = Path(__file__).parent
 TOY = EnvSpec("toy_tag", {"max_steps": 20})
 
 
@@ -116,3 +122,120 @@ def test_tournament_preflight_refuses_a_broken_checkpoint_and_stores_nothing(ppo
     assert problems[1].startswith(f"y: checkpoint {shape} does not load")
     assert "size mismatch" in problems[1]
     assert not Path(cfg.db).exists()  # no game stored, no rating moved
+
+
+# -- 3. killing a tournament leaves no worker behind, and SIGTERM is Ctrl-C --------------------
+def _descendants(pid: int) -> set[int]:
+    """Every live process below `pid` (children, theirs, ...), from /proc."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            children.setdefault(int(stat.rsplit(")", 1)[1].split()[1]), []).append(int(entry))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _running(pids: set[int]) -> set[int]:
+    """Those of `pids` still running (a zombie has exited: it only waits to be reaped)."""
+    alive = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(pid)
+    return alive
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def _pool_started(proc: subprocess.Popen, workers: int) -> set[int]:
+    """Wait until `proc` runs its pool (resource tracker, fork server and the workers below it);
+    return those processes."""
+    pool: set[int] = set()
+
+    def started() -> bool:
+        assert proc.poll() is None, "the tournament ended before its pool started"
+        pool.update(_descendants(proc.pid))
+        return len(_running(pool)) >= 2 + workers
+
+    _wait_for(started, 120, "the worker pool")
+    return pool
+
+
+def _status(db: Path) -> str | None:
+    try:
+        with sqlite3.connect(db, timeout=5) as c:
+            row = c.execute("SELECT status FROM tournaments WHERE name = 't'").fetchone()
+    except sqlite3.Error:
+        return None
+    return row and row[0]
+
+
+def _subprocess_env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(TESTS.parent)])}
+
+
+def test_sigkilled_tournament_leaves_no_worker_process_behind(tmp_path):
+    script = (
+        "import sys\n"
+        "from matches.match import EnvSpec\n"
+        "from matches.tournament import TournamentConfig, run_tournament\n"
+        "env = EnvSpec('toy_tag', {'max_steps': 10**6, 'step_delay': 0.001})\n"
+        "run_tournament(TournamentConfig(entrants=('random', 'still'), env=env, games=4,\n"
+        "               db=sys.argv[1], name='t', workers=2))\n"
+    )
+    db = tmp_path / "league.db"
+    proc = subprocess.Popen([sys.executable, "-c", script, str(db)], env=_subprocess_env())
+    pool: set[int] = set()
+    try:
+        pool = _pool_started(proc, workers=2)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        _wait_for(lambda: not _running(pool), 10, f"workers {_running(pool)} to exit")
+    finally:
+        for pid in _running(pool | {proc.pid}):  # only what this test started
+            os.kill(pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+
+
+def test_sigterm_stops_arena_tournament_like_ctrl_c(tmp_path):
+    db = tmp_path / "league.db"
+    args = ["tournament", "-e", "still", "-e", "still2=still", "--max-steps", "1000000"]
+    args += ["--hits-to-win", "1000", "--workers", "2", "--db", str(db), "--name", "t"]
+    code = "from arena.cli import app; app()"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, *args],
+        env=_subprocess_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    pool: set[int] = set()
+    try:
+        pool = _pool_started(proc, workers=2)
+        _wait_for(lambda: _status(db) == "running", 60, "the tournament to start")
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 130 and "interrupted" in out, out
+        assert "Traceback" not in out, out
+        assert _status(db) == "aborted"
+        _wait_for(lambda: not _running(pool), 10, f"workers {_running(pool)} to exit")
+    finally:
+        for pid in _running(pool | {proc.pid}):
+            os.kill(pid, signal.SIGKILL)
+        proc.wait(timeout=30)

@@ -3,10 +3,13 @@ become exits."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import signal
+import threading
 import time
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -156,6 +159,26 @@ class Group(TyperGroup):
 
     def get_params(self, ctx: Any) -> list[Any]:
         return _usual_help(super().get_params(ctx))
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """Within the block, `kill PID` (SIGTERM) stops the command as Ctrl-C does: a
+    KeyboardInterrupt, so that it saves what it has and cleans up (a checkpoint, a tournament
+    marked aborted, its worker pool shut down). Only the main thread can set a handler; elsewhere
+    this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:

@@ -22,7 +22,7 @@ from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options, games_bar, print_table
+from arena.cli.common import console, decode_options, games_bar, print_table, sigterm_as_ctrl_c
 from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
@@ -180,7 +180,8 @@ def tournament_cmd(
             bar.update(task, completed=done, total=total, description=text)
 
         try:
-            summary = run_tournament(config, resume=resume, progress=progress)
+            with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: marked aborted
+                summary = run_tournament(config, resume=resume, progress=progress)
         except TournamentError as exc:
             bar.stop()
             console.print(f"[red]{escape(str(exc))}", soft_wrap=True)  # paths whole

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import signal
 from typing import Annotated, Any
 
 import typer
@@ -12,11 +11,14 @@ from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import ProgressBar, console, decode_options, games_bar, print_table
-
-
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
+from arena.cli.common import (
+    ProgressBar,
+    console,
+    decode_options,
+    games_bar,
+    print_table,
+    sigterm_as_ctrl_c,
+)
 
 
 def agents_cmd() -> None:
@@ -194,9 +196,9 @@ def train_cmd(
                 bar.update(task, completed=m.get("steps", 0), stats="  ".join(parts))
 
         # `kill PID` (SIGTERM) stops a run like Ctrl-C: a checkpoint first, then exit 130.
-        previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
-            summary = trainer.fit(progress)
+            with sigterm_as_ctrl_c():
+                summary = trainer.fit(progress)
         except KeyboardInterrupt:
             console.print(
                 f"\ninterrupted: checkpoint saved to {trainer.run.latest}", soft_wrap=True
@@ -205,8 +207,6 @@ def train_cmd(
         except ArenaError as exc:
             console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(1) from None
-        finally:
-            signal.signal(signal.SIGTERM, previous)
     done = f"{summary['steps']:,} steps"
     if trainer.agent.kind == "offline":
         done = f"{trainer.progress_steps:,} updates"
