@@ -137,6 +137,8 @@ class MatchResult:
     wall_s: float = field(default=0.0, compare=False)
     #: `matches.archive.Episode` per fighter when asked for (``keep_episodes``); not stored
     episodes: tuple[Any, ...] | None = field(default=None, compare=False, repr=False)
+    #: why a recording asked for was not written (a full disk, ...); the game itself stands
+    recording_error: str | None = field(default=None, compare=False)
 
     @property
     def score_a(self) -> float:
@@ -473,7 +475,9 @@ def play_match(
 
     Policies act greedily unless ``explore`` (sample, as in training).
 
-    ``recorder`` is a `matches.recorder.MatchRecorder` or a path to write an .rrd to;
+    ``recorder`` is a `matches.recorder.MatchRecorder` or a path to write an .rrd to; a
+    recording that cannot be written (a full disk) is logged and named in
+    ``result.recording_error``, and the result comes back without it;
     ``archive`` a `matches.archive.MatchArchive` that receives both fighters' episodes;
     ``keep_episodes`` returns them in ``result.episodes`` instead. ``names`` are the entrant
     names the result uses for the winner.
@@ -505,11 +509,17 @@ def play_match(
     finally:
         env.close()
     result = _result(sides, names, played, tally, seed=seed, index=index, meta=meta)
-    path = None
+    path = failed = None
     for o in observers:
-        written = o.on_end(result)
-        if o is recorder:
-            path = written
+        if o is not recorder:
+            o.on_end(result)
+            continue
+        # A recording that cannot be written fails alone: the game was played and stands.
+        try:
+            path = o.on_end(result)
+        except OSError as exc:
+            failed = f"{exc.filename or getattr(o, 'path', '')}: {exc.strerror or exc}"
+            log.warning("game %d (%s vs %s) not recorded: %s", index, *names, failed)
     episodes = None
     if collector is not None:
         if archive is not None:
@@ -517,7 +527,11 @@ def play_match(
         if keep_episodes:
             episodes = tuple(collector.episodes)
     return dataclasses.replace(
-        result, recording=path, episodes=episodes, wall_s=time.perf_counter() - t0
+        result,
+        recording=path,
+        recording_error=failed,
+        episodes=episodes,
+        wall_s=time.perf_counter() - t0,
     )
 
 

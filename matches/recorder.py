@@ -21,14 +21,21 @@ the ``time`` timeline, the blueprint and selection panels folded away
 the state after reset) and ``time`` (seconds, ``env.dt`` per step, 1 if the env has no ``dt``).
 Logging a whole match with `send_columns` costs about 120 us per frame against 1-5 ms per frame
 with one `log` call per step (DESIGN.md), hence the buffers.
-Each recorder owns its own `rr.RecordingStream` writing to its file, so matches recorded in
-parallel worker processes never share a stream; the file appears atomically when complete.
+Each recorder owns its own `rr.RecordingStream`, so matches recorded in parallel worker processes
+never share a stream. The stream is encoded in memory and the bytes are written by this module
+(a temp file, then a rename), never by Rerun's file sink: that sink only logs a failed write (a
+full disk left a truncated file renamed into place, or a flush that never returned). Before
+writing, the recorder checks that the folder has room for the file and `RESERVE_BYTES` more;
+too little room, or any write error, raises `OSError` and leaves no file behind, so a recording
+fails whole and at once (`matches.match.play_match` then keeps the game and drops its recording).
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
+import shutil
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
@@ -40,6 +47,8 @@ from matches.drawing import ShapeLike
 
 log = logging.getLogger(__name__)
 
+#: free space a recording must leave on its disk (for the league store, the other recordings)
+RESERVE_BYTES = 16 * 2**20
 #: how long a hit or block stays marked at its contact point in the 3D view, seconds
 MARK_SECONDS = 0.5
 #: marker colour (RGB) and radius (metres) per event type
@@ -163,13 +172,14 @@ class MatchRecorder:
 
     # -- writing -----------------------------------------------------------------------------
     def on_end(self, result: Any) -> str:
-        """Write everything buffered to the .rrd file; return its path."""
+        """Write everything buffered to the .rrd file; return its path. Raises `OSError` (and
+        writes nothing) where the file does not fit on its disk or cannot be written."""
         import rerun as rr
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".part")
         rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
-        rec.save(tmp, default_blueprint=self.blueprint())
+        memory = rec.memory_recording()
+        # As `save(default_blueprint=...)` would: the viewer's default, not forced on the user.
+        rec.send_blueprint(self.blueprint(), make_active=False, make_default=True)
 
         def index(steps: list[int]) -> list:
             s = np.asarray(steps, dtype=np.int64)
@@ -229,8 +239,9 @@ class MatchRecorder:
             columns=rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]),
         )
         rec.flush()
+        data = memory.drain_as_bytes()
         rec.disconnect()
-        os.replace(tmp, self.path)
+        _write_file(self.path, data)
         return str(self.path)
 
     def blueprint(self) -> Any:
@@ -337,6 +348,31 @@ class MatchRecorder:
                 indexes=indexes,
                 columns=rr.Transform3D.columns(translation=pos[:, b], quaternion=quat[:, b]),
             )
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    """Write `data` to `path` whole or not at all: check the room first (`RESERVE_BYTES` to
+    spare), write a temp file beside it, rename it into place; on any failure remove the temp
+    file and raise `OSError` naming the path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(path.parent).free
+    if free < len(data) + RESERVE_BYTES:
+        raise OSError(
+            errno.ENOSPC,
+            f"{len(data) / 2**20:.1f} MiB recording does not fit: {free / 2**20:.1f} MiB free, "
+            f"{RESERVE_BYTES // 2**20} MiB kept in reserve",
+            str(path),
+        )
+    tmp = path.with_name(path.name + ".part")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _shape_archetypes(kinds: Mapping[str, list[ShapeLike]]) -> list[Any]:

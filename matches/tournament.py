@@ -21,7 +21,11 @@ Recording: ``record="all"`` writes every game's .rrd to ``record_dir``/<tourname
 only the games of a bracket's final round. A game is written as
 ``pending-<schedule index>_<red>_vs_<blue>.rrd`` and, once stored, renamed
 ``match-<id>_<red>_vs_<blue>.rrd`` after its match id, the id ``arena replay`` takes; the match
-row keeps that path (relative to the database's folder, see `leaderboard.store`).
+row keeps that path (relative to the database's folder, see `leaderboard.store`). A recording
+that cannot be written (too little free space, checked before each one, or a write error) fails
+alone: a warning names the game and why, and the game is stored and rated without a recording,
+since its result stands without a replay and stopping would throw the rest of the tournament
+away. A disk too full for the store itself stops the tournament with the store's error.
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ table at the end runs every bad input and wants one line, a non-zero exit and no
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import sqlite3
@@ -122,6 +123,57 @@ def test_tournament_preflight_refuses_a_broken_checkpoint_and_stores_nothing(ppo
     assert problems[1].startswith(f"y: checkpoint {shape} does not load")
     assert "size mismatch" in problems[1]
     assert not Path(cfg.db).exists()  # no game stored, no rating moved
+
+
+# -- 1. a recording that cannot be written fails alone, at once ---------------------------------
+def _recorded_tournament(tmp_path) -> TournamentConfig:
+    return TournamentConfig(
+        entrants=("random", "still"),
+        env=TOY,
+        db=str(tmp_path / "league.db"),
+        name="t",
+        record="all",
+        record_dir=str(tmp_path / "rec"),
+    )
+
+
+def _assert_stored_without_recordings(cfg: TournamentConfig, caplog) -> None:
+    from leaderboard.store import Store
+
+    with Store(cfg.db, readonly=True) as store:
+        rows = store.matches(store.get_tournament("t").id)
+        assert [m.schedule_index for m in rows] == [0, 1]  # both games stored and rated
+        assert all(m.recording_path is None for m in rows)
+        assert len(store.elo_history("random")) == 2
+    assert not list(Path(cfg.record_dir).rglob("*.rrd*"))  # no truncated or temp file left
+    warned = [r.getMessage() for r in caplog.records if "not recorded" in r.getMessage()]
+    assert len(warned) == 2, warned
+
+
+def test_a_full_disk_fails_each_recording_and_the_tournament_goes_on(tmp_path, monkeypatch, caplog):
+    """The writer failing with ENOSPC (Rerun's own file sink hung in flush here)."""
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("matches.recorder.open", full, raising=False)
+    cfg = _recorded_tournament(tmp_path)
+    summary = run_tournament(cfg)
+    assert summary.played == 2
+    _assert_stored_without_recordings(cfg, caplog)
+    assert "No space left on device" in caplog.text
+
+
+def test_free_space_is_checked_before_each_recording(tmp_path, monkeypatch, caplog):
+    import collections
+    import shutil
+
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(2**30, 2**30 - 2**20, 2**20))
+    cfg = _recorded_tournament(tmp_path)
+    run_tournament(cfg)
+    _assert_stored_without_recordings(cfg, caplog)
+    assert "does not fit: 1.0 MiB free" in caplog.text
 
 
 # -- 3. killing a tournament leaves no worker behind, and SIGTERM is Ctrl-C --------------------
