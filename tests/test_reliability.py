@@ -291,3 +291,67 @@ def test_sigterm_stops_arena_tournament_like_ctrl_c(tmp_path):
         for pid in _running(pool | {proc.pid}):
             os.kill(pid, signal.SIGKILL)
         proc.wait(timeout=30)
+
+
+# -- 4. a run whose directory stops taking writes ends with a clear error -------------------------
+TINY_RUN = ["frames_per_batch=64", "env.max_steps=40", "eval.every=0", "agent.epochs=1"]
+TINY_RUN += ["checkpoint_every=64"]
+
+
+def _full_after(calls: int, real, under: Path):
+    """`agents.checkpoint.save` that fails with ENOSPC under `under` after `calls` saves there."""
+    seen = []
+
+    def save(agent, path, **extra):
+        if Path(path).is_relative_to(under):
+            seen.append(path)
+            if len(seen) > calls:
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(agent, path, **extra)
+
+    return save
+
+
+@pytest.mark.parametrize("rescue", [False, True], ids=["no-rescue", "rescue-dir"])
+def test_a_full_disk_in_training_keeps_the_last_checkpoint_and_says_so(
+    tmp_path, monkeypatch, rescue
+):
+    from agents.checkpoint import load, save
+    from arena.training.config import load_config
+    from arena.training.rundir import TrainError
+    from arena.training.trainer import Trainer
+
+    run, elsewhere = tmp_path / "run", tmp_path / "rescue"
+    sets = TINY_RUN + ([f"rescue_dir='{elsewhere}'"] if rescue else [])
+    cfg = load_config("ppo", None, sets, steps=192, num_envs=2, workers=0)
+    trainer = Trainer(cfg, run)
+    monkeypatch.setattr("arena.training.trainer.save", _full_after(1, save, run))
+    with pytest.raises(TrainError) as info:
+        trainer.fit()
+    text = str(info.value)
+    assert "No space left on device" in text and "previous checkpoint is intact" in text, text
+    assert load(run / "checkpoints" / "latest.pt").steps == 64  # the last good one
+    if rescue:
+        assert f"saved the current state (step 128) to {elsewhere / 'latest.pt'}" in text
+        assert load(elsewhere / "latest.pt").steps == 128  # the work since it, kept
+    else:
+        assert not elsewhere.exists() and "rescue" not in text
+
+
+def test_an_unwritable_run_directory_in_training_is_one_line_not_a_traceback(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from arena.cli import app
+
+    def denied(self, metrics):
+        raise PermissionError(errno.EACCES, "Permission denied", str(self.jsonl))
+
+    monkeypatch.setattr("arena.training.metrics.MetricsLog.write", denied)
+    args = ["train", "ppo", "--steps", "64", "--num-envs", "2", "--workers", "0"]
+    args += ["--out", str(tmp_path / "run")]
+    for pair in TINY_RUN:
+        args += ["--set", pair]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 1, result.output
+    assert "Permission denied" in result.output and "metrics.jsonl" in result.output
+    assert "Traceback" not in result.output and not isinstance(result.exception, OSError)

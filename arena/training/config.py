@@ -49,6 +49,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     checkpoint_every: int = 20_000  #: env steps between checkpoints
+    #: where to save the current state if the run directory stops taking writes (a full disk):
+    #: RESCUE_DIR/latest.pt (None: nowhere; the last checkpoint in the run directory stands)
+    rescue_dir: str | None = None
     opponent: str | None = None  #: a fixed opponent (agent name or checkpoint) instead of the pool
     gym_env: str | None = None  #: train on this Gymnasium task instead (e.g. "Pendulum-v1")
     dataset: str | None = None  #: offline agents (dt): the trajectory dataset to fit

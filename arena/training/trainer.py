@@ -8,7 +8,9 @@ trajectory dataset, then, if they are `FineTunable` and ``online_steps`` is set,
 self-play games. The trainer never names an algorithm.
 
 Checkpoints are written to a temp file and renamed (`agents.checkpoint.save`), so a crash, a full
-disk or Ctrl-C never leaves a broken ``latest.pt``.
+disk or Ctrl-C never leaves a broken ``latest.pt``. A run whose directory stops taking writes
+(a full disk, a folder made read-only) ends with a `TrainError` that says what failed and which
+checkpoint is intact; with ``rescue_dir`` set, the current state is saved there first.
 """
 
 from __future__ import annotations
@@ -210,24 +212,49 @@ class Trainer:
             self.env.rng.bit_generator.state = json.loads(state["env"])
 
     def save_checkpoint(self) -> Path:
-        """Write RUN_DIR/checkpoints/latest.pt atomically; a full disk raises `TrainError` and
-        leaves the previous checkpoint intact."""
+        """Write RUN_DIR/checkpoints/latest.pt atomically; a full disk or an unwritable folder
+        raises `TrainError` (`write_failure`) and leaves the previous checkpoint intact."""
         try:
-            path = save(
-                self.agent,
-                self.run.latest,
-                trainer=dict(self.trainer_state),
-                rng=self._rng_state(),
-                config=self.config.to_toml(),
-            )
+            path = self._save_state(self.run.latest)
             self.run.write_json(self.run.elo, self.elo.state())
         except OSError as exc:
-            raise TrainError(
-                f"could not write a checkpoint under {self.run.checkpoints} ({exc}); "
-                f"the previous checkpoint is intact"
-            ) from None
+            raise self.write_failure(exc) from None
         self.trainer_state["last_checkpoint"] = self.agent.steps
         return path
+
+    def _save_state(self, path: Path) -> Path:
+        return save(
+            self.agent,
+            path,
+            trainer=dict(self.trainer_state),
+            rng=self._rng_state(),
+            config=self.config.to_toml(),
+        )
+
+    def write_failure(self, exc: OSError) -> TrainError:
+        """The error that ends a run which can no longer write its directory (a full disk, a
+        folder made read-only): what failed, which checkpoint is intact, and, if the config's
+        ``rescue_dir`` asks for it, where the current state was saved instead."""
+        st = self.trainer_state
+        where = exc.filename or self.run.root
+        text = f"training stopped: cannot write {where} ({exc.strerror or exc})"
+        if self.run.latest.exists():
+            step = f", step {st['last_checkpoint']}" if st["last_checkpoint"] else ""
+            text += f"; the previous checkpoint is intact ({self.run.latest}{step})"
+        else:
+            text += "; no checkpoint was written yet"
+        rescue = self.config.rescue_dir
+        if rescue:
+            try:
+                path = self._save_state(Path(rescue) / "latest.pt")
+            except OSError as again:
+                text += f"; the rescue save to {rescue} failed too ({again.strerror or again})"
+            else:
+                text += (
+                    f"; saved the current state (step {self.progress_steps}) to {path}: "
+                    f"copy it to {self.run.latest} to resume from it"
+                )
+        return TrainError(text)
 
     # -- evaluation
     def evaluate(self) -> dict[str, float]:
@@ -340,6 +367,8 @@ class Trainer:
         except KeyboardInterrupt:
             self.save_checkpoint()
             raise
+        except OSError as exc:  # the run directory stopped taking writes (metrics, pool, ...)
+            raise self.write_failure(exc) from None
         self.save_checkpoint()
         return {
             "steps": self.agent.steps,
