@@ -355,3 +355,53 @@ def test_an_unwritable_run_directory_in_training_is_one_line_not_a_traceback(tmp
     assert result.exit_code == 1, result.output
     assert "Permission denied" in result.output and "metrics.jsonl" in result.output
     assert "Traceback" not in result.output and not isinstance(result.exception, OSError)
+
+
+# -- 5. config.toml: refused when empty, written atomically once validated ---------------------
+@pytest.mark.parametrize("text", ["", "# nothing\n", "steps = 2048\n", "algo = [\n"])
+def test_resume_refuses_an_empty_or_unreadable_config(tmp_path, text):
+    from typer.testing import CliRunner
+
+    from arena.cli import app
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.toml").write_text(text)
+    result = CliRunner().invoke(app, ["train", "--resume", str(run)])
+    assert result.exit_code == 2, result.output
+    assert "config.toml" in result.output and len(result.output.strip().splitlines()) == 1
+    assert (run / "config.toml").read_text() == text  # not overwritten with the defaults
+
+
+def test_config_is_written_only_once_the_options_are_valid(tmp_path):
+    from agents.errors import ConfigError
+    from arena.training.config import load_config
+    from arena.training.trainer import Trainer
+
+    cfg = load_config("ppo", None, TINY_RUN, steps=64, num_envs=3, workers=2)
+    with pytest.raises(ConfigError, match="multiple of workers"):
+        Trainer(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "config.toml").exists()
+
+
+# -- 9. a resume drops the metrics rows of the work it rolled back ------------------------------
+def test_resume_truncates_metrics_to_the_checkpoint_step(tmp_path):
+    import json
+
+    from arena.training.config import load_config, resume_config
+    from arena.training.trainer import Trainer
+
+    run = tmp_path / "run"
+    Trainer(load_config("ppo", None, TINY_RUN, steps=128, num_envs=2, workers=0), run).fit()
+    config_text = (run / "config.toml").read_text()
+    metrics = run / "metrics.jsonl"
+    assert [json.loads(x)["steps"] for x in metrics.read_text().splitlines()] == [64, 128]
+    # A run killed after its checkpoint at 128 had logged two more batches, the last cut short.
+    with metrics.open("a") as f:
+        f.write(json.dumps({"steps": 192}) + "\n" + json.dumps({"steps": 256}) + '\n{"ste')
+    Trainer(resume_config(run, []), run, resume=True)  # nothing changed: config.toml kept
+    assert (run / "config.toml").read_text() == config_text
+    Trainer(resume_config(run, ["steps=192"]), run, resume=True).fit()
+    steps = [json.loads(x)["steps"] for x in metrics.read_text().splitlines()]
+    assert steps == [64, 128, 192]
+    assert "steps = 192" in (run / "config.toml").read_text()

@@ -109,10 +109,18 @@ def load_config(
 
 
 def resume_config(run_dir: str | Path, overrides: list[str]) -> TrainConfig:
-    """The config a run was started with (RUN_DIR/config.toml), with ``--set`` overrides."""
+    """The config a run was started with (RUN_DIR/config.toml), with ``--set`` overrides.
+
+    An empty or unreadable file is refused (`ConfigError`), never taken for the defaults: a run
+    resumed with them would train another run's length and overwrite the file with them."""
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         raise ConfigError(f"nothing to resume: {path} does not exist")
-    return TrainConfig.from_dict(
-        codec.merge(codec.read_toml(path), codec.parse_overrides(overrides))
-    )
+    data = codec.read_toml(path)  # unreadable or not TOML: a ConfigError naming the file
+    if "algo" not in data:
+        what = "is empty" if not data else "names no algo"
+        raise ConfigError(
+            f"cannot resume: {path} {what}, so it is not the config this run was started with "
+            f"(the run's checkpoint keeps a copy of that)"
+        )
+    return TrainConfig.from_dict(codec.merge(data, codec.parse_overrides(overrides)))

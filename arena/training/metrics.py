@@ -1,12 +1,14 @@
 """Where a run's metrics go: one JSON line per batch (RUN_DIR/metrics.jsonl) and Rerun time
 series (RUN_DIR/metrics.rrd; metrics.N.rrd after the N-th resume, since Rerun files are not
-appended to). If Rerun cannot write, the JSON lines still do."""
+appended to). If Rerun cannot write, the JSON lines still do. On resume the JSON lines after the
+checkpoint's step are dropped (`MetricsLog.truncate`), so no step appears twice."""
 
 from __future__ import annotations
 
 import json
 import logging
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,30 @@ class MetricsLog:
         for k, v in metrics.items():
             if isinstance(v, int | float) and math.isfinite(v) and k not in ("steps", "frames"):
                 stream.log(k, rr.Scalars(float(v)))
+
+    def truncate(self, step: int) -> int:
+        """Drop the rows after `step` (and any line cut short by a crash) from metrics.jsonl,
+        atomically: a resume rolls the run back to its checkpoint, and rows of the work undone
+        would otherwise appear twice. Returns how many rows were dropped."""
+        if not self.jsonl.exists():
+            return 0
+        kept, dropped = [], 0
+        for line in self.jsonl.read_text().splitlines():
+            try:
+                row = json.loads(line)
+                keep = float(row.get("steps", 0) or 0) <= step
+            except (ValueError, AttributeError, TypeError):
+                keep = False
+            if keep:
+                kept.append(line + "\n")
+            elif line.strip():
+                dropped += 1
+        if dropped:
+            tmp = self.jsonl.with_suffix(".jsonl.tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, self.jsonl)
+            log.info("%s: dropped %d rows after step %d (rolled back)", self.jsonl, dropped, step)
+        return dropped
 
     def _rerun(self):
         if self._stream is None:

@@ -1,6 +1,7 @@
 """A run directory: its paths, its checks, and the small JSON files in it.
 
-RUN_DIR/config.toml          the full config used (re-read by --resume)
+RUN_DIR/config.toml          the full config used (re-read by --resume; written atomically once
+                             the run's options are validated, again only if a resume changes them)
 RUN_DIR/checkpoints/latest.pt  agent weights, optimiser state, counters, trainer state
 RUN_DIR/pool/snap_*.pt       the opponent pool (the last `window` snapshots)
 RUN_DIR/metrics.jsonl        one JSON line of metrics per collected batch (and one for the
@@ -84,6 +85,15 @@ class RunDir:
 
     def write_json(self, path: Path, data: Any) -> None:
         """Write `data` as JSON to `path` atomically (temp file, then rename)."""
+        self.write_text(path, json.dumps(data, indent=1))
+
+    def write_text(self, path: Path, text: str) -> None:
+        """Write `text` to `path` atomically (temp file, then rename): a crash or a full disk
+        leaves the old file or the new one, never a cut one."""
         tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(data, indent=1))
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise

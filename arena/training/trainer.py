@@ -89,12 +89,32 @@ class Trainer:
         self.trainer_state.setdefault(
             "start_distance", cur.start_distance(0, self.env_config.start_distance)
         )
-        self.run.config.write_text(config.to_toml())  # once the agent accepted its options
         if self.selfplay:
             self.env = self._make_selfplay_env()
         self._restore_rng(rng_state)
         self.elo = TrainingElo(self.run.elo, config.eval.k)
         self.metrics = MetricsLog(self.run.root, resumes=self.trainer_state["resumes"])
+        try:
+            if resume:  # rows of work after the checkpoint were rolled back with it
+                self.metrics.truncate(self._checkpoint_step())
+            self._write_config()
+        except OSError as exc:
+            raise self.write_failure(exc) from None
+
+    def _checkpoint_step(self) -> int:
+        """The ``steps`` value of the metrics rows the checkpoint has seen up to (env steps;
+        an offline agent's rows count gradient updates)."""
+        if isinstance(self.agent, OfflineAgent):
+            return int(self.agent.updates)
+        return int(self.agent.steps)
+
+    def _write_config(self) -> None:
+        """RUN_DIR/config.toml, atomically, once everything accepted the options: on a new run,
+        and on a resume only if its overrides changed them."""
+        text = self.config.to_toml()
+        path = self.run.config
+        if not (path.exists() and path.read_text() == text):
+            self.run.write_text(path, text)
 
     @property
     def progress_steps(self) -> int:
