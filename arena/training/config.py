@@ -34,6 +34,9 @@ class EvalConfig:
     keep_recordings: int = 10  #: evaluation recordings kept (older ones are deleted)
     k: float = 32.0  #: Elo K factor
 
+    def __post_init__(self) -> None:
+        _at_least(self, every=0, games=1, max_steps=1, snapshots=0, keep_recordings=0)
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -69,6 +72,14 @@ class TrainConfig:
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
+    def __post_init__(self) -> None:
+        _at_least(self, steps=0, num_envs=1, workers=-1, frames_per_batch=1, checkpoint_every=1)
+        _at_least(self, batch_size=1, online_steps=0)
+        if self.slice_len is not None:
+            _at_least(self, slice_len=1)
+        if not self.online_utd > 0:
+            raise ValueError(f"online_utd must be > 0, got {self.online_utd}")
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """Build from nested plain data (TOML); `ConfigError` names unknown keys and bad values."""
@@ -79,6 +90,15 @@ class TrainConfig:
 
     def to_toml(self) -> str:
         return codec.to_toml(self.to_dict())
+
+
+def _at_least(config: Any, **bounds: int) -> None:
+    """Raise `ValueError` (a `ConfigError` through `agents.codec`) naming the first field of
+    `config` below its bound."""
+    for name, bound in bounds.items():
+        value = getattr(config, name)
+        if value < bound:
+            raise ValueError(f"{name} must be >= {bound}, got {value}")
 
 
 def load_config(

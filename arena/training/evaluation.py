@@ -64,14 +64,21 @@ def evaluate_checkpoint(
     from agents.checkpoint import CheckpointError, load
 
     if episodes < 1:
-        raise EvalError("episodes must be >= 1")
+        raise EvalError(f"episodes must be >= 1, got {episodes}")
+    if max_steps < 1:
+        raise EvalError(f"max_steps must be >= 1, got {max_steps}")
     checkpoint = resolve(checkpoint)  # a champion's zoo:NAME -> its checkpoint
     if env is not None:
         if not env.startswith("gym:"):
             raise EvalError(f"--env expects gym:ENV_ID, got {env!r}")
+        import gymnasium
+
         from agents.training import evaluate, make_gym_env
 
-        gym_env = make_gym_env(env[4:], num_envs=1, seed=seed)
+        try:
+            gym_env = make_gym_env(env[4:], num_envs=1, seed=seed)
+        except gymnasium.error.Error as exc:
+            raise EvalError(f"--env {env}: {exc}") from None
         try:
             agent = load(
                 checkpoint,
@@ -91,7 +98,10 @@ def evaluate_checkpoint(
     from matches.series import SeriesSummary, play_series
 
     spec = EnvSpec(ENTRY_POINT, {**(env_config or {}), "max_steps": max_steps})
-    probe = spec.make()
+    try:
+        probe = spec.make()
+    except (TypeError, ValueError) as exc:  # an unknown or out-of-range env_config option
+        raise EvalError(f"env_config: {exc}") from None
     obs_space, act_space = probe.observation_space("red"), probe.action_space("red")
     dt = probe.dt  # seconds per env step
     probe.close()

@@ -44,6 +44,18 @@ from matches.series import game_seed
 Progress = Callable[[dict[str, float]], bool | None]
 
 
+def _check_device(device: str) -> None:
+    """`ConfigError` unless `device` is "auto" or a torch device this machine has."""
+    if device == "auto":
+        return
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device: {device!r} asked for, but CUDA is not available here")
+
+
 class Trainer:
     """One run: builds env, agent, pool; trains; checkpoints; evaluates; resumes."""
 
@@ -63,6 +75,7 @@ class Trainer:
             self.env_config = SwordfightConfig.from_kwargs(**config.env)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"env: {exc}") from None
+        _check_device(config.device)
         self.run.prepare()
         if resume and not self.run.latest.exists():
             raise TrainError(f"nothing to resume: {self.run.latest} does not exist")
@@ -81,10 +94,17 @@ class Trainer:
         self.workers = (auto if config.workers == -1 else config.workers) if self.selfplay else 0
         self.env: Any = None
         if config.gym_env:
+            import gymnasium
+
             from agents.training import make_gym_env
 
-            self.env = make_gym_env(config.gym_env, num_envs=config.num_envs, seed=config.seed)
+            try:
+                self.env = make_gym_env(config.gym_env, num_envs=config.num_envs, seed=config.seed)
+            except gymnasium.error.Error as exc:
+                raise ConfigError(f"--env gym:{config.gym_env}: {exc}") from None
         rng_state = self._make_agent(resume)
+        if self.selfplay and config.opponent:
+            self._check_opponent(config.opponent)
         cur = config.curriculum  # the "wins" rule's start distance, kept through resumes
         self.trainer_state.setdefault(
             "start_distance", cur.start_distance(0, self.env_config.start_distance)
@@ -136,7 +156,10 @@ class Trainer:
         if self.config.dataset:
             from agents.datasets import TrajectoryDataset
 
-            ds = TrajectoryDataset(self.config.dataset)
+            try:
+                ds = TrajectoryDataset(self.config.dataset)
+            except (OSError, ValueError) as exc:
+                raise ConfigError(f"--dataset {self.config.dataset}: {exc}") from None
             return ds.observation_space, ds.action_space
         return swordfight_observation_space(self.env_config), SelfPlayEnv.ACTION_SPACE
 
@@ -175,6 +198,17 @@ class Trainer:
             )
             for w in range(self.workers)
         ]
+
+    def _check_opponent(self, ref: str) -> None:
+        """Build the fixed opponent once, now: a name that is no agent, or a checkpoint that
+        does not load, must stop the run before it starts, not fall back to self-play."""
+        try:
+            self.pool.policy(ref, self.latest_policy, *self.spaces())
+        except (agents.ArenaError, OSError) as exc:
+            raise ConfigError(
+                f"opponent {ref!r} is neither a registered agent "
+                f"({', '.join(agents.available())}) nor a checkpoint that loads: {exc}"
+            ) from None
 
     def _distance(self) -> float:
         return float(self.trainer_state["start_distance"])
