@@ -393,11 +393,18 @@ def preflight(config: TournamentConfig) -> list[Entrant]:
         problems.append(f"unknown record mode {config.record!r}; choose from none, finals, all")
     if config.games < 1:
         problems.append(f"games per pairing must be >= 1, got {config.games}")
+    if config.workers < 1:
+        problems.append(f"workers must be >= 1, got {config.workers}")
     try:
         entrants = validate_entrants(config.entrants, config.env)
     except TournamentError as exc:
         problems += exc.problems
         entrants = []
+    if entrants and config.format in BRACKET_FORMATS:
+        try:  # the bracket's own checks (e.g. Swiss rounds >= 1)
+            _bracket(config, [e.name for e in entrants])
+        except (ValueError, TypeError) as exc:
+            problems.append(f"{config.format}: {exc}")
     db = Path(config.db)
     if db.exists() and not os.access(db, os.W_OK):
         problems.append(f"database {db} is not writable")
@@ -516,7 +523,15 @@ def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], b
         for t in reversed(list(existing.values())):
             if t.status != "finished" and same_settings(t):
                 return t, list(t.config["seeding"]), True
-        log.info("no unfinished tournament with these settings in %s: starting one", config.db)
+        # Starting a new one here would play every game again and count them twice in the Elo.
+        finished = [t.name for t in existing.values() if t.status == "finished"]
+        raise TournamentError(
+            [
+                f"nothing to resume in {config.db}: no unfinished tournament with these settings"
+                + (f" (the last, {finished[-1]!r}, finished)" if finished else "")
+                + "; drop --resume to play a new one, or name one with --name"
+            ]
+        )
     ratings = None
     if BRACKET_FORMATS[config.format].rated_seeding:  # knockouts and Swiss: by current Elo
         known = {p.name: p.id for p in store.players()}
@@ -659,7 +674,11 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
 
         archive = MatchArchive(config.archive, *_spaces(config.env))
     own_runner = runner is None
-    runner = runner or MatchRunner(config.workers)
+    if runner is None:
+        cores = os.cpu_count() or 1
+        if config.workers > cores:  # more would only share the cores, at a process's memory each
+            log.warning("%d workers asked for; using %d, the cores here", config.workers, cores)
+        runner = MatchRunner(min(config.workers, cores))
     played, done = 0, len(done_rows)
     if progress:
         progress(done, total, None)
