@@ -25,8 +25,9 @@ shared by both.
 
 **Actions.** Position servos: an action ``a`` in [-1, 1] sets each joint's target angle
 piecewise linearly, -1 the joint's lower limit, 0 the upright reference pose, +1 its upper limit.
-The zero action stands still. Values outside [-1, 1] are clipped; an action of the wrong shape or
-holding NaN/inf raises ``ValueError`` naming the fighter.
+The zero action stands still. Values outside [-1, 1] are clipped; an action of the wrong shape,
+not real numbers (complex, text) or holding NaN/inf raises ``ValueError`` naming the fighter, and
+so does an action for an agent that is not in the game.
 
 **Observations** are egocentric and side-agnostic, so one policy plays either colour:
 
@@ -258,9 +259,17 @@ class SwordfightParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"no action for fighter(s) {missing}")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise ValueError(f"actions for unknown agent(s) {unknown}; agents are {self.agents}")
         batch = np.empty((1, 2, NU))
         for f, a in enumerate(FIGHTERS):
-            act = np.asarray(actions[a], dtype=np.float64)
+            if np.iscomplexobj(actions[a]):
+                raise ValueError(f"action for fighter {a!r} must be real numbers, got complex")
+            try:
+                act = np.asarray(actions[a], dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action for fighter {a!r} is not numbers: {exc}") from None
             if act.shape != (NU,):
                 raise ValueError(
                     f"action for fighter {a!r} must have shape ({NU},), got {act.shape}"

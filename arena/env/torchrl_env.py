@@ -108,6 +108,11 @@ class SwordfightTorchEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.num_envs
+        keys = tensordict.keys(include_nested=True)
+        missing = [f for f in FIGHTERS if (f, "action") not in keys]
+        if missing:  # named here: torch.stack would fail on the gap with a TypeError
+            needed = [(f, "action") for f in FIGHTERS]
+            raise ValueError(f"no action for fighter(s) {missing}: a step needs {needed}")
         actions = torch.stack(
             [tensordict.get((f, "action")) for f in FIGHTERS], dim=1
         )  # (N, 2, 21)
