@@ -338,6 +338,14 @@ def leaderboard_cmd(
         raise typer.Exit(2)
     from leaderboard.store import Store
 
+    for path in (plot, rrd):  # before any output: a bad path is the whole answer
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise _fail(f"cannot write {path}: {exc.strerror or exc}") from None
+            if path.is_dir():
+                raise _fail(f"cannot write {path}: it is a directory")
     with Store(db, readonly=True) as store:
         records = _standings_records(store.standings(), store.fight_stats())
     if format == "json":
@@ -548,6 +556,22 @@ def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
         return store.recording_file(row), what, True
 
 
+#: how every Rerun .rrd file begins ("RRF" and the encoding's version, e.g. RRF2)
+RRD_MAGIC = b"RRF"
+
+
+def _not_a_recording(path: Path) -> str | None:
+    """Why `path` is not a Rerun recording to open (None: it is one), from its first bytes."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except IsADirectoryError:
+        return "is a directory, not a Rerun recording (.rrd)"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    return None if head == RRD_MAGIC else "is not a Rerun recording (.rrd)"
+
+
 def _recorded_hint(recorded: list, db: Path) -> str:
     if not recorded:
         return "; no game in it was recorded: run tournaments with --record all (or finals)"
@@ -590,6 +614,9 @@ def replay_cmd(
     if not path.exists():
         text = f"the recording of {what}, {path}," if from_db else f"recording {path}"
         raise _fail(f"{text} does not exist")
+    problem = _not_a_recording(path)
+    if problem:
+        raise _fail(f"{path} {problem}")
     binary = _rerun_binary()
     if web:
         cmd = [binary, str(path), "--serve-web", "--web-viewer-port", str(port)]
