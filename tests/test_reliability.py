@@ -5,6 +5,7 @@ table at the end runs every bad input and wants one line, a non-zero exit and no
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import os
 import signal
@@ -405,3 +406,168 @@ def test_resume_truncates_metrics_to_the_checkpoint_step(tmp_path):
     steps = [json.loads(x)["steps"] for x in metrics.read_text().splitlines()]
     assert steps == [64, 128, 192]
     assert "steps = 192" in (run / "config.toml").read_text()
+
+
+# -- 7, 8. every bad input: one line, a non-zero exit, no traceback -----------------------------
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory) -> dict[str, str]:
+    """The files the CLI table feeds the commands: {name: path}."""
+    from agents.checkpoint import save
+    from arena.env import swordfight_v0
+    from leaderboard.store import Store
+
+    d = tmp_path_factory.mktemp("inputs")
+    (d / "junk.db").write_bytes(os.urandom(4096))
+    (d / "empty.db").write_bytes(b"")
+    (d / "folder.db").mkdir()
+    (d / "blocker").write_text("a file where a folder should be")
+    (d / "notes.txt").write_text("not a recording")
+    (d / "many.toml").write_text("algo = 'ppo'\nsteps = 'many'\n")
+    for name, sql in (
+        ("foreign", "CREATE TABLE notes (x)"),
+        ("conflict", "CREATE TABLE players (x)"),
+    ):
+        c = sqlite3.connect(d / f"{name}.db")
+        c.execute(sql)
+        c.commit()
+        c.close()
+    with Store(d / "league.db") as s:  # a finished tournament between the CLI's defaults
+        s.add_player("random", algorithm="random")
+        s.add_player("still", algorithm="still")
+        s.record_match(red_id=1, blue_id=2, result="red")
+    env = swordfight_v0.parallel_env()
+    still = agents.make("still", env.observation_space("red"), env.action_space("red"))
+    save(still, d / "still.pt")
+    _variant(d / "still.pt", d / "broken.pt", lambda p: p["state_dict"].update(actor={}))
+    torch.save({"format": "arena-checkpoint", "x": _Evil()}, d / "evil.pt")
+    (d / "run").mkdir()
+    (d / "run" / "config.toml").write_text("")
+    return {p.name.split(".")[0]: str(p) for p in d.iterdir()} | {"dir": str(d)}
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("echo never",))
+
+
+#: (id, command line with {file} placeholders, what the one line must say)
+BAD_INPUTS = [
+    ("leaderboard-random-bytes", "leaderboard --db {junk}", "not a usable arena database"),
+    ("leaderboard-foreign", "leaderboard --db {foreign}", "not an arena store"),
+    ("leaderboard-conflict", "leaderboard --db {conflict}", "not an arena store"),
+    ("leaderboard-directory", "leaderboard --db {folder}", "is a directory"),
+    ("leaderboard-empty", "leaderboard --db {empty}", "is empty"),
+    (
+        "leaderboard-plot-unwritable",
+        "leaderboard --db {league} --plot {blocker}/x.png",
+        "cannot write",
+    ),
+    (
+        "tournament-swiss-0-rounds",
+        "tournament -f swiss --rounds 0 --db {dir}/t.db",
+        "rounds must be >= 1",
+    ),
+    ("tournament-0-workers", "tournament --workers 0 --db {dir}/t.db", "workers must be >= 1"),
+    (
+        "tournament-negative-workers",
+        "tournament --workers -3 --db {dir}/t.db",
+        "workers must be >= 1",
+    ),
+    ("tournament-foreign-db", "tournament --db {foreign} --max-steps 5", "not an arena store"),
+    (
+        "tournament-broken-checkpoint",
+        "tournament -e random -e {broken} --db {dir}/t.db",
+        "does not load",
+    ),
+    ("train-steps-abc", "train ppo --set steps=abc --out {dir}/r", "steps: expected int"),
+    ("train-steps-table", "train ppo --set steps.x=3 --out {dir}/r", "steps: expected int"),
+    ("train-config-steps-many", "train --config {many} --out {dir}/r", "steps: expected int"),
+    ("train-0-envs", "train ppo --num-envs 0 --out {dir}/r", "num_envs must be >= 1"),
+    ("train-no-such-gym-env", "train ppo --env gym:NoSuchEnv-v0 --out {dir}/r", "NoSuchEnv"),
+    ("train-device-tpu", "train ppo --device tpu --out {dir}/r", "device: expected auto"),
+    ("train-dt-missing-dataset", "train dt --dataset /missing --out {dir}/r", "/missing"),
+    ("train-lr-fast", "train ppo --set agent.lr=fast --out {dir}/r", "agent.lr: expected float"),
+    ("train-pool-3", "train ppo --set pool=3 --out {dir}/r", "pool: expected a table"),
+    ("train-no-such-opponent", "train ppo --opponent nosuchagent --out {dir}/r", "nosuchagent"),
+    ("train-unreadable-opponent", "train ppo --opponent {junk} --out {dir}/r", "junk.db"),
+    ("train-negative-steps", "train ppo --steps -5 --out {dir}/r", "steps must be >= 0"),
+    ("train-resume-empty-config", "train --resume {run}", "is empty"),
+    ("eval-0-max-steps", "eval {still} --max-steps 0", "max_steps must be >= 1"),
+    ("eval-broken-opponent", "eval {still} --opponent {broken}", "do not fit a 'still' agent"),
+    ("eval-no-such-gym-env", "eval {still} --env gym:NoSuchEnv-v0", "NoSuchEnv"),
+    ("eval-broken-checkpoint", "eval {broken}", "do not fit a 'still' agent"),
+    ("eval-malicious-pickle", "eval {evil}", "unsupported GLOBAL posix.system"),
+    ("replay-not-a-recording", "replay {notes}", "is not a Rerun recording"),
+    ("replay-foreign-db", "replay 1 --db {foreign}", "not an arena store"),
+]
+
+
+@pytest.mark.parametrize("args, says", [b[1:] for b in BAD_INPUTS], ids=[b[0] for b in BAD_INPUTS])
+def test_a_bad_input_is_one_line_and_a_non_zero_exit(bad_inputs, args, says):
+    from typer.testing import CliRunner
+
+    from arena.cli import app
+
+    result = CliRunner().invoke(app, [a.format(**bad_inputs) for a in args.split()])
+    out = result.output
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert result.exit_code != 0 and isinstance(result.exception, SystemExit), out
+    assert "Traceback" not in out, out
+    if lines and lines[0].startswith("cannot start the tournament"):
+        lines = lines[1:]  # a tournament lists its problems, one line each
+    assert len(lines) == 1 and says in lines[0], out
+
+
+def test_resume_without_a_name_after_the_last_tournament_finished_is_refused(tmp_path):
+    cfg = TournamentConfig(entrants=("random", "still"), env=TOY, db=str(tmp_path / "l.db"))
+    run_tournament(cfg)
+    with pytest.raises(TournamentError, match="nothing to resume") as info:
+        run_tournament(cfg, resume=True)
+    assert "finished" in str(info.value)
+    from leaderboard.store import Store
+
+    with Store(cfg.db, readonly=True) as store:
+        assert len(store.tournaments()) == 1 and len(store.matches()) == 2  # nothing counted twice
+
+
+def test_workers_are_capped_at_the_cores(tmp_path, caplog, monkeypatch):
+    import matches.tournament as tournament
+
+    made, real = [], tournament.MatchRunner
+
+    def runner(workers):  # the pool size asked for; games played in this process all the same
+        made.append(workers)
+        return real(1)
+
+    monkeypatch.setattr(tournament, "MatchRunner", runner)
+    cfg = TournamentConfig(entrants=("random", "still"), env=TOY, db=str(tmp_path / "l.db"))
+    run_tournament(dataclasses.replace(cfg, workers=1000))
+    assert made == [os.cpu_count()] and "1000 workers asked for" in caplog.text
+
+
+# -- 8. env faces name the bad step -------------------------------------------------------------
+def test_pettingzoo_step_refuses_an_extra_agent_and_complex_actions():
+    import numpy as np
+
+    from arena.env import swordfight_v0
+
+    env = swordfight_v0.parallel_env()
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space("red").shape)
+    with pytest.raises(ValueError, match="unknown agent.*green"):
+        env.step({"red": zero, "blue": zero, "green": zero})
+    with pytest.raises(ValueError, match="fighter 'blue' must be real"):
+        env.step({"red": zero, "blue": zero + 1j})
+    with pytest.raises(ValueError, match="fighter 'red' is not numbers"):
+        env.step({"red": ["x"] * len(zero), "blue": zero})
+    env.step({"red": zero, "blue": zero})  # the refusals left the game as it was
+
+
+def test_torchrl_step_names_the_fighter_whose_action_is_missing():
+    from arena.env.torchrl_env import SwordfightTorchEnv
+
+    env = SwordfightTorchEnv(2)
+    td = env.reset()
+    td["red", "action"] = torch.zeros(2, 21)
+    with pytest.raises(ValueError, match=r"no action for fighter\(s\) \['blue'\]"):
+        env.step(td)
