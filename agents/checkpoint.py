@@ -235,6 +235,8 @@ def load(
     if payload["config"] is not None:
         if cls.config_class is None:
             raise CheckpointError(f"{path}: agent {name!r} has a config but no config_class")
+        if not isinstance(payload["config"], Mapping):
+            raise CheckpointError(f"{path}: its config is a {type(payload['config']).__name__}")
         stored = {**getattr(cls.config_class, "legacy_values", {}), **payload["config"]}
         try:
             kwargs["config"] = codec.from_dict(cls.config_class, stored)
