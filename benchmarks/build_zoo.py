@@ -32,6 +32,7 @@ from pathlib import Path
 import torch
 
 from arena import zoo
+from arena.cli.common import sigterm_as_ctrl_c
 from arena.training.config import load_config, resume_config
 from arena.training.evaluation import evaluate_checkpoint
 from arena.training.trainer import Trainer
@@ -126,13 +127,16 @@ def train(recipe: Recipe, run_dir: Path, resume: bool, extra: list[str]) -> Trai
         )
         return used >= budget
 
-    if trainer.progress_steps < steps and budget > 0:
-        trainer.fit(progress)
-    used = {
-        "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
-        "wall_seconds": wall0 + time.perf_counter() - start,
-    }
-    budget_path.write_text(json.dumps(used, indent=1))
+    try:
+        if trainer.progress_steps < steps and budget > 0:
+            with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: checkpoint saved
+                trainer.fit(progress)
+    finally:  # an interrupted build keeps its budget too, so that --resume goes on counting
+        used = {
+            "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
+            "wall_seconds": wall0 + time.perf_counter() - start,
+        }
+        budget_path.write_text(json.dumps(used, indent=1))
     return trainer
 
 
@@ -207,7 +211,10 @@ def main(argv: list[str] | None = None) -> None:
             recipe = Recipe(
                 recipe.name, recipe.algo, recipe.overrides, recipe.seed, args.steps, args.minutes
             )
-        champion = build(recipe, args)
+        try:
+            champion = build(recipe, args)
+        except KeyboardInterrupt:
+            raise SystemExit(f"interrupted: {recipe.name} saved; --resume continues it") from None
         print(
             f"{champion.ref}: {champion.env_steps:,} env steps, "
             f"{champion.cpu_seconds / 60:.1f} CPU min; {champion.headline()}",

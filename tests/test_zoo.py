@@ -222,6 +222,35 @@ def test_build_zoo_trains_evaluates_ships_and_resumes(tmp_path, monkeypatch):
     assert c2.cpu_seconds > c.cpu_seconds
 
 
+def test_an_interrupted_build_keeps_its_checkpoint_and_budget(tmp_path, monkeypatch):
+    build_zoo = _build_zoo_module(monkeypatch)
+    sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0", "checkpoint_every=64"]
+    sets += ["agent.epochs=1", "agent.minibatch_size=32", "env.max_steps=40"]
+    args = ["--only", "ppo", "--steps", "256", "--games", "2", "--max-steps", "20"]
+    args += ["--runs", str(tmp_path / "runs"), "--zoo", str(tmp_path / "zoo")]
+    args += [a for s in sets for a in ("--set", s)]
+    fit = build_zoo.Trainer.fit
+
+    def stopped_after_two_batches(self, progress):  # Ctrl-C (or SIGTERM) in the third batch
+        calls = []
+
+        def on_batch(m):
+            calls.append(m)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            return progress(m)
+
+        return fit(self, on_batch)
+
+    monkeypatch.setattr(build_zoo.Trainer, "fit", stopped_after_two_batches)
+    with pytest.raises(SystemExit, match="interrupted: ppo saved; --resume"):
+        build_zoo.main(args)
+    run = tmp_path / "runs" / "ppo"
+    assert json.loads((run / build_zoo.BUDGET_FILE).read_text())["cpu_seconds"] > 0
+    assert read(run / "checkpoints" / "latest.pt")["steps"] >= 64
+    assert not (tmp_path / "zoo").exists()  # nothing shipped from a build cut short
+
+
 # ---------------------------------------------------------------------- the shipped champions
 SHIPPED = zoo.champions(zoo.PACKAGE_DIR)
 
