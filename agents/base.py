@@ -15,7 +15,10 @@ Agent
     checkpoints), ``description`` (one line for ``arena train --help``), ``kind`` (below),
     ``config_class`` (a frozen dataclass of primitives and tuples, or None) and
     ``selfplay_defaults`` (config fields that differ from the defaults for self-play on the
-    swordfight env). Every agent is built as
+    swordfight env); optionally ``search_space``, the ranges `arena tune` searches (config field
+    -> `agents.search.Float` / `Int` / `Choice`; plain data, so a plugin is tunable without
+    editing arena; empty: not tunable unless ``arena tune --space FILE.toml`` gives ranges).
+    Every agent is built as
     ``Agent(observation_space, action_space, config=None, *, device="auto", seed=0)`` from the
     spaces of ONE env; `Agent.__init__` stores them, ``config`` (``config_class()`` when None),
     ``seed``, ``device`` (resolved) and ``steps = 0``. Then, for each ``kind``, the trainer calls:
@@ -121,6 +124,9 @@ class Agent(abc.ABC):
     #: Agent config fields for self-play on the swordfight env that differ from the config's
     #: defaults (the trainer applies them; ``--set agent.KEY=...`` overrides them).
     selfplay_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType({})
+    #: Hyper-parameter ranges for `arena tune`: config field -> `agents.search.Float`, `Int` or
+    #: `Choice` (`agents.search.check_space` holds them against ``config_class``).
+    search_space: ClassVar[Mapping[str, Any]] = MappingProxyType({})
 
     observation_space: gym.Space
     action_space: gym.spaces.Box

@@ -23,6 +23,7 @@ missing, so the replay buffer always stores ``terminated`` (see `agents.off_poli
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -44,6 +45,7 @@ from agents.off_policy import (
     clip_and_step,
     trainable,
 )
+from agents.search import Choice, Float
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -57,6 +59,21 @@ class DDPGConfig(OffPolicyConfig):
 
     exploration_noise: float = 0.1
     """Std of the Gaussian noise added to actions in [-1, 1] when exploring."""
+
+
+#: What `arena tune ddpg` searches (after rl-zoo's TD3/DDPG sampler).
+DDPG_SEARCH_SPACE = MappingProxyType(
+    {
+        "actor_lr": Float(1e-4, 3e-3, log=True),
+        "critic_lr": Float(1e-4, 3e-3, log=True),
+        "gamma": Choice((0.9, 0.95, 0.98, 0.99, 0.995)),
+        "tau": Choice((0.001, 0.005, 0.01, 0.02, 0.05)),
+        "batch_size": Choice((64, 128, 256, 512)),
+        "warmup_steps": Choice((1_000, 2_500, 5_000, 10_000)),
+        "exploration_noise": Float(0.05, 0.5),
+        "hidden": Choice(((256,), (256, 256))),
+    }
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -87,6 +104,7 @@ class DDPGAgent(OffPolicyAgent):
     name = "ddpg"
     description = "DDPG: deterministic actor-critic with target networks and replay (off-policy)."
     config_class = DDPGConfig
+    search_space = DDPG_SEARCH_SPACE
 
     def __init__(
         self,

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -52,7 +53,8 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from agents import ppo
 from agents.nets import ObsEncoder, mlp
-from agents.ppo import PPOAgent, PPOConfig
+from agents.ppo import PPO_SEARCH_SPACE, PPOAgent, PPOConfig
+from agents.search import Float
 
 # --------------------------------------------------------------------------------------------
 # Config
@@ -228,6 +230,8 @@ class I2AAgent(PPOAgent):
     description = "Imagination-Augmented Agent on PPO (learned model, K imagined rollouts)."
     kind = "on-policy"
     config_class = I2AConfig
+    #: PPO's ranges and the model's learning rate.
+    search_space = MappingProxyType({**PPO_SEARCH_SPACE, "model_lr": Float(1e-4, 3e-3, log=True)})
 
     def __init__(
         self,

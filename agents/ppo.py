@@ -42,6 +42,7 @@ from torchrl.objectives.value import GAE
 from agents.base import Agent, Policy
 from agents.nets import FixedExploration, ObsEncoder, mlp
 from agents.policy import ModulePolicy
+from agents.search import Choice, Float, Int
 
 # --------------------------------------------------------------------------------------------
 # Config
@@ -86,6 +87,24 @@ class PPOConfig:
     """Stop a rollout's epochs early once an epoch's mean approximate KL to the behaviour
     policy exceeds ``1.5 * target_kl`` (SB3's rule; None: always run every epoch). Keeps updates
     inside the trust region when a small std makes every step of the mean a large ratio."""
+
+
+#: What `arena tune ppo` searches (after rl-zoo's PPO sampler, without its rollout length,
+#: which is the train config's ``frames_per_batch``: add it with ``--space``).
+PPO_SEARCH_SPACE = MappingProxyType(
+    {
+        "lr": Float(1e-5, 3e-3, log=True),
+        "gamma": Choice((0.9, 0.95, 0.98, 0.99, 0.995, 0.999)),
+        "gae_lambda": Choice((0.8, 0.9, 0.95, 0.98, 1.0)),
+        "clip_epsilon": Choice((0.1, 0.2, 0.3)),
+        "epochs": Int(3, 20),
+        "minibatch_size": Choice((64, 128, 256, 512)),
+        "entropy_coeff": Float(1e-8, 1e-2, log=True),
+        "max_grad_norm": Choice((0.3, 0.5, 1.0, 2.0)),
+        "init_log_std": Float(-3.0, 0.0),
+        "hidden": Choice(((64,), (64, 64), (128, 128))),
+    }
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,6 +211,7 @@ class PPOAgent(Agent):
     # of std 0.2 on its targets it falls within about 30 steps, with 0.05 within about 95; with
     # PPO's default initial std (0.6), about 25. exp(-3) ~ 0.05 lets it stand while it learns.
     selfplay_defaults = MappingProxyType({"init_log_std": -3.0})
+    search_space = PPO_SEARCH_SPACE
 
     def __init__(
         self,

@@ -23,6 +23,7 @@ estimator reads that key, falling back to ``("next", "done")`` only when it is a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -44,6 +45,7 @@ from agents.off_policy import (
     clip_and_step,
     trainable,
 )
+from agents.search import Choice, Float
 
 # ----------------------------------------------------------------------------------------------
 # Config
@@ -63,6 +65,21 @@ class SACConfig(OffPolicyConfig):
     """Initial entropy temperature alpha."""
     target_entropy: float | None = None
     """Entropy alpha is tuned toward; None means ``-|A|`` (the paper's heuristic)."""
+
+
+#: What `arena tune sac` searches (after rl-zoo's SAC sampler).
+SAC_SEARCH_SPACE = MappingProxyType(
+    {
+        "actor_lr": Float(1e-4, 3e-3, log=True),
+        "critic_lr": Float(1e-4, 3e-3, log=True),
+        "gamma": Choice((0.9, 0.95, 0.98, 0.99, 0.995)),
+        "tau": Choice((0.001, 0.005, 0.01, 0.02, 0.05)),
+        "batch_size": Choice((64, 128, 256, 512)),
+        "warmup_steps": Choice((1_000, 2_500, 5_000, 10_000)),
+        "alpha_init": Float(0.01, 1.0, log=True),
+        "hidden": Choice(((256,), (256, 256))),
+    }
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -108,6 +125,7 @@ class SACAgent(OffPolicyAgent):
     name = "sac"
     description = "SAC: max-entropy actor-critic, twin Q critics, auto-tuned alpha (off-policy)."
     config_class = SACConfig
+    search_space = SAC_SEARCH_SPACE
 
     def __init__(
         self,

@@ -10,7 +10,8 @@ Each failure raises `AgentCheckError` (an `AssertionError`) naming the agent and
 
 - ``fields``: ``name``, one-line ``description``, ``kind`` in `agents.base.KINDS`,
   ``config_class`` a frozen dataclass of primitives and tuples (or None) whose defaults rebuild
-  from ``dataclasses.asdict``, ``selfplay_defaults`` naming config fields, and ``kind ==
+  from ``dataclasses.asdict``, ``selfplay_defaults`` naming config fields, ``search_space``
+  ranges over config fields of the right types (`agents.search.check_space`), and ``kind ==
   "offline"`` exactly for an `OfflineAgent`;
 - ``construct``: the constructor ``(observation_space, action_space, config=None, *, device,
   seed)`` on a dict observation space like the swordfight env's (uint8 ``(10, 10, 3)`` vision
@@ -222,6 +223,10 @@ def _check_fields(cls: type[Agent]) -> None:
     assert not unknown, f"`selfplay_defaults` names {unknown}, which are not config fields"
     if defaults:
         dataclasses.replace(config_class(), **defaults)
+    from agents.search import check_space  # `arena tune`'s ranges: config fields, right types
+
+    assert isinstance(cls.search_space, Mapping), "`search_space` must be a mapping"
+    check_space(cls.search_space, config_class)
 
 
 def _check_constructed(agent, cls, space, act_space, seed) -> None:
