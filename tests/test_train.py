@@ -146,6 +146,8 @@ def test_resume_continues_counters_pool_and_elo(tmp_path):
     assert len(json.loads((out / "elo.json").read_text())["games"]) > games_before
     lines = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["steps"] for x in lines][-1] == 256
+    elapsed = [json.loads(x)["time/elapsed"] for x in lines]  # the run's clock goes on
+    assert elapsed == sorted(elapsed) and elapsed[0] > 0
     # starting over an existing run without --resume is refused
     again = _train("ppo", out)
     assert again.exit_code != 0 and "--resume" in _text(again)
@@ -162,6 +164,8 @@ def test_a_short_run_ends_with_one_evaluation_and_a_recording(tmp_path):
     assert [p.name for p in (out / "recordings").glob("eval_*.rrd")] == ["eval_0000000128.rrd"]
     last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
     assert last["steps"] == 128 and "eval/score_vs_random" in last
+    baselines = [last[f"eval/score_vs_{b}"] for b in ("random", "still")]
+    assert last["eval/score_vs_baselines"] == pytest.approx(sum(baselines) / 2)
     # Resuming a run that is complete plays no more games.
     again = runner.invoke(app, ["train", "--resume", str(out)])
     assert again.exit_code == 0, again.output
@@ -278,6 +282,8 @@ def test_train_on_a_gym_task(tmp_path):
         ],
     )
     assert result.exit_code == 0, result.output
+    last = json.loads((tmp_path / "g" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["steps"] == 400 and last["eval/return"] < 0  # the final evaluation
     ev = runner.invoke(
         app,
         [

@@ -21,11 +21,16 @@ CONFIG_FILE = "config.toml"
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """Evaluation games against pool snapshots and the baselines, rated with Elo."""
+    """Evaluation games against pool snapshots and the baselines, rated with Elo; on a
+    Gymnasium task, the greedy return over fixed episodes instead."""
 
     #: env steps between evaluations (0: never); a run that reaches its ``steps`` also ends
     #: with one, unless the last periodic one fell on that step
     every: int = 50_000
+    episodes: int = 10  #: Gymnasium tasks: greedy episodes per evaluation (``eval/return``)
+    #: Gymnasium tasks: the evaluation episodes' seed, the same at every evaluation and for
+    #: every training seed, so runs are compared on the same start states
+    seed: int = 12_345
     games: int = 2  #: games per opponent (colours alternate)
     max_steps: int = 400  #: env steps per evaluation game
     snapshots: int = 2  #: the most recent snapshots played at each evaluation

@@ -1,8 +1,9 @@
 """The training loops `Trainer.fit` runs, one per kind of agent.
 
 - `fit_online`: the torchrl collector loop (`agents.training.train`) over the self-play env or a
-  Gymnasium task; after every batch the pool gets its snapshot, the learner its evaluation and
-  the run its checkpoint when they are due.
+  Gymnasium task; after every batch the pool gets its snapshot, the learner its evaluation
+  (games, or on a Gymnasium task its greedy return) and the run its checkpoint when they are
+  due.
 - `fit_offline`: gradient updates on batches sampled from a trajectory dataset; then, for a
   `FineTunable` agent with ``online_steps``, `finetune_by_selfplay`.
 - `finetune_by_selfplay`: rounds of `num_envs` self-play games against the pool, played with
@@ -70,6 +71,8 @@ def fit_online(trainer: Trainer, progress: Progress | None) -> None:
             if cfg.eval.every and steps - st["last_eval"] >= cfg.eval.every:
                 m.update(trainer.evaluate())
             m["elo/learner"] = trainer.elo.rating
+        elif cfg.eval.every and steps - st["last_eval"] >= cfg.eval.every:  # a Gymnasium task
+            m.update(trainer.evaluate())
         if steps - st["last_checkpoint"] >= cfg.checkpoint_every:
             trainer.save_checkpoint()
         trainer.metrics.write(m)

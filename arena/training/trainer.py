@@ -78,6 +78,7 @@ class Trainer:
         auto = 1 if (os.cpu_count() or 1) >= 2 else 0
         self.workers = (auto if config.workers == -1 else config.workers) if self.selfplay else 0
         self.env: Any = None
+        self._eval_env: Any = None  # a Gymnasium task's evaluation env, built at its first use
         if config.gym_env:
             from agents.training import make_gym_env
 
@@ -231,7 +232,11 @@ class Trainer:
 
     # -- evaluation
     def evaluate(self) -> dict[str, float]:
-        """Play the learner against recent snapshots and the baselines; update its Elo."""
+        """Play the learner against recent snapshots and the baselines; update its Elo. On a
+        Gymnasium task: ``eval/return``, the greedy return over ``eval.episodes`` episodes
+        seeded with ``eval.seed`` (the same episodes at every evaluation)."""
+        if self.config.gym_env:
+            return self._evaluate_gym()
         ecfg, step = self.config.eval, self.agent.steps
         obs_space, act_space = self.spaces()
         learner = self.agent.policy()
@@ -259,10 +264,24 @@ class Trainer:
             old.unlink(missing_ok=True)  # recordings must not grow without bound
         self.run.write_json(self.run.elo, self.elo.state())
         out = {"elo/learner": self.elo.rating}
-        for name, s in scores.items():
-            if name in ecfg.baselines:
-                out[f"eval/score_vs_{name}"] = sum(s) / len(s)
+        baselines = [pool.name_of(ref) for ref in ecfg.baselines]  # (a checkpoint: its stem)
+        for name in baselines:
+            out[f"eval/score_vs_{name}"] = sum(scores[name]) / len(scores[name])
+        if baselines:  # what `arena tune` scores a swordfight trial by
+            out["eval/score_vs_baselines"] = sum(
+                out[f"eval/score_vs_{n}"] for n in baselines
+            ) / len(baselines)
         return out
+
+    def _evaluate_gym(self) -> dict[str, float]:
+        from agents.training import evaluate, make_gym_env
+
+        ecfg = self.config.eval
+        if self._eval_env is None:
+            self._eval_env = make_gym_env(self.config.gym_env, num_envs=1, seed=ecfg.seed)
+        mean_return = evaluate(self.agent, self._eval_env, ecfg.episodes, seed=ecfg.seed)
+        self.trainer_state["last_eval"] = self.agent.steps
+        return {"eval/return": mean_return}
 
     def probe_start(self) -> dict[str, float]:
         """The "wins" curriculum: greedy games against `still` from the current start; a score
@@ -300,7 +319,7 @@ class Trainer:
         so a run shorter than ``eval.every`` still gets its Elo and a recording; a run whose
         last periodic evaluation fell on that step, or a resumed run that already has its final
         one, is not evaluated again. Offline agents are evaluated in their self-play
-        fine-tuning only (their dataset may come from another env), Gymnasium tasks never."""
+        fine-tuning only (their dataset may come from another env)."""
         cfg, st = self.config, self.trainer_state
         if not cfg.eval.every:
             return False
@@ -308,7 +327,7 @@ class Trainer:
             online = st.get("online_steps", 0)
             return 0 < cfg.online_steps <= online and st.get("last_online_eval") != online
         steps = self.agent.steps
-        return self.selfplay and steps >= cfg.steps and st["last_eval"] != steps
+        return steps >= cfg.steps and st["last_eval"] != steps
 
     def _final_evaluation(self, progress: Progress | None) -> None:
         m = self.evaluate()
