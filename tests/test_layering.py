@@ -1,6 +1,7 @@
 """The package layering (see the README's Layout), held with `ast`.
 
     arena.cli -> everything below
+    arena.tuning -> arena.training and what it may import (the search runs trainers)
     arena.training -> arena.env, arena.zoo, agents, matches, leaderboard
     arena.zoo -> arena.env, agents (the champion zoo: manifest and package data)
     matches -> agents, leaderboard
@@ -25,7 +26,23 @@ ALLOWED = {
     "matches": {"agents", "leaderboard"},
     "arena.zoo": {"arena.env", "agents"},
     "arena.training": {"arena.env", "arena.zoo", "agents", "matches", "leaderboard"},
-    "arena.cli": {"arena.env", "arena.training", "arena.zoo", "agents", "matches", "leaderboard"},
+    "arena.tuning": {
+        "arena.training",
+        "arena.env",
+        "arena.zoo",
+        "agents",
+        "matches",
+        "leaderboard",
+    },
+    "arena.cli": {
+        "arena.env",
+        "arena.training",
+        "arena.tuning",
+        "arena.zoo",
+        "agents",
+        "matches",
+        "leaderboard",
+    },
     "arena.swordfight_v0": {"arena.env"},
     "arena": set(),  # arena/__init__.py
 }

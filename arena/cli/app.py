@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from arena.cli import league, train
+from arena.cli import league, train, tune
 from arena.cli.common import Command, Group, console, user_errors
 
 app = typer.Typer(
@@ -40,6 +40,8 @@ app.command("agents", cls=Command)(user_errors(train.agents_cmd))
 app.command("zoo", cls=Command)(user_errors(train.zoo_cmd))
 app.command("train", cls=Command)(user_errors(train.train_cmd))
 app.command("eval", cls=Command)(user_errors(train.eval_cmd))
+app.command("tune", cls=Command)(user_errors(tune.tune_cmd))
+app.command("plot", cls=Command)(user_errors(tune.plot_cmd))
 app.command("tournament", cls=Command)(user_errors(league.tournament_cmd))
 app.command("leaderboard", cls=Command)(user_errors(league.leaderboard_cmd))
 app.command("replay", cls=Command)(user_errors(league.replay_cmd))
