@@ -2,12 +2,14 @@
 win rate, score against `still` in the evaluation games and Elo against env steps.
 
     python benchmarks/plot_selfplay.py RUN_DIR [RUN_DIR ...] --to benchmarks/results/selfplay.png
+
+(`arena plot RUN_DIR... --metric NAME --smooth 20` draws any of these with the same smoothing,
+runs of one configuration grouped into a mean with a band.)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from arena.training.curves import read_metrics, rolling_mean  # noqa: E402
+
+SMOOTH = 20  #: batches in the moving average of the training curves
 PANELS = (
     ("train/episode_length", "episode length (steps)"),
     ("selfplay/knocked_down", "learner knocked down (fraction of episodes)"),
@@ -25,16 +30,6 @@ PANELS = (
 )
 
 
-def _smooth(y: np.ndarray, k: int = 20) -> np.ndarray:
-    """Moving average over `k` batches, NaN-aware."""
-    out = np.full_like(y, np.nan)
-    for i in range(len(y)):
-        window = y[max(0, i - k + 1) : i + 1]
-        if np.isfinite(window).any():
-            out[i] = np.nanmean(window)
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("runs", nargs="+")
@@ -42,8 +37,7 @@ def main() -> None:
     args = parser.parse_args()
     fig, axes = plt.subplots(1, len(PANELS), figsize=(5 * len(PANELS), 3.6))
     for run in args.runs:
-        lines = (Path(run) / "metrics.jsonl").read_text().splitlines()
-        rows = [r for r in map(json.loads, lines) if "steps" in r]
+        rows = [r for r in read_metrics(run) if "steps" in r]
         label = Path(run).name
         steps = np.array([r["steps"] for r in rows], float)
         for ax, (key, title) in zip(axes, PANELS, strict=True):
@@ -52,7 +46,7 @@ def main() -> None:
                 seen = np.isfinite(y)
                 ax.plot(steps[seen], y[seen], marker="o", label=label)
             else:
-                ax.plot(steps, _smooth(y), label=label)
+                ax.plot(steps, rolling_mean(y, SMOOTH), label=label)
             ax.set_title(title, fontsize=10)
             ax.set_xlabel("env steps")
     axes[0].legend()

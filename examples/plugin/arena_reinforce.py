@@ -19,6 +19,7 @@ from torch import nn
 
 from agents.base import Agent, Policy
 from agents.nets import ObsEncoder, mlp, obs_to_torch
+from agents.search import Choice, Float
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,14 @@ class ReinforceAgent(Agent):
     config_class = ReinforceConfig
     # As PPO's: wide exploration noise on position servos knocks a swordfighter over.
     selfplay_defaults = MappingProxyType({"init_log_std": -3.0})
+    # What `arena tune reinforce` searches: ranges over the config's fields (plain data).
+    search_space = MappingProxyType(
+        {
+            "lr": Float(1e-4, 1e-2, log=True),
+            "gamma": Choice((0.9, 0.95, 0.99)),
+            "hidden": Choice(((64,), (64, 64))),
+        }
+    )
 
     def __init__(self, observation_space, action_space, config=None, *, device="auto", seed=0):
         super().__init__(observation_space, action_space, config, device=device, seed=seed)
