@@ -4,7 +4,7 @@ RUN_DIR/config.toml          the full config used (re-read by --resume)
 RUN_DIR/checkpoints/latest.pt  agent weights, optimiser state, counters, trainer state
 RUN_DIR/pool/snap_*.pt       the opponent pool (the last `window` snapshots)
 RUN_DIR/metrics.jsonl        one JSON line of metrics per collected batch (and one for the
-                             evaluation at the end of the run)
+                             evaluation at the end of the run), each with its time/elapsed
 RUN_DIR/metrics.rrd          the same metrics (and Elo) as Rerun time series
 RUN_DIR/elo.json             the learner's Elo and its evaluation games (survives resume)
 RUN_DIR/recordings/          evaluation matches every ``eval.every`` steps and at the end (.rrd)
