@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -130,6 +131,20 @@ def test_a_swordfight_trial_is_scored_against_the_fixed_panel():
     gym = scored(load_config("sac", None, [], gym_env="Pendulum-v1"), eval_every=5, episodes=7)
     assert (gym.eval.every, gym.eval.episodes, objective_metric(gym)) == (5, 7, "eval/return")
     assert scored(base, eval_every=1, collectors=0).workers == 0  # K trials at once: no collectors
+
+
+def test_a_panel_evaluation_plays_the_panel_alone(tmp_path):
+    from arena.training.trainer import Trainer
+
+    base = load_config("ppo", None, ["env.max_steps=10", "workers=0", "num_envs=2"], steps=64)
+    cfg = scored(base, eval_every=64, panel=("still", "random"), panel_games=1)
+    trainer = Trainer(replace(cfg, eval=replace(cfg.eval, max_steps=5)), tmp_path / "run")
+    trainer.pool.add(trainer.agent)  # a snapshot in the pool: snapshots=0 plays none of it
+    m = trainer.evaluate()
+    assert {g["opponent"] for g in trainer.elo.games} == {"still", "random"}
+    assert (
+        m["eval/score_vs_baselines"] == (m["eval/score_vs_still"] + m["eval/score_vs_random"]) / 2
+    )
 
 
 def test_the_tally_counts_errors_as_finished_and_killed_trials_not():

@@ -240,7 +240,8 @@ class Trainer:
         ecfg, step = self.config.eval, self.agent.steps
         obs_space, act_space = self.spaces()
         learner = self.agent.policy()
-        refs = [*ecfg.baselines, *(str(p) for p in self.pool.snapshots()[-ecfg.snapshots :])]
+        recent = self.pool.snapshots()[-ecfg.snapshots :] if ecfg.snapshots else []  # ([-0:]: all)
+        refs = [*ecfg.baselines, *(str(p) for p in recent)]
         pool = self.pool
         opponents = [(pool.name_of(r), pool.policy(r, learner, obs_space, act_space)) for r in refs]
         before = self.elo.state()
