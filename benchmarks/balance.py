@@ -59,7 +59,10 @@ def stand(kind: str, std: float, episodes: int, steps: int) -> tuple[list[bool],
                 target = SMOOTHING * target + (1 - SMOOTHING) * x if kind == "smoothed" else x
             else:
                 target = offset
-            actions = {red: np.clip(target, -1, 1).astype(np.float32), blue: np.zeros(NU, np.float32)}
+            actions = {
+                red: np.clip(target, -1, 1).astype(np.float32),
+                blue: np.zeros(NU, np.float32),
+            }
             _, _, _, _, infos = env.step(actions)
             t += 1
             down = bool(infos[red]["down"])
