@@ -59,12 +59,34 @@ def test_round_robin_end_to_end_records_every_game_once_with_recordings(tmp_path
     rows = stored(cfg.db)
     assert [m.schedule_index for m in rows] == list(range(6)) == list(range(summary.played))
     assert seen[0] == (0, 6) and seen[-1] == (6, 6)
-    assert all(Path(m.recording_path).exists() for m in rows)
+    with Store(cfg.db) as store:
+        assert all(store.recording_file(m).exists() for m in rows)
     first = (rows[0].red_id, rows[0].blue_id)
     assert [(m.red_id, m.blue_id) for m in rows[:2]] == [first, first[::-1]]  # colours swapped
     assert {s.player for s in summary.placements} == {"random", "still", "random2"}
     assert sum(r.games for r in summary.standings) == 2 * 6
     assert_elo_chains_consistent(cfg.db)
+
+
+def test_recordings_are_named_by_match_id_and_found_from_any_directory(tmp_path, monkeypatch):
+    """Issue 13: a second tournament's recorded games had ids 7 and 8 but files named 00004_
+    and 00005_ after their schedule index, stored relative to where the tournament ran."""
+    run = tmp_path / "run"
+    run.mkdir()
+    monkeypatch.chdir(run)
+    relative = dict(db="league.db", record_dir="rec")  # as the CLI passes them
+    run_tournament(config(tmp_path, **relative, name="first"))  # ids 1-6, nothing recorded
+    run_tournament(config(tmp_path, **relative, name="second", record="all"))
+    monkeypatch.chdir(tmp_path)  # replay from elsewhere
+    with Store(run / "league.db") as store:
+        rows = store.matches(store.get_tournament("second").id)
+        assert [m.id for m in rows] == list(range(7, 13))
+        names = {p.id: p.name for p in store.players()}
+        for m in rows:
+            file = store.recording_file(m)
+            assert file.is_file() and file.parent.parent == run / "rec"
+            assert file.name == f"match-{m.id}_{names[m.red_id]}_vs_{names[m.blue_id]}.rrd"
+    assert not list((run / "rec").rglob("pending-*"))
 
 
 @pytest.mark.parametrize("fmt", ["single-elim", "double-elim", "swiss"])
@@ -271,8 +293,91 @@ def test_cli_tournament_leaderboard_and_replay(tmp_path, monkeypatch):
         assert res.exit_code == 0 and column in res.output, res.output
         assert fmt == "csv" or "W/L/D count games" in res.output
 
-    res = runner.invoke(app, ["replay", "1"])
+    res = runner.invoke(app, ["replay"])  # as in the README's session: the latest recording
     assert res.exit_code == 1 and "no display" in res.output and "rerun " in res.output
 
     res = runner.invoke(app, ["tournament", "--entrant", "random", "--entrant", "bogus"])
     assert res.exit_code == 2 and "bogus: unknown agent" in res.output
+
+
+# -- arena replay ------------------------------------------------------------------------------
+@pytest.fixture
+def two_tournaments(tmp_path, monkeypatch):
+    """The README's session in miniature: a tournament with nothing recorded (ids 1-6), then one
+    with every game recorded (ids 7-12), run in ``run/``; the test then works from elsewhere."""
+    run = tmp_path / "run"
+    run.mkdir()
+    monkeypatch.chdir(run)
+    relative = dict(db="league.db", record_dir="rec")
+    run_tournament(config(tmp_path, **relative, name="first"))
+    run_tournament(config(tmp_path, **relative, name="second", record="all"))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.setenv("COLUMNS", "250")  # no wrapping in rich's output
+    return run / "league.db"
+
+
+def test_cli_replay_opens_the_latest_recording_lists_them_and_finds_them_from_elsewhere(
+    two_tournaments, monkeypatch
+):
+    import arena.cli.league as league
+    from arena.cli import app
+
+    opened = []
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(league.subprocess, "Popen", lambda cmd, **kw: opened.append(cmd))
+    runner, db = CliRunner(), str(two_tournaments)
+    res = runner.invoke(app, ["replay", "--db", db])  # no id: the latest recording
+    assert res.exit_code == 0, res.output
+    assert "match 12" in res.output and Path(opened[-1][1]).name.startswith("match-12_")
+    res = runner.invoke(app, ["replay", "7", "--db", db])
+    assert res.exit_code == 0, res.output
+    assert Path(opened[-1][1]).is_file() and Path(opened[-1][1]).name.startswith("match-7_")
+
+    res = runner.invoke(app, ["replay", "1", "--db", db])
+    assert res.exit_code == 2 and "match 1 was not recorded" in res.output
+    assert "recorded: 7, 8, 9, 10, 11, 12 (arena replay --list --db" in res.output
+    res = runner.invoke(app, ["replay", "99", "--db", db])
+    assert res.exit_code == 2 and "no match 99" in res.output
+
+    res = runner.invoke(app, ["replay", "--list", "--db", db])
+    assert res.exit_code == 0, res.output
+    lines = [line for line in res.output.splitlines() if "match-" in line]
+    assert len(lines) == 6
+    for m, line in zip(stored(db, "second"), lines, strict=True):
+        cells = line.split()
+        assert cells[1] == str(m.id) and f"match-{m.id}_" in line and "missing" not in line
+        assert ("draw" in line) == (m.result == "draw") and f"{m.hits_red}-{m.hits_blue}" in line
+
+
+def test_cli_replay_web_prints_the_link_that_opens_the_recording_bound_to_localhost(
+    two_tournaments, monkeypatch
+):
+    import arena.cli.league as league
+    from arena.cli import app
+
+    served = []
+    monkeypatch.setattr(league.subprocess, "call", lambda cmd: served.append(cmd) or 0)
+    runner, db = CliRunner(), str(two_tournaments)
+    res = runner.invoke(app, ["replay", "7", "--db", db, "--web"])
+    assert res.exit_code == 0, res.output
+    # the page alone is Rerun's welcome screen: the link must name the stream (?url=)
+    link = "http://localhost:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Fproxy"
+    assert link in res.output
+    cmd = served[-1]
+    assert Path(cmd[1]).name.startswith("match-7_") and "--serve-web" in cmd
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1" and cmd[cmd.index("--port") + 1] == "9876"
+    res = runner.invoke(app, ["replay", "--db", db, "--web", "--bind", "0.0.0.0", "--port", "8000"])
+    assert res.exit_code == 0, res.output
+    assert served[-1][served[-1].index("--bind") + 1] == "0.0.0.0"
+    assert "http://localhost:8000/?url=" in res.output
+
+
+def test_web_viewer_url_names_the_bound_host():
+    from arena.cli.league import web_viewer_url
+
+    assert web_viewer_url("10.0.0.5", 9090, 9876) == (
+        "http://10.0.0.5:9090/?url=rerun%2Bhttp%3A%2F%2F10.0.0.5%3A9876%2Fproxy"
+    )
+    assert web_viewer_url("::", 1, 2).startswith("http://localhost:1/?url=")
