@@ -210,7 +210,6 @@ def _tune_argv(out: Path, space: str, trials: int) -> list[str]:
     ] + TINY_PPO  # fmt: skip
 
 
-@pytest.mark.slow
 def test_a_killed_study_continues_where_it_stopped_in_two_workers(tmp_path):
     from optuna.trial import TrialState
 

@@ -226,7 +226,7 @@ def sampler(seed: int, number: int, trials: int) -> Any:
 
 def pruner(kind: Pruner, eval_every: int, trials: int, batch: int = 1) -> Any:
     """The pruner `kind` over evaluations every `eval_every` env steps of batches of `batch`:
-    the median rule waits for 2 to 5 finished trials and never prunes at a first evaluation
+    the median rule waits for 2 to 5 complete trials and never prunes at a first evaluation
     (which falls before ``2 * max(eval_every, batch)``)."""
     import optuna
 
