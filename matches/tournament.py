@@ -21,7 +21,11 @@ Recording: ``record="all"`` writes every game's .rrd to ``record_dir``/<tourname
 only the games of a bracket's final round. A game is written as
 ``pending-<schedule index>_<red>_vs_<blue>.rrd`` and, once stored, renamed
 ``match-<id>_<red>_vs_<blue>.rrd`` after its match id, the id ``arena replay`` takes; the match
-row keeps that path (relative to the database's folder, see `leaderboard.store`).
+row keeps that path (relative to the database's folder, see `leaderboard.store`). A recording
+that cannot be written (too little free space, checked before each one, or a write error) fails
+alone: a warning names the game and why, and the game is stored and rated without a recording,
+since its result stands without a replay and stopping would throw the rest of the tournament
+away. A disk too full for the store itself stops the tournament with the store's error.
 """
 
 from __future__ import annotations
@@ -32,8 +36,10 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import select
 import signal
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
@@ -49,6 +55,7 @@ from matches.match import (
     EnvSpec,
     MatchJob,
     MatchResult,
+    load_policy,
     pairing_jobs,
     run_job,
 )
@@ -57,19 +64,55 @@ from matches.series import game_seed, one_torch_thread
 log = logging.getLogger(__name__)
 
 
-def _worker_init() -> None:
+def _worker_init(owner_pid: int | None = None) -> None:
     # One thread per worker: workers are the parallelism, and torch's default of one thread per
     # core would oversubscribe (N workers x N threads). Ctrl-C is handled by the parent, which
     # shuts the pool down; a worker dying of KeyboardInterrupt would only add tracebacks.
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ["MKL_NUM_THREADS"] = "1"
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if owner_pid is not None:
+        watch = threading.Thread(
+            target=_exit_with, args=(owner_pid,), name="arena-owner-watch", daemon=True
+        )
+        watch.start()
     try:
         import torch
 
         torch.set_num_threads(1)
     except ImportError:
         pass
+
+
+def _exit_with(pid: int) -> None:
+    """Exit this worker as soon as process `pid` (the one that owns the pool) is gone.
+
+    A SIGKILLed tournament cannot shut its pool down, and its workers would wait for jobs
+    forever (holding the fork server and the resource tracker alive with them). The watch is
+    here, not ``PR_SET_PDEATHSIG``: a worker's parent is the fork server, not the tournament.
+    A pidfd becomes readable when the process exits; without one, poll."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:  # gone already
+        os._exit(1)
+    except (AttributeError, OSError):  # no pidfd here (not Linux, old kernel): poll
+        fd = None
+    if fd is not None:
+        select.select([fd], [], [])
+    else:
+        while _alive(pid):
+            time.sleep(0.5)
+    os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process under that pid: ours is gone
+        return False
+    return True
 
 
 class MatchRunner:
@@ -90,7 +133,9 @@ class MatchRunner:
             if method == "forkserver":
                 # Import the heavy modules once in the fork server, not in every worker.
                 ctx.set_forkserver_preload(["matches.match", "agents"])
-            executor = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init)
+            executor = ProcessPoolExecutor(
+                self.workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+            )
         self.executor = executor
 
     def run(self, jobs: Iterable[MatchJob]) -> Iterator[MatchResult]:
@@ -123,8 +168,21 @@ class MatchRunner:
                 f.cancel()
 
     def close(self) -> None:
+        """Shut the pool down, letting running jobs finish."""
         if self._own and self.executor is not None:
             self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+    def abort(self) -> None:
+        """Stop now (Ctrl-C, SIGTERM): drop queued jobs and terminate the workers, whose running
+        games are lost (none of them was stored) rather than waited for."""
+        if self._own and self.executor is not None:
+            workers = list((getattr(self.executor, "_processes", None) or {}).values())
+            self.executor.shutdown(wait=False, cancel_futures=True)
+            for p in workers:
+                p.terminate()
+            for p in workers:
+                p.join(timeout=10)
             self.executor = None
 
     def __enter__(self) -> MatchRunner:
@@ -158,7 +216,12 @@ def _spaces(env: EnvSpec) -> tuple[Any, Any]:
 
 def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[Entrant]:
     """Parse and check every entrant against `env`; raise one `TournamentError` listing each bad
-    entrant and why (unknown agent, missing / corrupt / mismatched checkpoint, duplicate name)."""
+    entrant and why (unknown agent, missing / corrupt / mismatched checkpoint, duplicate name).
+
+    Each entrant is built as a game would build it (`load_policy`: a checkpoint's weights loaded
+    strictly), so a checkpoint that reads but does not load (a changed tensor shape, a missing
+    tensor, metadata naming another algorithm) stops the tournament here, naming the file, and is
+    never played as a forfeit that moves the ratings."""
     parsed = [e if isinstance(e, Entrant) else Entrant.parse(e) for e in entrants]
     problems: list[str] = []
     if len(parsed) < 2:
@@ -187,6 +250,8 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
                     f"{e.name}: unknown agent {e.ref!r} (available: {', '.join(available)}; "
                     "a checkpoint must be a path)"
                 )
+            else:
+                problems += _build_problems(e, obs_space, act_space)
             continue
         path = Path(e.ref)
         if not path.is_file():
@@ -208,9 +273,24 @@ def validate_entrants(entrants: Sequence[str | Entrant], env: EnvSpec) -> list[E
                     f"{e.name}: checkpoint {e.ref} was saved for {what} space {stored}, "
                     f"but this env has {want}"
                 )
+                break
+        else:
+            problems += _build_problems(e, obs_space, act_space)
     if problems:
         raise TournamentError(problems)
     return parsed
+
+
+def _build_problems(e: Entrant, obs_space: Any, act_space: Any) -> list[str]:
+    """What stops `e` from being built for a game (`load_policy`), as problem lines (none: it
+    builds)."""
+    try:
+        load_policy(e, obs_space, act_space, seed=0)
+    except Exception as exc:
+        reason = str(exc).removeprefix(f"{e.ref}: ").removeprefix(f"{Path(e.ref)}: ")
+        what = f"checkpoint {e.ref} does not load" if e.kind == "checkpoint" else "cannot build"
+        return [f"{e.name}: {what}: {' '.join(reason.split())}"]
+    return []
 
 
 def _check_writable_dir(folder: Path, what: str) -> str | None:
@@ -313,11 +393,18 @@ def preflight(config: TournamentConfig) -> list[Entrant]:
         problems.append(f"unknown record mode {config.record!r}; choose from none, finals, all")
     if config.games < 1:
         problems.append(f"games per pairing must be >= 1, got {config.games}")
+    if config.workers < 1:
+        problems.append(f"workers must be >= 1, got {config.workers}")
     try:
         entrants = validate_entrants(config.entrants, config.env)
     except TournamentError as exc:
         problems += exc.problems
         entrants = []
+    if entrants and config.format in BRACKET_FORMATS:
+        try:  # the bracket's own checks (e.g. Swiss rounds >= 1)
+            _bracket(config, [e.name for e in entrants])
+        except (ValueError, TypeError) as exc:
+            problems.append(f"{config.format}: {exc}")
     db = Path(config.db)
     if db.exists() and not os.access(db, os.W_OK):
         problems.append(f"database {db} is not writable")
@@ -436,7 +523,15 @@ def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], b
         for t in reversed(list(existing.values())):
             if t.status != "finished" and same_settings(t):
                 return t, list(t.config["seeding"]), True
-        log.info("no unfinished tournament with these settings in %s: starting one", config.db)
+        # Starting a new one here would play every game again and count them twice in the Elo.
+        finished = [t.name for t in existing.values() if t.status == "finished"]
+        raise TournamentError(
+            [
+                f"nothing to resume in {config.db}: no unfinished tournament with these settings"
+                + (f" (the last, {finished[-1]!r}, finished)" if finished else "")
+                + "; drop --resume to play a new one, or name one with --name"
+            ]
+        )
     ratings = None
     if BRACKET_FORMATS[config.format].rated_seeding:  # knockouts and Swiss: by current Elo
         known = {p.name: p.id for p in store.players()}
@@ -579,7 +674,11 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
 
         archive = MatchArchive(config.archive, *_spaces(config.env))
     own_runner = runner is None
-    runner = runner or MatchRunner(config.workers)
+    if runner is None:
+        cores = os.cpu_count() or 1
+        if config.workers > cores:  # more would only share the cores, at a process's memory each
+            log.warning("%d workers asked for; using %d, the cores here", config.workers, cores)
+        runner = MatchRunner(min(config.workers, cores))
     played, done = 0, len(done_rows)
     if progress:
         progress(done, total, None)
@@ -613,8 +712,10 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
                     progress(done, max(total, done), result)
             for p in pairings:
                 bracket.report(p, _pairing_winner(bracket, p, games[p.index]))
-    except BaseException:
+    except BaseException as exc:
         store.set_tournament_status(t.id, "aborted")
+        if own_runner and isinstance(exc, KeyboardInterrupt):
+            runner.abort()
         raise
     finally:
         if own_runner:

@@ -112,6 +112,19 @@ def test_a_space_file_narrows_adds_and_replaces_ranges(tmp_path):
             SearchSpace.for_agent("ppo", str(path))
 
 
+def test_bad_tune_options_are_one_line_errors(tmp_path):
+    for args, says in (
+        (["ppo", "--env", "gym:Nope-v0"], "gym:Nope-v0"),
+        (["ppo", "--env", "gym:Pendulum-v1", "--trials", "0"], "trials must be >= 1"),
+        (["ppo", "--env", "gym:Pendulum-v1", "--pruner", "nope"], "median, halving or none"),
+        (["still"], "arena tune trains online agents only"),
+        (["ppo", "--panel", "zoo:nobody"], "nobody"),
+    ):
+        result = runner.invoke(app, ["tune", *args, "--out", str(tmp_path / "t")])
+        assert result.exit_code == 2 and says in _text(result), result.output
+        assert "Traceback" not in result.output
+
+
 def test_stats_give_a_student_t_interval():
     s = Stats.of([1.0, 2.0, 3.0])
     assert (s.n, s.mean, s.std) == (3, 2.0, 1.0)

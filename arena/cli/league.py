@@ -22,7 +22,7 @@ from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options, games_bar, print_table
+from arena.cli.common import console, decode_options, games_bar, print_table, sigterm_as_ctrl_c
 from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
@@ -180,7 +180,8 @@ def tournament_cmd(
             bar.update(task, completed=done, total=total, description=text)
 
         try:
-            summary = run_tournament(config, resume=resume, progress=progress)
+            with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: marked aborted
+                summary = run_tournament(config, resume=resume, progress=progress)
         except TournamentError as exc:
             bar.stop()
             console.print(f"[red]{escape(str(exc))}", soft_wrap=True)  # paths whole
@@ -196,7 +197,7 @@ def tournament_cmd(
     )
     from leaderboard.store import Store
 
-    with Store(config.db) as store:
+    with Store(config.db, readonly=True) as store:
         stats = store.fight_stats(summary.tournament_id)
     records = {r["player"]: r for r in _standings_records(summary.standings, stats)}
     head = ["place", STANDINGS_HEAD[0], "pairing points", *STANDINGS_HEAD[1:]]
@@ -216,7 +217,7 @@ def _best_recorded(db: str, summary) -> int | None:
     one the winner played, decisive rather than drawn, with the most hits, the latest first."""
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         names = {p.id: p.name for p in store.players()}
         recorded = [m for m in store.matches(summary.tournament_id) if m.recording_path]
     if not recorded:
@@ -337,7 +338,15 @@ def leaderboard_cmd(
         raise typer.Exit(2)
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    for path in (plot, rrd):  # before any output: a bad path is the whole answer
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise _fail(f"cannot write {path}: {exc.strerror or exc}") from None
+            if path.is_dir():
+                raise _fail(f"cannot write {path}: it is a directory")
+    with Store(db, readonly=True) as store:
         records = _standings_records(store.standings(), store.fight_stats())
     if format == "json":
         typer.echo(json.dumps(records, indent=1))
@@ -362,12 +371,14 @@ def leaderboard_cmd(
     else:
         console.print(f"[red]unknown format {format!r}; choose table, json, csv or markdown")
         raise typer.Exit(2)
-    if plot is not None:
-        _plot(db, plot)
-        console.print(f"wrote {plot}", style="dim") if format == "table" else None
-    if rrd is not None:
-        _elo_rrd(db, rrd)
-        console.print(f"wrote {rrd}", style="dim") if format == "table" else None
+    for path, write in ((plot, _plot), (rrd, _elo_rrd)):
+        if path is None:
+            continue
+        try:
+            write(db, path)
+        except OSError as exc:
+            raise _fail(f"cannot write {path}: {exc.strerror or exc}") from None
+        console.print(f"wrote {path}", style="dim") if format == "table" else None
 
 
 def _elo_series(store) -> dict[str, list[tuple[int, float]]]:
@@ -391,7 +402,7 @@ def _plot(db: Path, path: Path) -> None:
 
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         series = _elo_series(store)
         order = [(r.player_id, r.name) for r in store.standings(n_bootstrap=0)]
         h2h = store.head_to_head()
@@ -438,7 +449,7 @@ def _elo_rrd(db: Path, path: Path) -> None:
 
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         series = _elo_series(store)
     rec = rr.RecordingStream("arena-leaderboard")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -485,7 +496,7 @@ def _list_recorded(db: Path) -> None:
     """The recorded games of `db` as a table, oldest first."""
     from leaderboard.store import Store
 
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         names = {p.id: p.name for p in store.players()}
         rows = [(m, store.recording_file(m)) for m in store.matches() if m.recording_path]
     if not rows:
@@ -527,7 +538,7 @@ def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
 
     if not db.exists():
         raise _fail(f"no league database at {db}; run `arena tournament` first")
-    with Store(db) as store:
+    with Store(db, readonly=True) as store:
         recorded = [m for m in store.matches() if m.recording_path]
         if match is None:
             if not recorded:
@@ -543,6 +554,22 @@ def _recording_of(match: str | None, db: Path) -> tuple[Path, str, bool]:
         names = {p.id: p.name for p in store.players()}
         what = f"match {row.id} ({names[row.red_id]} vs {names[row.blue_id]})"
         return store.recording_file(row), what, True
+
+
+#: how every Rerun .rrd file begins ("RRF" and the encoding's version, e.g. RRF2)
+RRD_MAGIC = b"RRF"
+
+
+def _not_a_recording(path: Path) -> str | None:
+    """Why `path` is not a Rerun recording to open (None: it is one), from its first bytes."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except IsADirectoryError:
+        return "is a directory, not a Rerun recording (.rrd)"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    return None if head == RRD_MAGIC else "is not a Rerun recording (.rrd)"
 
 
 def _recorded_hint(recorded: list, db: Path) -> str:
@@ -587,6 +614,9 @@ def replay_cmd(
     if not path.exists():
         text = f"the recording of {what}, {path}," if from_db else f"recording {path}"
         raise _fail(f"{text} does not exist")
+    problem = _not_a_recording(path)
+    if problem:
+        raise _fail(f"{path} {problem}")
     binary = _rerun_binary()
     if web:
         cmd = [binary, str(path), "--serve-web", "--web-viewer-port", str(port)]

@@ -39,6 +39,9 @@ class EvalConfig:
     keep_recordings: int = 10  #: evaluation recordings kept (older ones are deleted)
     k: float = 32.0  #: Elo K factor
 
+    def __post_init__(self) -> None:
+        _at_least(self, every=0, episodes=1, games=1, max_steps=1, snapshots=0, keep_recordings=0)
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -54,6 +57,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     checkpoint_every: int = 20_000  #: env steps between checkpoints
+    #: where to save the current state if the run directory stops taking writes (a full disk):
+    #: RESCUE_DIR/latest.pt (None: nowhere; the last checkpoint in the run directory stands)
+    rescue_dir: str | None = None
     opponent: str | None = None  #: a fixed opponent (agent name or checkpoint) instead of the pool
     gym_env: str | None = None  #: train on this Gymnasium task instead (e.g. "Pendulum-v1")
     dataset: str | None = None  #: offline agents (dt): the trajectory dataset to fit
@@ -71,6 +77,14 @@ class TrainConfig:
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
+    def __post_init__(self) -> None:
+        _at_least(self, steps=0, num_envs=1, workers=-1, frames_per_batch=1, checkpoint_every=1)
+        _at_least(self, batch_size=1, online_steps=0)
+        if self.slice_len is not None:
+            _at_least(self, slice_len=1)
+        if not self.online_utd > 0:
+            raise ValueError(f"online_utd must be > 0, got {self.online_utd}")
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """Build from nested plain data (TOML); `ConfigError` names unknown keys and bad values."""
@@ -81,6 +95,15 @@ class TrainConfig:
 
     def to_toml(self) -> str:
         return codec.to_toml(self.to_dict())
+
+
+def _at_least(config: Any, **bounds: int) -> None:
+    """Raise `ValueError` (a `ConfigError` through `agents.codec`) naming the first field of
+    `config` below its bound."""
+    for name, bound in bounds.items():
+        value = getattr(config, name)
+        if value < bound:
+            raise ValueError(f"{name} must be >= {bound}, got {value}")
 
 
 def load_config(
@@ -111,10 +134,18 @@ def load_config(
 
 
 def resume_config(run_dir: str | Path, overrides: list[str]) -> TrainConfig:
-    """The config a run was started with (RUN_DIR/config.toml), with ``--set`` overrides."""
+    """The config a run was started with (RUN_DIR/config.toml), with ``--set`` overrides.
+
+    An empty or unreadable file is refused (`ConfigError`), never taken for the defaults: a run
+    resumed with them would train another run's length and overwrite the file with them."""
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         raise ConfigError(f"nothing to resume: {path} does not exist")
-    return TrainConfig.from_dict(
-        codec.merge(codec.read_toml(path), codec.parse_overrides(overrides))
-    )
+    data = codec.read_toml(path)  # unreadable or not TOML: a ConfigError naming the file
+    if "algo" not in data:
+        what = "is empty" if not data else "names no algo"
+        raise ConfigError(
+            f"cannot resume: {path} {what}, so it is not the config this run was started with "
+            f"(the run's checkpoint keeps a copy of that)"
+        )
+    return TrainConfig.from_dict(codec.merge(data, codec.parse_overrides(overrides)))

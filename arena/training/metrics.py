@@ -1,10 +1,11 @@
 """Where a run's metrics go: one JSON line per batch (RUN_DIR/metrics.jsonl) and Rerun time
 series (RUN_DIR/metrics.rrd; metrics.N.rrd after the N-th resume, since Rerun files are not
-appended to). If Rerun cannot write, the JSON lines still do.
+appended to). If Rerun cannot write, the JSON lines still do. On resume the JSON lines after the
+checkpoint's step are dropped (`MetricsLog.truncate`), so no step appears twice.
 
 Every line also holds ``time/elapsed``: wall-clock seconds of the run so far, summed over its
-resumes (the time between a stop and its resume does not count), so curves can be drawn against
-wall time (`arena plot --x time`).
+resumes (the time between a stop and its resume does not count, nor the work a resume rolled
+back), so curves can be drawn against wall time (`arena plot --x time`).
 """
 
 from __future__ import annotations
@@ -54,6 +55,31 @@ class MetricsLog:
                 and k not in ("steps", "frames", ELAPSED)
             ):
                 stream.log(k, rr.Scalars(float(v)))
+
+    def truncate(self, step: int) -> int:
+        """Drop the rows after `step` (and any line cut short by a crash) from metrics.jsonl,
+        atomically: a resume rolls the run back to its checkpoint, and rows of the work undone
+        would otherwise appear twice. Returns how many rows were dropped."""
+        if not self.jsonl.exists():
+            return 0
+        kept, dropped = [], 0
+        for line in self.jsonl.read_text().splitlines():
+            try:
+                row = json.loads(line)
+                keep = float(row.get("steps", 0) or 0) <= step
+            except (ValueError, AttributeError, TypeError):
+                keep = False
+            if keep:
+                kept.append(line + "\n")
+            elif line.strip():
+                dropped += 1
+        if dropped:
+            tmp = self.jsonl.with_suffix(".jsonl.tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, self.jsonl)
+            log.info("%s: dropped %d rows after step %d (rolled back)", self.jsonl, dropped, step)
+            self._start = time.monotonic() - _last_elapsed(self.jsonl)  # the clock rolls back too
+        return dropped
 
     def _rerun(self):
         if self._stream is None:

@@ -8,7 +8,9 @@ trajectory dataset, then, if they are `FineTunable` and ``online_steps`` is set,
 self-play games. The trainer never names an algorithm.
 
 Checkpoints are written to a temp file and renamed (`agents.checkpoint.save`), so a crash, a full
-disk or Ctrl-C never leaves a broken ``latest.pt``.
+disk or Ctrl-C never leaves a broken ``latest.pt``. A run whose directory stops taking writes
+(a full disk, a folder made read-only) ends with a `TrainError` that says what failed and which
+checkpoint is intact; with ``rescue_dir`` set, the current state is saved there first.
 """
 
 from __future__ import annotations
@@ -42,6 +44,18 @@ from matches.series import game_seed
 Progress = Callable[[dict[str, float]], bool | None]
 
 
+def _check_device(device: str) -> None:
+    """`ConfigError` unless `device` is "auto" or a torch device this machine has."""
+    if device == "auto":
+        return
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device: {device!r} asked for, but CUDA is not available here")
+
+
 class Trainer:
     """One run: builds env, agent, pool; trains; checkpoints; evaluates; resumes."""
 
@@ -61,6 +75,7 @@ class Trainer:
             self.env_config = SwordfightConfig.from_kwargs(**config.env)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"env: {exc}") from None
+        _check_device(config.device)
         self.run.prepare()
         if resume and not self.run.latest.exists():
             raise TrainError(f"nothing to resume: {self.run.latest} does not exist")
@@ -80,20 +95,47 @@ class Trainer:
         self.env: Any = None
         self._eval_env: Any = None  # a Gymnasium task's evaluation env, built at its first use
         if config.gym_env:
+            import gymnasium
+
             from agents.training import make_gym_env
 
-            self.env = make_gym_env(config.gym_env, num_envs=config.num_envs, seed=config.seed)
+            try:
+                self.env = make_gym_env(config.gym_env, num_envs=config.num_envs, seed=config.seed)
+            except gymnasium.error.Error as exc:
+                raise ConfigError(f"--env gym:{config.gym_env}: {exc}") from None
         rng_state = self._make_agent(resume)
+        if self.selfplay and config.opponent:
+            self._check_opponent(config.opponent)
         cur = config.curriculum  # the "wins" rule's start distance, kept through resumes
         self.trainer_state.setdefault(
             "start_distance", cur.start_distance(0, self.env_config.start_distance)
         )
-        self.run.config.write_text(config.to_toml())  # once the agent accepted its options
         if self.selfplay:
             self.env = self._make_selfplay_env()
         self._restore_rng(rng_state)
         self.elo = TrainingElo(self.run.elo, config.eval.k)
         self.metrics = MetricsLog(self.run.root, resumes=self.trainer_state["resumes"])
+        try:
+            if resume:  # rows of work after the checkpoint were rolled back with it
+                self.metrics.truncate(self._checkpoint_step())
+            self._write_config()
+        except OSError as exc:
+            raise self.write_failure(exc) from None
+
+    def _checkpoint_step(self) -> int:
+        """The ``steps`` value of the metrics rows the checkpoint has seen up to (env steps;
+        an offline agent's rows count gradient updates)."""
+        if isinstance(self.agent, OfflineAgent):
+            return int(self.agent.updates)
+        return int(self.agent.steps)
+
+    def _write_config(self) -> None:
+        """RUN_DIR/config.toml, atomically, once everything accepted the options: on a new run,
+        and on a resume only if its overrides changed them."""
+        text = self.config.to_toml()
+        path = self.run.config
+        if not (path.exists() and path.read_text() == text):
+            self.run.write_text(path, text)
 
     @property
     def progress_steps(self) -> int:
@@ -115,7 +157,10 @@ class Trainer:
         if self.config.dataset:
             from agents.datasets import TrajectoryDataset
 
-            ds = TrajectoryDataset(self.config.dataset)
+            try:
+                ds = TrajectoryDataset(self.config.dataset)
+            except (OSError, ValueError) as exc:
+                raise ConfigError(f"--dataset {self.config.dataset}: {exc}") from None
             return ds.observation_space, ds.action_space
         return swordfight_observation_space(self.env_config), SelfPlayEnv.ACTION_SPACE
 
@@ -154,6 +199,17 @@ class Trainer:
             )
             for w in range(self.workers)
         ]
+
+    def _check_opponent(self, ref: str) -> None:
+        """Build the fixed opponent once, now: a name that is no agent, or a checkpoint that
+        does not load, must stop the run before it starts, not fall back to self-play."""
+        try:
+            self.pool.policy(ref, self.latest_policy, *self.spaces())
+        except (agents.ArenaError, OSError) as exc:
+            raise ConfigError(
+                f"opponent {ref!r} is neither a registered agent "
+                f"({', '.join(agents.available())}) nor a checkpoint that loads: {exc}"
+            ) from None
 
     def _distance(self) -> float:
         return float(self.trainer_state["start_distance"])
@@ -211,24 +267,49 @@ class Trainer:
             self.env.rng.bit_generator.state = json.loads(state["env"])
 
     def save_checkpoint(self) -> Path:
-        """Write RUN_DIR/checkpoints/latest.pt atomically; a full disk raises `TrainError` and
-        leaves the previous checkpoint intact."""
+        """Write RUN_DIR/checkpoints/latest.pt atomically; a full disk or an unwritable folder
+        raises `TrainError` (`write_failure`) and leaves the previous checkpoint intact."""
         try:
-            path = save(
-                self.agent,
-                self.run.latest,
-                trainer=dict(self.trainer_state),
-                rng=self._rng_state(),
-                config=self.config.to_toml(),
-            )
+            path = self._save_state(self.run.latest)
             self.run.write_json(self.run.elo, self.elo.state())
         except OSError as exc:
-            raise TrainError(
-                f"could not write a checkpoint under {self.run.checkpoints} ({exc}); "
-                f"the previous checkpoint is intact"
-            ) from None
+            raise self.write_failure(exc) from None
         self.trainer_state["last_checkpoint"] = self.agent.steps
         return path
+
+    def _save_state(self, path: Path) -> Path:
+        return save(
+            self.agent,
+            path,
+            trainer=dict(self.trainer_state),
+            rng=self._rng_state(),
+            config=self.config.to_toml(),
+        )
+
+    def write_failure(self, exc: OSError) -> TrainError:
+        """The error that ends a run which can no longer write its directory (a full disk, a
+        folder made read-only): what failed, which checkpoint is intact, and, if the config's
+        ``rescue_dir`` asks for it, where the current state was saved instead."""
+        st = self.trainer_state
+        where = exc.filename or self.run.root
+        text = f"training stopped: cannot write {where} ({exc.strerror or exc})"
+        if self.run.latest.exists():
+            step = f", step {st['last_checkpoint']}" if st["last_checkpoint"] else ""
+            text += f"; the previous checkpoint is intact ({self.run.latest}{step})"
+        else:
+            text += "; no checkpoint was written yet"
+        rescue = self.config.rescue_dir
+        if rescue:
+            try:
+                path = self._save_state(Path(rescue) / "latest.pt")
+            except OSError as again:
+                text += f"; the rescue save to {rescue} failed too ({again.strerror or again})"
+            else:
+                text += (
+                    f"; saved the current state (step {self.progress_steps}) to {path}: "
+                    f"copy it to {self.run.latest} to resume from it"
+                )
+        return TrainError(text)
 
     # -- evaluation
     def evaluate(self) -> dict[str, float]:
@@ -360,6 +441,8 @@ class Trainer:
         except KeyboardInterrupt:
             self.save_checkpoint()
             raise
+        except OSError as exc:  # the run directory stopped taking writes (metrics, pool, ...)
+            raise self.write_failure(exc) from None
         self.save_checkpoint()
         return {
             "steps": self.agent.steps,

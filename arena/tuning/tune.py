@@ -79,7 +79,14 @@ def make_spec(base: TrainConfig, opts: TuneOptions) -> StudySpec:
     ):
         if value < least:
             raise ConfigError(f"{name.replace('_', '-')} must be >= {least}, got {value}")
-    if not base.gym_env:
+    if base.gym_env:  # an unknown id fails here, not in every trial
+        from agents.training import make_gym_env
+
+        try:
+            make_gym_env(base.gym_env, num_envs=1).close()
+        except Exception as exc:
+            raise ConfigError(f"--env gym:{base.gym_env}: {exc}") from None
+    else:
         if not opts.panel:
             raise ConfigError("the swordfight objective needs a panel of opponents")
         from arena.zoo import resolve
