@@ -37,6 +37,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from agents.nets import ObsEncoder, mlp
 from agents.off_policy import (
+    OFF_POLICY_SEARCH_SPACE,
     OffPolicyAgent,
     OffPolicyConfig,
     QNetwork,
@@ -64,12 +65,7 @@ class DDPGConfig(OffPolicyConfig):
 #: What `arena tune ddpg` searches (after rl-zoo's TD3/DDPG sampler).
 DDPG_SEARCH_SPACE = MappingProxyType(
     {
-        "actor_lr": Float(1e-4, 3e-3, log=True),
-        "critic_lr": Float(1e-4, 3e-3, log=True),
-        "gamma": Choice((0.9, 0.95, 0.98, 0.99, 0.995)),
-        "tau": Choice((0.001, 0.005, 0.01, 0.02, 0.05)),
-        "batch_size": Choice((64, 128, 256, 512)),
-        "warmup_steps": Choice((1_000, 2_500, 5_000, 10_000)),
+        **OFF_POLICY_SEARCH_SPACE,
         "exploration_noise": Float(0.05, 0.5),
         "hidden": Choice(((256,), (256, 256))),
     }

@@ -29,6 +29,7 @@ from __future__ import annotations
 import abc
 from collections import deque
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
@@ -41,6 +42,20 @@ from torch import nn
 from agents.base import Agent, Policy
 from agents.nets import FixedExploration, ObsEncoder, mlp
 from agents.policy import ModulePolicy
+from agents.search import Choice, Float
+
+#: The ranges `arena tune` searches for every off-policy agent (after rl-zoo's SAC and TD3
+#: samplers); SAC and DDPG add their own exploration setting.
+OFF_POLICY_SEARCH_SPACE = MappingProxyType(
+    {
+        "actor_lr": Float(1e-4, 3e-3, log=True),
+        "critic_lr": Float(1e-4, 3e-3, log=True),
+        "gamma": Choice((0.9, 0.95, 0.98, 0.99, 0.995)),
+        "tau": Choice((0.001, 0.005, 0.01, 0.02, 0.05)),
+        "batch_size": Choice((64, 128, 256, 512)),
+        "warmup_steps": Choice((1_000, 2_500, 5_000, 10_000)),
+    }
+)
 
 # ----------------------------------------------------------------------------------------------
 # Replay

@@ -50,6 +50,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from agents.nets import ObsEncoder, mlp
 from agents.off_policy import (
+    OFF_POLICY_SEARCH_SPACE,
     OffPolicyAgent,
     OffPolicyConfig,
     QNetwork,
@@ -89,12 +90,7 @@ class SACConfig(OffPolicyConfig):
 #: What `arena tune sac` searches (after rl-zoo's SAC sampler).
 SAC_SEARCH_SPACE = MappingProxyType(
     {
-        "actor_lr": Float(1e-4, 3e-3, log=True),
-        "critic_lr": Float(1e-4, 3e-3, log=True),
-        "gamma": Choice((0.9, 0.95, 0.98, 0.99, 0.995)),
-        "tau": Choice((0.001, 0.005, 0.01, 0.02, 0.05)),
-        "batch_size": Choice((64, 128, 256, 512)),
-        "warmup_steps": Choice((1_000, 2_500, 5_000, 10_000)),
+        **OFF_POLICY_SEARCH_SPACE,
         "alpha_init": Float(0.01, 1.0, log=True),
         "hidden": Choice(((256,), (256, 256))),
     }
