@@ -167,6 +167,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
     file = f"{recipe.name}.pt"
+    commit = _commit()  # before the copy: a champion shipped into the package dirties it
     shutil.copyfile(trainer.run.latest, where / file)
     champion = zoo.Champion(
         name=recipe.name,
@@ -178,7 +179,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         env_steps=int(trainer.agent.steps),
         cpu_seconds=round(used["cpu_seconds"], 1),
         wall_seconds=round(used["wall_seconds"], 1),
-        commit=_commit(),
+        commit=commit,
         figures=figures,
         folder=where,
     )
