@@ -112,7 +112,10 @@ def tournament_cmd(
     ] = False,
     max_steps: Annotated[
         int | None,
-        typer.Option("--max-steps", help="Env steps per game, 40 to a second (default: 200)."),
+        typer.Option(
+            "--max-steps",
+            help="Env steps per game, 40 to a second (default: the env's own, 1000: a full bout).",
+        ),
     ] = None,
     hits_to_win: Annotated[
         int | None, typer.Option("--hits-to-win", help="Hits that win a game (default: 3).")
@@ -157,7 +160,7 @@ def tournament_cmd(
     defaults = {
         "entrants": default_entrants(),
         "workers": os.cpu_count() or 1,
-        "env": {"max_steps": 200, "hits_to_win": 3},
+        "env": {"hits_to_win": 3},
     }
     if not entrant and any(e.startswith(zoo.PREFIX) for e in defaults["entrants"]):
         defaults["record"] = "finals"  # the champions' final games, to watch
