@@ -474,7 +474,8 @@ def _rerun_binary() -> str:
     return str(here) if here.exists() else (shutil.which("rerun") or "rerun")
 
 
-#: binds that listen on this machine's loopback (where the printed link says "localhost")
+#: binds a browser on this machine reaches as "localhost" (the wildcard ones included); only
+#: 127.0.0.1 is the default, the others serve when `--bind` asks
 _LOCAL_BINDS = ("127.0.0.1", "localhost", "::1", "0.0.0.0", "::")
 
 
