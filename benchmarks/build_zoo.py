@@ -74,6 +74,21 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=1_400_000,
     ),
+    # I2A-PPO is PPO with an imagination core: the same drill recipe and budget.
+    Recipe(
+        "i2a-ppo",
+        "i2a-ppo",
+        overrides=(
+            "agent.target_kl=0.02",
+            "curriculum.start_distance_from=1.5",
+            "curriculum.distance_rule=wins",
+            "curriculum.probe_every=25000",
+            "curriculum.drill_opponent=still",
+            "eval.every=250000",
+            "workers=2",
+        ),
+        steps=1_400_000,
+    ),
 )
 
 
