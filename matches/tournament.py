@@ -115,17 +115,54 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def run_job_shipped(job: MatchJob) -> tuple[MatchResult, bytes | None]:
+    """`run_job` for a worker that may be on another machine: the game's recording is written
+    to a temp file there and comes back as bytes with the result (`land_recording` writes them
+    at the job's ``record_path`` on the driver), so the driver's record dir need not be shared
+    with the workers. Trajectories (``keep_episodes``) come back in the result as always."""
+    if job.record_path is None:
+        return run_job(job), None
+    with tempfile.TemporaryDirectory(prefix="arena-recording-") as tmp:
+        local = dataclasses.replace(job, record_path=str(Path(tmp) / Path(job.record_path).name))
+        result = run_job(local)
+        data = Path(result.recording).read_bytes() if result.recording else None
+    return dataclasses.replace(result, recording=None), data
+
+
+def land_recording(job: MatchJob, result: MatchResult, data: bytes | None) -> MatchResult:
+    """Write a shipped recording (`run_job_shipped`) at ``job.record_path``, as the recorder
+    would (room checked first, whole or not at all); a write that fails leaves the game without
+    its recording, with the reason in ``recording_error``, as a worker's failed write does."""
+    if data is None:
+        return result
+    from matches.recorder import _write_file
+
+    try:
+        _write_file(Path(job.record_path), data)
+    except OSError as exc:
+        failed = f"{exc.filename or job.record_path}: {exc.strerror or exc}"
+        log.warning("game %d (%s vs %s) not recorded: %s", job.index, result.a, result.b, failed)
+        return dataclasses.replace(result, recording_error=failed)
+    return dataclasses.replace(result, recording=job.record_path)
+
+
 class MatchRunner:
     """Runs `MatchJob`s and hands back their results in schedule order.
 
     ``workers`` > 1 (or ``in_process=False``) uses a `ProcessPoolExecutor` with the forkserver
     start method (spawn where there is none): jobs are pure and picklable, so any executor with
-    ``submit`` works, e.g. a Ray-backed one later. ``workers=1`` plays in this process, with one
-    torch thread as a worker would (`one_torch_thread`).
+    ``submit`` works, e.g. Ray tasks (`matches.distributed.RayExecutor`; ``workers`` is then the
+    look-ahead, the cluster's CPUs). ``workers=1`` plays in this process, with one torch thread
+    as a worker would (`one_torch_thread`). ``ship_recordings``: the executor's workers may be
+    on other machines, so recordings come back as bytes and are written here
+    (`run_job_shipped`).
     """
 
-    def __init__(self, workers: int = 1, *, executor: Executor | None = None):
+    def __init__(
+        self, workers: int = 1, *, executor: Executor | None = None, ship_recordings: bool = False
+    ):
         self.workers = max(1, int(workers))
+        self.ship_recordings = ship_recordings
         self._own = executor is None and self.workers > 1
         if executor is None and self.workers > 1:
             method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
@@ -154,12 +191,16 @@ class MatchRunner:
         try:
             while nxt < len(jobs):
                 while submitted < len(jobs) and submitted - nxt < window:
-                    pending[submitted] = self.executor.submit(run_job, jobs[submitted])
+                    fn = run_job_shipped if self.ship_recordings else run_job
+                    pending[submitted] = self.executor.submit(fn, jobs[submitted])
                     submitted += 1
                 if nxt not in done:
                     wait(list(pending.values()), return_when=FIRST_COMPLETED)
                 for i in [i for i, f in pending.items() if f.done()]:
-                    done[i] = pending.pop(i).result()
+                    result = pending.pop(i).result()
+                    if self.ship_recordings:
+                        result = land_recording(jobs[i], *result)
+                    done[i] = result
                 while nxt in done:
                     yield done.pop(nxt)
                     nxt += 1

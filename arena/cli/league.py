@@ -6,6 +6,7 @@ viewer. `arena.cli.app` registers them.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -14,8 +15,9 @@ import shlex
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -102,7 +104,13 @@ def tournament_cmd(
         typer.Option("--record-dir", help="Where .rrd recordings go (default: recordings)."),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option("--workers", "-w", help="Worker processes (default: all cores).")
+        int | None,
+        typer.Option(
+            "--workers",
+            "-w",
+            help="Worker processes (default: all cores); with --ray, games in flight at once "
+            "(default: the cluster's CPUs).",
+        ),
     ] = None,
     seed: Annotated[
         int | None, typer.Option("--seed", help="Seeds the bracket and every game (default: 0).")
@@ -110,6 +118,15 @@ def tournament_cmd(
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue an interrupted tournament.")
     ] = False,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="ADDRESS",
+            help="Play the games as Ray tasks: local (a Ray started here), auto (the cluster "
+            "this machine is part of) or HOST:PORT. Needs pip install -e '.[ray]'.",
+        ),
+    ] = None,
     max_steps: Annotated[
         int | None,
         typer.Option(
@@ -183,8 +200,14 @@ def tournament_cmd(
             bar.update(task, completed=done, total=total, description=text)
 
         try:
-            with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: marked aborted
-                summary = run_tournament(config, resume=resume, progress=progress)
+            with contextlib.ExitStack() as stack:
+                runner = None
+                if ray is not None:  # Ray first: its init sets a SIGTERM handler of its own
+                    runner = stack.enter_context(ray_runner(ray, workers))
+                with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: marked aborted
+                    summary = run_tournament(
+                        config, resume=resume, progress=progress, runner=runner
+                    )
         except TournamentError as exc:
             bar.stop()
             console.print(f"[red]{escape(str(exc))}", soft_wrap=True)  # paths whole
@@ -213,6 +236,24 @@ def tournament_cmd(
     if best is not None:
         command = escape(f"arena replay {best}{_db_flag(Path(config.db))}")
         console.print(f"watch the best recorded game: [bold]{command}[/]", soft_wrap=True)
+
+
+@contextlib.contextmanager
+def ray_runner(address: str, workers: int | None = None) -> Iterator[Any]:
+    """A `matches.tournament.MatchRunner` over Ray tasks at `address` (see
+    `matches.distributed.ray_session`), for the block: recordings come back to this process as
+    bytes, and `workers` games (default: the cluster's CPUs) are in flight at once. A local Ray
+    gets `workers` CPUs (default: all cores)."""
+    from matches.distributed import RayExecutor, cluster_cpus, ray_session
+    from matches.tournament import MatchRunner
+
+    local_cpus = workers if address == "local" else None
+    with ray_session(address, num_cpus=local_cpus):
+        executor = RayExecutor()
+        try:
+            yield MatchRunner(workers or cluster_cpus(), executor=executor, ship_recordings=True)
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
 
 
 def _best_recorded(db: str, summary) -> int | None:
