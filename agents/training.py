@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -78,6 +78,7 @@ def train(
     init_random_frames: int = 0,
     callback: Callable[[dict[str, float]], Any] | None = None,
     batch_metrics: Callable[[TensorDictBase], dict[str, float]] | None = None,
+    ray: Mapping[str, Any] | None = None,
 ) -> list[dict[str, float]]:
     """Train `agent` on `env` for `total_frames` env steps; return one metrics dict per batch.
 
@@ -89,6 +90,11 @@ def train(
     ``init_random_frames`` uniform random frames come first (off-policy warm-up).
     `env` is an env, or a list of env factories for asynchronous collector processes (see the
     module docstring); their batches are ``[*env_batch, T]`` too, one worker's at a time.
+    With ``ray`` (the Ray resources each collector reserves, e.g. `RAY_COLLECTOR_RESOURCES`)
+    those collectors are Ray actors (torchrl's `RayCollector`, on whatever cluster this process
+    is connected to: the caller connects it, so that the collector does not start a Ray of its
+    own and stop it again) instead of local processes; weights go to them through Ray after
+    every update.
     """
     metrics: list[dict[str, float]] = []
     tracker = _EpisodeTracker()
@@ -104,7 +110,10 @@ def train(
     policy = agent.collector_policy(explore=True)
     with torch.random.fork_rng(devices=[] if remote else _cuda_devices(env)):
         torch.manual_seed(seed)
-        if remote:
+        if remote and ray is not None:
+            collector = _ray_collector(list(env), policy, options, ray)
+            collector.set_seed(seed)
+        elif remote:
             collector = MultiAsyncCollector(list(env), policy, **options)
             collector.set_seed(seed)
         else:
@@ -119,7 +128,9 @@ def train(
                 agent.steps += n
                 returns, lengths = tracker(batch)
                 info = agent.update(batch)
-                if remote:
+                if remote and ray is not None:
+                    collector.update_policy_weights_(policy)
+                elif remote:
                     collector.update_policy_weights_()
                 toc = time.perf_counter()
                 m = {
@@ -143,6 +154,41 @@ def train(
             # torchrl's batched envs raise the thread count when they close; keep the caller's.
             torch.set_num_threads(threads)
     return metrics
+
+
+#: what a remote collector reserves on its Ray node by default: one CPU (it steps its envs on
+#: one thread) and this much memory (torchrl's default is 2 GiB; a self-play shard of a few
+#: matches with a small policy stays well under 1 GiB)
+RAY_COLLECTOR_RESOURCES = {"num_cpus": 1, "memory": 1024**3}
+
+
+def _ray_collector(
+    envs: list[Callable[[], EnvBase]], policy: Any, options: dict, resources: Mapping[str, Any]
+) -> Any:
+    """A torchrl `RayCollector` with one remote `Collector` per env factory, asynchronous (a
+    batch from whichever is ready first, as `MultiAsyncCollector`), the policy's weights sent
+    before the first batch (the remote copies start from the pickled policy, but torchrl sends
+    weights only once told to)."""
+    import ray
+    from torchrl.collectors.distributed import RayCollector
+
+    if not ray.is_initialized():  # RayCollector would start one, then stop it when done
+        raise RuntimeError("train(ray=True): connect to Ray first (ray.init)")
+    options = dict(options)
+    init_random = options.pop("init_random_frames") or -1
+    kwargs = {"auto_register_policy_transforms": options.pop("auto_register_policy_transforms")}
+    collector = RayCollector(
+        envs,
+        policy,
+        collector_class=Collector,
+        collector_kwargs=kwargs,
+        remote_configs=dict(resources),
+        sync=False,
+        init_random_frames=init_random,
+        **options,
+    )
+    collector.update_policy_weights_(policy)
+    return collector
 
 
 def _cuda_devices(env: EnvBase) -> list[int]:

@@ -181,3 +181,48 @@ def test_a_worker_killed_mid_tournament_is_retried_and_every_game_recorded_once(
     assert [r[0] for r in rows] == list(range(12)) and summary.played == 12  # each index once
     run_tournament(reference)
     assert rows == _rows(reference.db)  # the retried game's result is the one it always gives
+
+
+def test_cli_train_on_ray_collects_with_two_remote_collectors_and_resumes(
+    ray_local, tmp_path, monkeypatch
+):
+    import json
+
+    import agents.training
+    from agents.checkpoint import load
+    from arena.cli import app
+
+    made = []  # the remote collectors of each run: torchrl's RayCollector, two actors
+    real = agents.training._ray_collector
+
+    def spy(*args, **kwargs):
+        collector = real(*args, **kwargs)
+        made.append((type(collector).__name__, len(collector.remote_collectors)))
+        return collector
+
+    monkeypatch.setattr(agents.training, "_ray_collector", spy)
+
+    out = tmp_path / "run"
+    tiny = ["--num-envs", "2", "--out", str(out), "--ray", "local", "--workers", "2"]
+    for key in ("frames_per_batch=64", "env.max_steps=40", "eval.every=64", "eval.max_steps=30"):
+        tiny += ["--set", key]
+    tiny += ["--set", "eval.games=1", "--set", "pool.snapshot_every=64", "--set", "agent.epochs=1"]
+    cli = CliRunner()
+    res = cli.invoke(app, ["train", "ppo", "--steps", "128", *tiny])
+    assert res.exit_code == 0, res.output
+    assert load(out / "checkpoints" / "latest.pt").steps == 128
+    assert load(out / "pool" / "latest.pt").steps == 128  # what the collectors followed
+    assert list((out / "pool").glob("snap_*.pt"))
+    games = json.loads((out / "elo.json").read_text())["games"]
+    assert games and {g["step"] for g in games} == {64, 128}  # evaluated on Ray tasks
+    assert list((out / "recordings").glob("eval_*.rrd"))  # shipped back from a worker
+    res = cli.invoke(
+        app, ["train", "--resume", str(out), "--steps", "256", "--ray", "local", "--workers", "2"]
+    )
+    assert res.exit_code == 0, res.output
+    assert made == [("RayCollector", 2)] * 2
+    assert load(out / "checkpoints" / "latest.pt").steps == 256
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["steps"] for r in rows if "time/fps" in r] == [64, 128, 192, 256]
+    assert all(r["selfplay/episodes"] >= 0 for r in rows if "time/fps" in r)
+    assert len(json.loads((out / "elo.json").read_text())["games"]) > len(games)

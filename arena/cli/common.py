@@ -161,6 +161,26 @@ class Group(TyperGroup):
         return _usual_help(super().get_params(ctx))
 
 
+@contextlib.contextmanager
+def ray_runner(
+    address: str, workers: int | None = None, *, local_cpus: int | None = None
+) -> Iterator[Any]:
+    """A `matches.tournament.MatchRunner` over Ray tasks at `address` (see
+    `matches.distributed.ray_session`), for the block: recordings come back to this process as
+    bytes, and `workers` games (default: the cluster's CPUs) are in flight at once. A local Ray
+    gets `local_cpus` CPUs (default: `workers`, else all cores)."""
+    from matches.distributed import RayExecutor, cluster_cpus, ray_session
+    from matches.tournament import MatchRunner
+
+    cpus = (local_cpus or workers) if address == "local" else None
+    with ray_session(address, num_cpus=cpus):
+        executor = RayExecutor()
+        try:
+            yield MatchRunner(workers or cluster_cpus(), executor=executor, ship_recordings=True)
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 

@@ -15,16 +15,22 @@ import shlex
 import shutil
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
 import arena.zoo as zoo
-from arena.cli.common import console, decode_options, games_bar, print_table, sigterm_as_ctrl_c
+from arena.cli.common import (
+    console,
+    decode_options,
+    games_bar,
+    print_table,
+    ray_runner,
+    sigterm_as_ctrl_c,
+)
 from arena.env import ENTRY_POINT
 
 #: what `arena tournament` plays with no --entrant: the zoo's champions and these; with an empty
@@ -236,24 +242,6 @@ def tournament_cmd(
     if best is not None:
         command = escape(f"arena replay {best}{_db_flag(Path(config.db))}")
         console.print(f"watch the best recorded game: [bold]{command}[/]", soft_wrap=True)
-
-
-@contextlib.contextmanager
-def ray_runner(address: str, workers: int | None = None) -> Iterator[Any]:
-    """A `matches.tournament.MatchRunner` over Ray tasks at `address` (see
-    `matches.distributed.ray_session`), for the block: recordings come back to this process as
-    bytes, and `workers` games (default: the cluster's CPUs) are in flight at once. A local Ray
-    gets `workers` CPUs (default: all cores)."""
-    from matches.distributed import RayExecutor, cluster_cpus, ray_session
-    from matches.tournament import MatchRunner
-
-    local_cpus = workers if address == "local" else None
-    with ray_session(address, num_cpus=local_cpus):
-        executor = RayExecutor()
-        try:
-            yield MatchRunner(workers or cluster_cpus(), executor=executor, ship_recordings=True)
-        finally:
-            executor.shutdown(wait=False, cancel_futures=True)
 
 
 def _best_recorded(db: str, summary) -> int | None:

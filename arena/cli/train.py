@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from typing import Annotated, Any
 
 import typer
@@ -17,6 +19,7 @@ from arena.cli.common import (
     decode_options,
     games_bar,
     print_table,
+    ray_runner,
     sigterm_as_ctrl_c,
 )
 
@@ -106,14 +109,22 @@ def train_cmd(
     dataset: Annotated[
         str | None, typer.Option(help="Trajectory dataset (offline agents: dt).")
     ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="ADDRESS",
+            help="Collect with --workers Ray actors and play evaluation games as Ray tasks: "
+            "local (a Ray started here), auto or HOST:PORT; the learner stays here. On several "
+            "nodes the run directory must be on a filesystem they all share.",
+        ),
+    ] = None,
 ) -> None:
     """Train an agent by self-play on the swordfight env (or on a Gymnasium task with --env).
 
     `arena train ALGO` starts a run in runs/ALGO (or --out); `arena train --resume RUN_DIR`
     continues one. A run is evaluated every eval.every env steps and once at its end.
     """
-    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
-
     from agents.errors import ArenaError
     from arena.training.config import load_config, resume_config
     from arena.training.rundir import TrainError
@@ -156,10 +167,44 @@ def train_cmd(
         for ref in (cfg.opponent, *cfg.eval.baselines):  # an unknown zoo:NAME fails here
             if ref:
                 zoo.resolve(ref)
-        trainer = Trainer(cfg, run_dir, resume=bool(resume))
+        with contextlib.ExitStack() as stack:
+            resources = runner = None
+            if ray is not None:
+                resources, runner = stack.enter_context(_ray_for_training(ray, cfg.workers))
+            trainer = Trainer(cfg, run_dir, resume=bool(resume), ray=resources, runner=runner)
+            _fit(trainer, cfg)
     except ArenaError as exc:
         console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
+
+
+@contextlib.contextmanager
+def _ray_for_training(address: str, workers: int) -> Iterator[tuple[dict[str, Any], Any]]:
+    """Connect to Ray for `arena train --ray`; yield the Ray resources of each remote collector
+    and the evaluation games' runner. A collector holds its CPU for the whole run, and the
+    evaluation games need one too: on a cluster with fewer than ``workers + 1`` CPUs (a local
+    Ray on a small machine) each collector reserves a share of one, ``(CPUs - 1) / workers``
+    (the collectors mostly wait while the learner updates; the cores are shared either way)."""
+    from agents.errors import ConfigError
+    from agents.training import RAY_COLLECTOR_RESOURCES
+    from matches.distributed import cluster_cpus
+
+    if workers < 1:
+        raise ConfigError("--ray collects with remote workers: pass --workers 1 or more")
+    with ray_runner(address) as runner:
+        cpus = cluster_cpus()
+        if cpus < 2:
+            raise ConfigError(f"the Ray cluster at {address} has 1 CPU; --ray training needs 2")
+        share = min(1.0, (cpus - 1) / workers)
+        runner.workers = max(1, round(cpus - share * workers))  # evaluation games at once
+        yield {**RAY_COLLECTOR_RESOURCES, "num_cpus": share}, runner
+
+
+def _fit(trainer: Any, cfg: Any) -> None:
+    """`Trainer.fit` under a progress bar; Ctrl-C or `kill PID` saves a checkpoint first."""
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
+
+    from agents.errors import ArenaError
 
     columns = [
         TextColumn("[bold]{task.description}"),

@@ -206,3 +206,43 @@ def evaluate_learner(
             elo.record(name, result.score_a, step)
             scores.setdefault(name, []).append(result.score_a)
     return scores
+
+
+def evaluate_learner_on(
+    runner: Any,
+    learner: str,
+    opponents: Sequence[tuple[str, str]],
+    elo: TrainingElo,
+    *,
+    env_config: Mapping[str, Any],
+    games: int,
+    max_steps: int,
+    seed: int,
+    step: int,
+    record: str | None = None,
+) -> dict[str, list[float]]:
+    """`evaluate_learner` as match jobs on `runner` (a `matches.tournament.MatchRunner`, e.g.
+    over Ray tasks): the learner is the checkpoint `learner`, each opponent a ``(name, ref)``
+    (an agent name, a checkpoint or a champion's ``zoo:NAME``). The games, their seeds and
+    colours, the recording of the very first game and the order they reach `elo` are those of
+    `evaluate_learner`; they are played side by side. Each side's policy is seeded from its
+    game's seed (as in a tournament), so games of an opponent that draws random actions can
+    differ from `evaluate_learner`'s."""
+    import dataclasses
+
+    from matches.match import Entrant, EnvSpec, pairing_jobs
+    from matches.series import game_seed
+
+    spec = EnvSpec(ENTRY_POINT, {**env_config, "max_steps": max_steps})
+    me = Entrant("learner", learner, "checkpoint")
+    jobs = []
+    for o_i, (name, ref) in enumerate(opponents):
+        opp = Entrant.parse(f"{name}={resolve(ref)}")
+        jobs += pairing_jobs(me, opp, seed=game_seed(seed, step, o_i), env=spec, games=games)
+    if record is not None and jobs:
+        jobs[0] = dataclasses.replace(jobs[0], record_path=record)
+    scores: dict[str, list[float]] = {}
+    for job, result in zip(jobs, runner.run(jobs), strict=True):
+        elo.record(job.b.name, result.score_a, step)
+        scores.setdefault(job.b.name, []).append(result.score_a)
+    return scores

@@ -92,6 +92,7 @@ def fit_online(trainer: Trainer, progress: Progress | None) -> None:
             seed=game_seed(cfg.seed, st["resumes"]),
             callback=callback,
             batch_metrics=batch_stats if trainer.selfplay else None,
+            ray=trainer.ray,
         )
     finally:
         torch.set_num_threads(threads)

@@ -35,7 +35,7 @@ from arena.env.core import SwordfightConfig
 from arena.env.swordfight_v0 import observation_space as swordfight_observation_space
 from arena.training import loops
 from arena.training.config import TrainConfig
-from arena.training.evaluation import TrainingElo, evaluate_learner
+from arena.training.evaluation import TrainingElo, evaluate_learner, evaluate_learner_on
 from arena.training.metrics import MetricsLog
 from arena.training.rundir import RunDir, TrainError
 from arena.training.selfplay import OpponentPool, SelfPlayEnv, make_worker_env
@@ -59,8 +59,21 @@ def _check_device(device: str) -> None:
 class Trainer:
     """One run: builds env, agent, pool; trains; checkpoints; evaluates; resumes."""
 
-    def __init__(self, config: TrainConfig, run_dir: str | Path, *, resume: bool = False):
+    def __init__(
+        self,
+        config: TrainConfig,
+        run_dir: str | Path,
+        *,
+        resume: bool = False,
+        ray: Mapping[str, Any] | None = None,
+        runner: Any = None,
+    ):
+        """``ray``: the collector processes are Ray actors on the cluster this process is
+        connected to (`matches.distributed.ray_session`), each reserving these Ray resources
+        (see `agents.training.train`); ``runner``: a `matches.tournament.MatchRunner` the
+        evaluation games are played on (None: in this process)."""
         self.config, self.run = config, RunDir(run_dir)
+        self.ray, self.runner = ray, runner
         cls = factory(config.algo)  # an unknown name raises, listing the available ones
         offline = issubclass(cls, OfflineAgent)
         if offline and not config.dataset:
@@ -92,6 +105,8 @@ class Trainer:
         self.selfplay = not (config.gym_env or config.dataset)
         auto = 1 if (os.cpu_count() or 1) >= 2 else 0
         self.workers = (auto if config.workers == -1 else config.workers) if self.selfplay else 0
+        if ray is not None and self.workers < 1:
+            raise ConfigError("--ray collects with remote workers: pass --workers 1 or more")
         self.env: Any = None
         self._eval_env: Any = None  # a Gymnasium task's evaluation env, built at its first use
         if config.gym_env:
@@ -324,20 +339,27 @@ class Trainer:
         recent = self.pool.snapshots()[-ecfg.snapshots :] if ecfg.snapshots else []  # ([-0:]: all)
         refs = [*ecfg.baselines, *(str(p) for p in recent)]
         pool = self.pool
-        opponents = [(pool.name_of(r), pool.policy(r, learner, obs_space, act_space)) for r in refs]
         before = self.elo.state()
+        options = dict(
+            env_config=self.config.env,
+            games=ecfg.games,
+            max_steps=ecfg.max_steps,
+            seed=self.config.seed,
+            step=step,
+            record=str(self.run.recordings / f"eval_{step:010d}.rrd") if ecfg.record else None,
+        )
         try:
-            scores = evaluate_learner(
-                learner,
-                opponents,
-                self.elo,
-                env_config=self.config.env,
-                games=ecfg.games,
-                max_steps=ecfg.max_steps,
-                seed=self.config.seed,
-                step=step,
-                record=str(self.run.recordings / f"eval_{step:010d}.rrd") if ecfg.record else None,
-            )
+            if self.runner is not None:  # as match jobs: the learner from its latest.pt
+                self.save_latest()
+                named = [(pool.name_of(r), r) for r in refs]
+                scores = evaluate_learner_on(
+                    self.runner, str(self.latest_path), named, self.elo, **options
+                )
+            else:
+                opponents = [
+                    (pool.name_of(r), pool.policy(r, learner, obs_space, act_space)) for r in refs
+                ]
+                scores = evaluate_learner(learner, opponents, self.elo, **options)
         except BaseException:  # Ctrl-C: the checkpoint saved next must not hold half of it
             self.elo.restore(before)
             raise
