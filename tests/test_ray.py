@@ -226,3 +226,26 @@ def test_cli_train_on_ray_collects_with_two_remote_collectors_and_resumes(
     assert [r["steps"] for r in rows if "time/fps" in r] == [64, 128, 192, 256]
     assert all(r["selfplay/episodes"] >= 0 for r in rows if "time/fps" in r)
     assert len(json.loads((out / "elo.json").read_text())["games"]) > len(games)
+
+
+def test_cli_tune_on_ray_runs_the_trials_as_tasks_sharing_the_study(ray_local, tmp_path):
+    import optuna
+    from optuna.trial import TrialState
+
+    from arena.cli import app
+
+    out = tmp_path / "tune"
+    space = tmp_path / "space.toml"
+    space.write_text("inherit = false\n[agent.lr]\nlow = 1e-4\nhigh = 3e-2\nlog = true\n")
+    args = ["tune", "ppo", "--env", "gym:toy_gym:Match-v0", "--trials", "2", "--study", "s"]
+    args += ["--space", str(space), "--out", str(out), "--pruner", "none", "--steps", "200"]
+    for key in ("num_envs=4", "frames_per_batch=200", "agent.minibatch_size=100"):
+        args += ["--set", key]
+    res = CliRunner().invoke(
+        app, [*args, "--eval-episodes", "2", "--workers", "2", "--ray", "local"]
+    )
+    assert res.exit_code == 0, res.output
+    trials = optuna.load_study(study_name="s", storage=f"sqlite:///{out / 'tune.db'}").trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
+    assert len({t.params["agent.lr"] for t in trials}) == 2  # two draws, not one trial twice
+    assert (out / "best.toml").exists()

@@ -41,7 +41,18 @@ def tune_cmd(
     storage: Annotated[
         str | None, typer.Option(help="Optuna storage URL (default sqlite:///OUT/tune.db).")
     ] = None,
-    workers: Annotated[int, typer.Option(help="Worker processes sharing the study.")] = 1,
+    workers: Annotated[
+        int, typer.Option(help="Worker processes (with --ray: Ray tasks) sharing the study.")
+    ] = 1,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="ADDRESS",
+            help="Run the --workers as Ray tasks: local (a Ray started here), auto or "
+            "HOST:PORT. On several nodes the storage and --out must reach them all.",
+        ),
+    ] = None,
     reevaluate: Annotated[
         int, typer.Option(help="Re-evaluate the top K trials and the defaults (0: none).")
     ] = 0,
@@ -158,7 +169,13 @@ def tune_cmd(
                 state["trial"] = f"  (trial {number}: {int(m.get('steps', 0)):,} steps)"
                 bar.update(task_id, stats=state.get("stats", "") + state["trial"])
 
-            search(spec, workers=workers, on_tally=show, progress=batch)
+            if ray is not None:
+                from matches.distributed import ray_session
+
+                with ray_session(ray, num_cpus=workers if ray == "local" else None):
+                    search(spec, workers=workers, on_tally=show, ray=True)
+            else:
+                search(spec, workers=workers, on_tally=show, progress=batch)
             state["trial"] = ""
         if reevaluate:
             total = (reevaluate + 1) * seeds

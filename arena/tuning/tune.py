@@ -10,6 +10,7 @@ the control the re-evaluation compares against: the agent's defaults with whatev
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import time
 from collections.abc import Callable
@@ -123,16 +124,25 @@ def search(
     on_tally: Callable[[Tally], None] | None = None,
     progress: Callable[[int, dict[str, float]], None] | None = None,
     poll_s: float = 1.0,
+    ray: bool = False,
 ) -> Tally:
     """Run the study's trials until it holds ``spec.trials`` finished ones: in this process
     (``workers == 1``; the caller sets its torch threads) or in `workers` spawned processes of
     one torch thread each. ``on_tally`` hears where the study stands after each trial (or every
     `poll_s` seconds with workers); ``progress(trial, metrics)`` of each batch (in-process only).
-    Ctrl-C or SIGTERM stops every worker; their running trials are queued again."""
+    Ctrl-C or SIGTERM stops every worker; their running trials are queued again.
+
+    ``ray``: the `workers` are Ray tasks (`matches.distributed.RayExecutor`, on the cluster this
+    process is connected to), each taking trials from the study's storage until it is full, as
+    a worker process does; a task whose worker dies is run again by Ray, and the study queues
+    its trial again once its heartbeat stops. On several nodes the storage must reach them all
+    (an RDB URL, or a SQLite file on a shared filesystem) and so must ``spec.out``."""
     study, _ = open_study(spec, create=True)
     Path(spec.out).mkdir(parents=True, exist_ok=True)
     if on_tally:
         on_tally(tally(study))
+    if ray:
+        return _search_on_ray(spec, study, workers, on_tally, poll_s)
     if workers <= 1:
 
         def finished(number: int) -> None:
@@ -169,6 +179,49 @@ def search(
     if on_tally:
         on_tally(now)
     return now
+
+
+def _search_on_ray(spec, study, workers, on_tally, poll_s) -> Tally:
+    from concurrent.futures import wait
+
+    from matches.distributed import RayExecutor
+
+    # A task's working folder is not this one: paths absolute. One CPU a trial: no collector
+    # processes of its own inside a task.
+    storage = spec.storage
+    if storage.startswith("sqlite:///") and not storage.startswith("sqlite:////"):
+        storage = f"sqlite:///{Path(storage.removeprefix('sqlite:///')).resolve()}"
+    spec = dataclasses.replace(
+        spec, storage=storage, out=str(Path(spec.out).resolve()), collectors=0
+    )
+    executor = RayExecutor()
+    futures = [executor.submit(ray_worker_main, spec) for _ in range(max(1, workers))]
+    try:
+        while not all(f.done() for f in futures):
+            wait(futures, timeout=poll_s)
+            if on_tally:
+                on_tally(tally(study))
+    except BaseException:  # Ctrl-C: cancelling a task interrupts it; its trial is queued again
+        executor.shutdown(wait=True, cancel_futures=True)
+        raise
+    errors = [f.exception() for f in futures if f.exception() is not None]
+    if errors:
+        raise TuneError(
+            f"{len(errors)} of {len(futures)} tune tasks on Ray failed: {errors[0]}"
+        ) from errors[0]
+    now = tally(study)
+    if on_tally:
+        on_tally(now)
+    return now
+
+
+def ray_worker_main(spec: StudySpec) -> int:
+    """What a Ray task of `search` runs: quiet Optuna, then `run_worker` (the task runs with
+    one torch thread; Ray's worker keeps its own signal handlers)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return run_worker(spec)
 
 
 @dataclass(frozen=True)
