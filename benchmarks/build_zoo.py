@@ -89,6 +89,21 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=1_400_000,
     ),
+    # SAC: the same drill, at half an update per env step (twice the env steps of the default
+    # 1.0 in the same CPU time), from one process (the learner steps its own matches).
+    Recipe(
+        "sac",
+        "sac",
+        overrides=(
+            "agent.utd_ratio=0.5",
+            "curriculum.start_distance_from=1.5",
+            "curriculum.distance_rule=wins",
+            "curriculum.probe_every=25000",
+            "curriculum.drill_opponent=still",
+            "eval.every=100000",
+        ),
+        steps=300_000,
+    ),
 )
 
 
