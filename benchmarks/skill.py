@@ -1,0 +1,609 @@
+"""Skill benchmark: every target of issue 12, section 2, measured on the champions.
+
+    python benchmarks/skill.py                                  # every champion of the zoo
+    python benchmarks/skill.py --entrant runs/ppo/latest.pt --entrant dt=runs/dt/latest.pt
+    python benchmarks/skill.py --out benchmarks/results/skill.json --markdown /tmp/skill.md
+    python benchmarks/skill.py --robustness                     # also train an exploiter (slow)
+
+The champions are the zoo's (`arena.zoo.champions`, played as ``zoo:NAME``) unless ``--entrant
+REF`` (repeatable; ``NAME=REF`` names one) says otherwise. All games are greedy, in the env's
+default configuration (the 2.5 m out-of-reach start, the full 1000-step limit): nothing here
+changes an env option. They are played as one round robin among the champions, `random` and
+`still`, ``--games`` games per pairing (colours alternate, each colour-swapped pair on one seed,
+as in `arena tournament`), by `matches.tournament.MatchRunner` in ``--workers`` processes with
+one torch thread each. With a single champion, it also plays ``--games`` games against its own
+copy, so that the between-champions figures have games to come from (labelled as such). Every
+figure below is computed from these games:
+
+- each champion against `random` and against `still`: its share of games won (wins / games,
+  draws count as not won); targets >= 0.95 and >= 0.90, for the best champion >= 0.98 both;
+- against `still`: the median time to the champion's first hit in seconds, a game without one
+  counting as infinitely long (censored; the JSON writes an infinite median as null), with the
+  share of games that had a hit; target <= 3 s. And the share of games it lost by falling
+  (it went down and did not win); target <= 0.05;
+- between champions (each pair; pooled over all pairs when there are several): the share of
+  games that ended by hits (``end_reason == "hits_to_win"``, not a fall or the time limit),
+  target >= 0.60; the share in which both fighters landed a hit, >= 0.30; and the share of blade
+  contacts on a champion that landed on its shield (its blocks over its blocks plus hits taken,
+  summed over both sides and all games), >= 0.25;
+- Bradley–Terry ratings (`leaderboard.bradley_terry.fit_bradley_terry`, 1000 bootstrap
+  resamples) of the round robin's games: the best champion (highest rating) must sit >= 600
+  points above `random`, with its 95% interval entirely above `random`'s;
+- with ``--robustness``: a fresh PPO learner trained ``--robust-steps`` (200k) env steps against
+  the best champion alone (`arena train ppo --opponent CHAMPION --steps 200000`, the defaults
+  otherwise, through `arena.training.trainer.Trainer`), then ``--games`` greedy games against it:
+  the learner's share of games won; target < 0.50.
+
+Each figure carries ``met`` (true / false) against its target in the JSON (``--out``, default
+benchmarks/results/skill.json); the same table is printed as markdown and, with
+``--markdown FILE``, written there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from anywhere
+    sys.path.insert(0, str(ROOT))
+
+from arena import zoo  # noqa: E402
+from arena.env import ENTRY_POINT  # noqa: E402
+from leaderboard.bradley_terry import fit_bradley_terry  # noqa: E402
+from matches.match import Entrant, EnvSpec, MatchResult, pairing_jobs  # noqa: E402
+from matches.series import SeriesSummary, game_seed  # noqa: E402
+from matches.tournament import MatchRunner, validate_entrants  # noqa: E402
+
+BASELINES = ("random", "still")
+COPY_SUFFIX = " (copy)"  #: a lone champion's sparring copy is named NAME (copy)
+BOOTSTRAP = 1000  #: Bradley–Terry bootstrap resamples behind the 95% intervals
+HITS_END = "hits_to_win"  #: the env's end reason of a game won by hits
+
+
+# -- targets -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Target:
+    """A figure's target: ``value OP threshold`` (a None value, e.g. an infinite median or a share
+    of nothing, is not met)."""
+
+    op: str  #: ">=", "<=" or "<"
+    threshold: float
+    unit: str = ""  #: shown after the threshold ("s", "Elo")
+
+    def __post_init__(self) -> None:
+        if self.op not in (">=", "<=", "<"):
+            raise ValueError(f"unknown target operator {self.op!r}")
+
+    def met(self, value: float | None) -> bool:
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return False
+        if self.op == ">=":
+            return value >= self.threshold
+        if self.op == "<=":
+            return value <= self.threshold
+        return value < self.threshold
+
+    def __str__(self) -> str:
+        return f"{self.op} {self.threshold:g}" + (f" {self.unit}" if self.unit else "")
+
+
+TARGETS: dict[str, Target] = {
+    "win_rate_vs_random": Target(">=", 0.95),
+    "win_rate_vs_still": Target(">=", 0.90),
+    "best_win_rate_vs_random": Target(">=", 0.98),
+    "best_win_rate_vs_still": Target(">=", 0.98),
+    "median_first_hit_s": Target("<=", 3.0, "s"),
+    "lost_by_fall": Target("<=", 0.05),
+    "ended_by_hits": Target(">=", 0.60),
+    "both_hit": Target(">=", 0.30),
+    "block_share": Target(">=", 0.25),
+    "elo_over_random": Target(">=", 600.0, "Elo"),
+    "robust_learner_win_rate": Target("<", 0.50),
+}
+
+
+def figure(key: str, value: float | None, **detail: Any) -> dict[str, Any]:
+    """A figure as the JSON holds it: value, target, met, and any detail (counts, ...)."""
+    target = TARGETS[key]
+    return {"value": value, "target": str(target), "met": target.met(value), **detail}
+
+
+# -- figures from games ------------------------------------------------------------------------
+def _sides(r: MatchResult, name: str) -> tuple[str, str]:
+    """(colour of entrant `name`, the other colour) in game `r`."""
+    return (r.a_colour, r.b_colour) if r.a == name else (r.b_colour, r.a_colour)
+
+
+def win_share(results: Sequence[MatchResult], name: str) -> dict[str, Any]:
+    """Wins, draws, losses of `name` and its share of games won (draws are not wins)."""
+    wins = sum(r.winner_colour == _sides(r, name)[0] for r in results)
+    draws = sum(r.winner_colour is None for r in results)
+    return {
+        "games": len(results),
+        "wins": wins,
+        "draws": draws,
+        "losses": len(results) - wins - draws,
+        "win_rate": wins / len(results),
+    }
+
+
+def first_hit(results: Sequence[MatchResult], name: str, dt: float) -> dict[str, Any]:
+    """Median seconds to `name`'s first hit, a game without one counting as infinity (None when
+    the median is infinite), and the share of games with a hit."""
+    steps = [r.first_hit.get(_sides(r, name)[0]) for r in results]
+    median = float(np.median([math.inf if s is None else s * dt for s in steps]))
+    return {
+        "median_s": None if math.isinf(median) else median,
+        "hit_share": float(np.mean([s is not None for s in steps])),
+    }
+
+
+def lost_by_fall(results: Sequence[MatchResult], name: str) -> float:
+    """Share of games `name` lost by falling: it went down and did not win."""
+    lost = []
+    for r in results:
+        own, _ = _sides(r, name)
+        lost.append(bool(r.fell.get(own, False)) and r.winner_colour != own)
+    return float(np.mean(lost))
+
+
+def bout_figures(results: Sequence[MatchResult]) -> dict[str, Any]:
+    """Between two champions: the shares of games ended by hits and where both landed a hit, and
+    of the blade contacts on either fighter that its shield took (blocks / (blocks + hits
+    taken), summed over both sides and all games; None without a contact)."""
+    blocks = sum(r.blocks[c] for r in results for c in (r.a_colour, r.b_colour))
+    hits = sum(r.hits[c] for r in results for c in (r.a_colour, r.b_colour))
+    contacts = blocks + hits
+    return {
+        "games": len(results),
+        "ended_by_hits": float(np.mean([r.end_reason == HITS_END for r in results])),
+        "both_hit": float(np.mean([min(r.hits.values()) > 0 for r in results])),
+        "block_share": blocks / contacts if contacts else None,
+        "blocks": blocks,
+        "hits": hits,
+        "end_reasons": _count(r.end_reason for r in results),
+    }
+
+
+def _count(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for x in items:
+        out[x] = out.get(x, 0) + 1
+    return out
+
+
+# -- playing -----------------------------------------------------------------------------------
+def pairings(champions: Sequence[Entrant]) -> list[tuple[Entrant, Entrant]]:
+    """The round robin among the champions and the baselines (every unordered pair, champions
+    first), plus a lone champion against its own copy."""
+    players = [*champions, *(Entrant(b, b) for b in BASELINES)]
+    out = list(combinations(players, 2))
+    if len(champions) == 1:
+        c = champions[0]
+        out.append((c, Entrant(c.name + COPY_SUFFIX, c.ref, c.kind)))
+    return out
+
+
+def play(
+    pairs: Sequence[tuple[Entrant, Entrant]],
+    *,
+    games: int,
+    seed: int,
+    workers: int,
+    env: EnvSpec,
+    max_steps: int | None = None,
+    log=print,
+) -> list[list[MatchResult]]:
+    """``games`` games per pairing (pairing ``i`` on series seed ``game_seed(seed, i)``), played
+    by a `MatchRunner`; the results per pairing, in game order."""
+    jobs, first = [], 0
+    for i, (a, b) in enumerate(pairs):
+        jobs += pairing_jobs(
+            a,
+            b,
+            seed=game_seed(seed, i),
+            env=env,
+            games=games,
+            first_index=first,
+            max_steps=max_steps,
+            meta={"pairing": i},
+        )
+        first += games
+    log = log or (lambda _line: None)
+    out: list[list[MatchResult]] = [[] for _ in pairs]
+    t0 = time.perf_counter()
+    with MatchRunner(workers) as runner:
+        for n, result in enumerate(runner.run(jobs), 1):
+            out[result.meta["pairing"]].append(result)
+            if n % games == 0:
+                a, b = pairs[result.meta["pairing"]]
+                s = win_share(out[result.meta["pairing"]], a.name)
+                log(
+                    f"  {a.name} vs {b.name}: {s['wins']}-{s['draws']}-{s['losses']} "
+                    f"({n}/{len(jobs)} games, {time.perf_counter() - t0:.0f} s)"
+                )
+    return out
+
+
+def _env_dt(env: EnvSpec) -> float:
+    e = env.make()
+    try:
+        return float(e.dt)
+    finally:
+        e.close()
+
+
+# -- the benchmark -----------------------------------------------------------------------------
+def benchmark(
+    champions: Sequence[Entrant],
+    *,
+    games: int = 40,
+    seed: int = 0,
+    workers: int = 2,
+    max_steps: int | None = None,
+    bootstrap: int = BOOTSTRAP,
+    log=print,
+) -> dict[str, Any]:
+    """Every figure but robustness for `champions` (see the module docstring), as plain data.
+
+    ``max_steps`` caps games on the runner's side (tests); None plays the env's own limit."""
+    if not champions:
+        raise ValueError("no champions: the zoo is empty and no --entrant was given")
+    if games < 2:
+        raise ValueError(f"games must be >= 2 (colour-swapped pairs), got {games}")
+    env = EnvSpec(ENTRY_POINT, {})  # the env's defaults, untouched
+    clash = {c.name for c in champions} & set(BASELINES)
+    if clash:
+        raise ValueError(f"a champion may not be named like a baseline: {sorted(clash)}")
+    validate_entrants([*champions, *(Entrant(b, b) for b in BASELINES)], env)
+    dt = _env_dt(env)
+    pairs = pairings(champions)
+    t0 = time.perf_counter()
+    played = play(
+        pairs, games=games, seed=seed, workers=workers, env=env, max_steps=max_steps, log=log
+    )
+    wall = time.perf_counter() - t0
+    by_pair = {(a.name, b.name): res for (a, b), res in zip(pairs, played, strict=True)}
+    names = [c.name for c in champions]
+
+    # Bradley–Terry on the round robin (a lone champion's games against its copy are left out:
+    # the copy is no other player).
+    rr = [
+        (r.a, r.b, r.score_a)
+        for (a, b), res in by_pair.items()
+        if b != a + COPY_SUFFIX
+        for r in res
+    ]
+    fit = fit_bradley_terry(rr, n_bootstrap=bootstrap, rng=seed)
+    best = max(names, key=fit.rating)
+    ratings = {
+        p: {"rating": fit.rating(p), "interval_95": list(fit.interval(p))} for p in fit.players
+    }
+    gap = fit.rating(best) - fit.rating("random")
+    separated = fit.interval(best)[0] > fit.interval("random")[1]
+    elo = figure(
+        "elo_over_random",
+        gap,
+        best=best,
+        separated=separated,
+        ratings=ratings,
+        games=len(rr),
+        bootstrap=bootstrap,
+    )
+    elo["met"] = elo["met"] and separated  # the target asks for both
+
+    per_champion = {}
+    for name in names:
+        vs = {b: by_pair[(name, b)] for b in BASELINES}
+        still = vs["still"]
+        hit = first_hit(still, name, dt)
+        rows = {
+            "win_rate_vs_random": figure(
+                "win_rate_vs_random", (s := win_share(vs["random"], name))["win_rate"], **s
+            ),
+            "win_rate_vs_still": figure(
+                "win_rate_vs_still", (s := win_share(still, name))["win_rate"], **s
+            ),
+            "median_first_hit_s": figure(
+                "median_first_hit_s", hit["median_s"], hit_share=hit["hit_share"]
+            ),
+            "lost_by_fall": figure("lost_by_fall", lost_by_fall(still, name)),
+        }
+        if name == best:
+            for opp in BASELINES:
+                rows[f"best_win_rate_vs_{opp}"] = figure(
+                    f"best_win_rate_vs_{opp}", rows[f"win_rate_vs_{opp}"]["value"]
+                )
+        per_champion[name] = rows
+
+    bouts = []
+    champion_pairs = [
+        (a, b) for (a, b) in by_pair if a in names and (b in names or b == a + COPY_SUFFIX)
+    ]
+    for a, b in champion_pairs:
+        copy = b == a + COPY_SUFFIX
+        label = f"{a} vs its own copy (the only champion)" if copy else f"{a} vs {b}"
+        bouts.append(_bout_row(label, by_pair[(a, b)], copy=copy))
+    if len(champion_pairs) > 1:
+        pooled = [r for p in champion_pairs for r in by_pair[p]]
+        bouts.append(_bout_row("all champion pairs", pooled, copy=False))
+
+    summaries = {f"{a} vs {b}": SeriesSummary.of(res).to_dict() for (a, b), res in by_pair.items()}
+    return {
+        "champions": {c.name: c.ref for c in champions},
+        "best": best,
+        "single_champion": len(champions) == 1,
+        "games_per_figure": games,
+        "seed": seed,
+        "env": {"entry": ENTRY_POINT, "config": "defaults", "dt_s": dt, "max_steps": max_steps},
+        "greedy": True,
+        "per_champion": per_champion,
+        "between_champions": bouts,
+        "bradley_terry": elo,
+        "pairings": summaries,
+        "games_wall_s": round(wall, 1),
+        "notes": (
+            "win_rate is wins / games (a draw is not a win); median_first_hit_s null means "
+            "infinite (more than half the games without a hit, which count as never)"
+        ),
+    }
+
+
+def _bout_row(label: str, results: Sequence[MatchResult], *, copy: bool) -> dict[str, Any]:
+    f = bout_figures(results)
+    return {
+        "pair": label,
+        "against_own_copy": copy,
+        "games": f["games"],
+        "ended_by_hits": figure("ended_by_hits", f["ended_by_hits"]),
+        "both_hit": figure("both_hit", f["both_hit"]),
+        "block_share": figure("block_share", f["block_share"], blocks=f["blocks"], hits=f["hits"]),
+        "end_reasons": f["end_reasons"],
+    }
+
+
+# -- robustness --------------------------------------------------------------------------------
+def robustness_config(opponent: str, *, steps: int, seed: int, overrides: Sequence[str] = ()):
+    """The config of `arena train ppo --opponent OPPONENT --steps STEPS --seed SEED`, with
+    periodic evaluation off (``eval.every=0``: it only rates the learner, and costs time) and any
+    further ``--set`` overrides."""
+    from arena.training.config import load_config
+
+    return load_config(
+        "ppo", None, ["eval.every=0", *overrides], steps=steps, seed=seed, opponent=opponent
+    )
+
+
+def robustness(
+    best: Entrant,
+    *,
+    steps: int,
+    games: int,
+    seed: int,
+    workers: int,
+    run_dir: Path,
+    overrides: Sequence[str] = (),
+    log=print,
+) -> dict[str, Any]:
+    """Train a fresh PPO learner for `steps` env steps against `best` alone, then play `games`
+    greedy games of it against `best`; its share of games won, with the training's cost."""
+    from arena.training.trainer import Trainer
+
+    log = log or (lambda _line: None)
+    cfg = robustness_config(best.ref, steps=steps, seed=seed, overrides=overrides)
+    trainer = Trainer(cfg, run_dir)
+    t0, cpu0 = time.perf_counter(), _cpu_seconds()
+    last = [0.0]
+
+    def progress(m: Mapping[str, float]) -> bool:
+        if m["steps"] - last[0] >= 20_000:
+            last[0] = m["steps"]
+            log(f"  robustness: {m['steps']:,.0f} steps, {time.perf_counter() - t0:.0f} s")
+        return False
+
+    trainer.fit(progress)
+    train_wall, train_cpu = time.perf_counter() - t0, _cpu_seconds() - cpu0
+    learner = Entrant("learner", str(trainer.run.latest), "checkpoint")
+    env = EnvSpec(ENTRY_POINT, {})
+    (results,) = play(
+        [(learner, best)], games=games, seed=seed + 1, workers=workers, env=env, log=log
+    )
+    s = win_share(results, "learner")
+    return {
+        "opponent": best.name,
+        "config": cfg.to_dict(),
+        "env_steps": int(trainer.agent.steps),
+        "train_wall_s": round(train_wall, 1),
+        "train_cpu_s": round(train_cpu, 1),
+        "learner_win_rate": figure("robust_learner_win_rate", s["win_rate"], **s),
+        "summary": SeriesSummary.of(results).to_dict(),
+    }
+
+
+def _cpu_seconds() -> float:
+    import resource
+
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
+# -- the table ---------------------------------------------------------------------------------
+def _fmt(key: str, value: float | None) -> str:
+    if value is None:
+        return "∞" if key == "median_first_hit_s" else "n/a"
+    if key == "median_first_hit_s":
+        return f"{value:.2f} s"
+    if key == "elo_over_random":
+        return f"{value:+.0f}"
+    return f"{value:.2f}"
+
+
+def _yes(met: bool) -> str:
+    return "**met**" if met else "not met"
+
+
+def markdown(report: Mapping[str, Any]) -> str:
+    """The report's figures as one markdown table: target, who, figure, needed, met."""
+    lines = ["| target | who | figure | needed | met |", "|---|---|---:|---|---|"]
+
+    def row(what: str, who: str, key: str, f: Mapping[str, Any], extra: str = "") -> None:
+        value = _fmt(key, f["value"]) + (f" ({extra})" if extra else "")
+        lines.append(f"| {what} | {who} | {value} | {f['target']} | {_yes(f['met'])} |")
+
+    for name, rows in report["per_champion"].items():
+        for opp in BASELINES:
+            f = rows[f"win_rate_vs_{opp}"]
+            wdl = f"{f['wins']}-{f['draws']}-{f['losses']}"
+            row(f"win rate vs `{opp}`", f"`{name}`", "win_rate", f, wdl)
+        for opp in BASELINES:
+            if f"best_win_rate_vs_{opp}" in rows:
+                f = rows[f"best_win_rate_vs_{opp}"]
+                row(f"best champion: win rate vs `{opp}`", f"`{name}`", "win_rate", f)
+        f = rows["median_first_hit_s"]
+        row(
+            "median time to first hit vs `still`",
+            f"`{name}`",
+            "median_first_hit_s",
+            f,
+            f"a hit in {f['hit_share']:.0%} of games",
+        )
+        row("games lost by falling vs `still`", f"`{name}`", "lost_by_fall", rows["lost_by_fall"])
+    for b in report["between_champions"]:
+        who = b["pair"]
+        row("games ended by hits", who, "share", b["ended_by_hits"])
+        row("games where both land a hit", who, "share", b["both_hit"])
+        f = b["block_share"]
+        row(
+            "blade contacts on a champion blocked",
+            who,
+            "share",
+            f,
+            f"{f['blocks']} blocks, {f['hits']} hits",
+        )
+    e = report["bradley_terry"]
+    lo, hi = e["ratings"][e["best"]]["interval_95"]
+    rlo, rhi = e["ratings"]["random"]["interval_95"]
+    row(
+        "Bradley–Terry rating over `random`",
+        f"`{e['best']}` (best)",
+        "elo_over_random",
+        e,
+        f"95% {lo:.0f}..{hi:.0f} vs random {rlo:.0f}..{rhi:.0f}, "
+        f"{'separated' if e['separated'] else 'overlapping'}",
+    )
+    rob = report.get("robustness")
+    if rob is not None:
+        f = rob["learner_win_rate"]
+        row(
+            f"fresh PPO learner ({rob['env_steps']:,} steps vs it) wins",
+            f"`{rob['opponent']}`",
+            "win_rate",
+            f,
+            f"{f['wins']}-{f['draws']}-{f['losses']}",
+        )
+    else:
+        lines.append("| fresh PPO learner (200k steps vs it) wins | best | not run | < 0.5 | - |")
+    return "\n".join(lines) + "\n"
+
+
+# -- command line ------------------------------------------------------------------------------
+def champions_from(refs: Sequence[str] | None) -> list[Entrant]:
+    """Entrants from ``--entrant`` references (``zoo:NAME``, a checkpoint, ``NAME=REF``), or
+    every champion of the zoo."""
+    texts = list(refs) if refs else [c.ref for c in zoo.champions()]
+    return [Entrant.parse(zoo.entrant(t)) for t in texts]
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--entrant", action="append", help="a champion (repeat; default: the zoo)")
+    p.add_argument("--games", type=int, default=40, help="games per figure (per pairing)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2, help="game worker processes")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "skill.json"))
+    p.add_argument("--markdown", help="also write the markdown table to this file")
+    p.add_argument("--robustness", action="store_true", help="train and play the exploiter")
+    p.add_argument("--robust-steps", type=int, default=200_000)
+    p.add_argument("--robust-dir", help="the exploiter's run directory (default: a temp folder)")
+    p.add_argument("--robust-set", action="append", default=[], help="exploiter override k=v")
+    args = p.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        champions = champions_from(args.entrant)
+    except zoo.ZooError as exc:
+        p.error(str(exc))
+    print(f"champions: {', '.join(c.name for c in champions) or 'none'}", flush=True)
+    t0 = time.perf_counter()
+    try:
+        report = benchmark(champions, games=args.games, seed=args.seed, workers=args.workers)
+    except ValueError as exc:  # TournamentError included: every bad entrant, one line each
+        p.error(str(exc))
+    if args.robustness:
+        best = next(c for c in champions if c.name == report["best"])
+        run_dir = Path(args.robust_dir or tempfile.mkdtemp(prefix="skill-robust-"))
+        if args.robust_dir is None:
+            run_dir = run_dir / "ppo"
+        print(f"robustness: training PPO against {best.name} in {run_dir}", flush=True)
+        report["robustness"] = robustness(
+            best,
+            steps=args.robust_steps,
+            games=args.games,
+            seed=args.seed,
+            workers=args.workers,
+            run_dir=run_dir,
+            overrides=args.robust_set,
+        )
+    report["wall_s"] = round(time.perf_counter() - t0, 1)
+    report["command"] = "python benchmarks/skill.py " + " ".join(argv or sys.argv[1:])
+    report["commit"] = _commit()
+    report["machine"] = f"{platform.machine()}, {os.cpu_count()} CPUs"
+    table = markdown(report)
+    report["all_met"] = _all_met(report)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+    if args.markdown:
+        Path(args.markdown).write_text(table)
+    print(table, flush=True)
+    print(f"wrote {args.out} ({report['wall_s']:.0f} s)")
+    return report
+
+
+def _all_met(report: Mapping[str, Any]) -> bool:
+    """Whether every figure of the report met its target (robustness too, when it ran)."""
+    figs = [f for rows in report["per_champion"].values() for f in rows.values()]
+    figs += [b[k] for b in report["between_champions"] for k in TARGETS if k in b]
+    figs.append(report["bradley_terry"])
+    if "robustness" in report:
+        figs.append(report["robustness"]["learner_win_rate"])
+    return all(f["met"] for f in figs)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,206 @@
+"""The skill benchmark (benchmarks/skill.py): its figures from hand-made games, and its core run
+end to end on baselines with short games (the JSON shape, and met/not-met following the figures)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from matches.match import Entrant, MatchResult
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def skill():
+    spec = importlib.util.spec_from_file_location("skill", ROOT / "benchmarks" / "skill.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["skill"] = module  # dataclasses look their module up while the file runs
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules["skill"]
+    return module
+
+
+def _game(
+    *,
+    a_colour: str = "red",
+    winner_colour: str | None = "red",
+    hits: tuple[int, int] = (0, 0),
+    blocks: tuple[int, int] = (0, 0),
+    first_hit: tuple[int | None, int | None] = (None, None),
+    fell: tuple[bool, bool] = (False, False),
+    end_reason: str = "time_limit",
+) -> MatchResult:
+    """A game of entrant "c" (playing `a_colour`) against "o"; tuples are (red, blue)."""
+    b_colour = "blue" if a_colour == "red" else "red"
+    names = {a_colour: "c", b_colour: "o"}
+    rb = ("red", "blue")
+    return MatchResult(
+        a="c",
+        b="o",
+        a_colour=a_colour,
+        b_colour=b_colour,
+        winner=None if winner_colour is None else names[winner_colour],
+        winner_colour=winner_colour,
+        score=dict(zip(rb, hits, strict=True)),
+        hits=dict(zip(rb, hits, strict=True)),
+        blocks=dict(zip(rb, blocks, strict=True)),
+        hits_by_part={"red": {}, "blue": {}},
+        steps=100,
+        end_reason=end_reason,
+        forfeit=None,
+        returns={"red": 0.0, "blue": 0.0},
+        seed=0,
+        fell=dict(zip(rb, fell, strict=True)),
+        first_hit=dict(zip(rb, first_hit, strict=True)),
+    )
+
+
+def test_win_share_counts_the_entrant_on_either_colour_and_draws_as_not_won(skill):
+    games = [
+        _game(a_colour="red", winner_colour="red"),  # c wins as red
+        _game(a_colour="blue", winner_colour="blue"),  # c wins as blue
+        _game(a_colour="blue", winner_colour="red"),  # c loses as blue
+        _game(winner_colour=None),  # a draw
+    ]
+    s = skill.win_share(games, "c")
+    assert (s["wins"], s["draws"], s["losses"]) == (2, 1, 1)
+    assert s["win_rate"] == 0.5
+    assert skill.win_share(games, "o")["wins"] == 1
+
+
+def test_median_first_hit_counts_games_without_a_hit_as_never(skill):
+    dt = 0.025
+    # c's first hits at steps 40, 120 and never: the median is 120 steps = 3 s
+    games = [
+        _game(first_hit=(40, None)),
+        _game(a_colour="blue", first_hit=(7, 120)),  # c is blue: 120 counts, red's 7 does not
+        _game(first_hit=(None, 10)),
+    ]
+    f = skill.first_hit(games, "c", dt)
+    assert f["median_s"] == pytest.approx(120 * dt)
+    assert f["hit_share"] == pytest.approx(2 / 3)
+    # two of three without a hit: the median is infinite, reported as None, and not met
+    f = skill.first_hit([games[0], games[2], games[2]], "c", dt)
+    assert f["median_s"] is None
+    assert skill.figure("median_first_hit_s", f["median_s"])["met"] is False
+    assert skill.figure("median_first_hit_s", 3.0)["met"] is True
+
+
+def test_lost_by_fall_needs_a_fall_and_no_win(skill):
+    games = [
+        _game(winner_colour="blue", fell=(True, False), end_reason="knockdown"),  # lost by a fall
+        _game(winner_colour="red", fell=(True, True), end_reason="knockdown"),  # fell but won
+        _game(a_colour="blue", winner_colour="red", fell=(False, False)),  # lost, standing
+        _game(winner_colour=None, fell=(False, False)),
+    ]
+    assert skill.lost_by_fall(games, "c") == 0.25
+
+
+def test_bout_figures(skill):
+    games = [
+        _game(hits=(3, 1), blocks=(2, 0), end_reason="hits_to_win"),
+        _game(hits=(0, 3), blocks=(0, 1), end_reason="hits_to_win"),
+        _game(hits=(1, 1), blocks=(1, 1), end_reason="time_limit"),
+        _game(hits=(0, 0), end_reason="knockdown"),
+    ]
+    f = skill.bout_figures(games)
+    assert f["ended_by_hits"] == 0.5
+    assert f["both_hit"] == 0.5
+    # 5 blocks against 9 hits landed (= hits taken): 5 of 14 blade contacts were blocked
+    assert f["block_share"] == pytest.approx(5 / 14)
+    assert f["end_reasons"] == {"hits_to_win": 2, "time_limit": 1, "knockdown": 1}
+    assert skill.bout_figures([games[3]])["block_share"] is None
+
+
+def test_targets_judge_their_figures(skill):
+    assert skill.figure("win_rate_vs_random", 0.95)["met"]
+    assert not skill.figure("win_rate_vs_random", 0.949)["met"]
+    assert skill.figure("lost_by_fall", 0.05)["met"]
+    assert not skill.figure("lost_by_fall", 0.06)["met"]
+    assert skill.figure("robust_learner_win_rate", 0.49)["met"]
+    assert not skill.figure("robust_learner_win_rate", 0.5)["met"]
+    assert not skill.figure("block_share", None)["met"]
+    with pytest.raises(ValueError, match="operator"):
+        skill.Target("==", 1.0)
+
+
+def test_pairings_are_a_round_robin_with_a_lone_champions_copy(skill):
+    one = skill.pairings([Entrant("c", "random")])
+    assert [(a.name, b.name) for a, b in one] == [
+        ("c", "random"),
+        ("c", "still"),
+        ("random", "still"),
+        ("c", "c (copy)"),
+    ]
+    two = skill.pairings([Entrant("c", "random"), Entrant("d", "still")])
+    assert len(two) == 6 and all(not b.name.endswith("(copy)") for _, b in two)
+
+
+def test_robustness_config_trains_ppo_against_the_champion_alone(skill):
+    cfg = skill.robustness_config("zoo:ppo", steps=200_000, seed=3, overrides=["num_envs=4"])
+    assert (cfg.algo, cfg.opponent, cfg.steps, cfg.seed, cfg.num_envs) == (
+        "ppo",
+        "zoo:ppo",
+        200_000,
+        3,
+        4,
+    )
+    assert cfg.eval.every == 0
+
+
+def _figures(report):
+    for rows in report["per_champion"].values():
+        yield from rows.values()
+    for b in report["between_champions"]:
+        yield from (b[k] for k in ("ended_by_hits", "both_hit", "block_share"))
+    yield report["bradley_terry"]
+
+
+def test_benchmark_core_on_baselines(skill):
+    """The whole benchmark but robustness, `random` playing the champion, 2 games of 30 steps."""
+    report = skill.benchmark(
+        [Entrant("champ", "random")], games=2, max_steps=30, workers=1, bootstrap=20, log=None
+    )
+    json.dumps(report)  # plain data
+    assert report["best"] == "champ" and report["single_champion"]
+    rows = report["per_champion"]["champ"]
+    assert set(rows) == {
+        "win_rate_vs_random",
+        "win_rate_vs_still",
+        "median_first_hit_s",
+        "lost_by_fall",
+        "best_win_rate_vs_random",
+        "best_win_rate_vs_still",
+    }
+    assert rows["win_rate_vs_random"]["games"] == 2
+    (bout,) = report["between_champions"]
+    assert bout["against_own_copy"] and bout["games"] == 2
+    assert set(report["pairings"]) == {
+        "champ vs random",
+        "champ vs still",
+        "random vs still",
+        "champ vs champ (copy)",
+    }
+    bt = report["bradley_terry"]
+    assert set(bt["ratings"]) == {"champ", "random", "still"}  # no copy in the fit
+    assert bt["games"] == 6
+    for f in _figures(report):
+        op, threshold = f["target"].split()[:2]
+        target = skill.Target(op, float(threshold))
+        met = f["value"] is not None and target.met(f["value"])
+        if f is bt:
+            met = met and bt["separated"]
+        assert f["met"] is met, f
+        if f["value"] is not None:
+            assert math.isfinite(f["value"])
+    table = skill.markdown(report)
+    assert table.count("\n") == 2 + 11  # header, 10 figures and the robustness line
+    assert "champ vs its own copy" in table
