@@ -3,14 +3,18 @@
     python benchmarks/build_zoo.py                       # every recipe, into the package's zoo
     python benchmarks/build_zoo.py --only ppo --resume   # continue runs/zoo/ppo where it stopped
 
-For each entry of `RECIPES`: train with `arena.training.trainer.Trainer` on the config that
-`arena train ALGO --set ...` would build (`arena.training.config.load_config`) into
-``RUNS/NAME`` (``--resume`` continues a run directory that exists, within the same budget),
+For each entry of `RECIPES`: an offline recipe (the Decision Transformer) first plays its match
+archive (`Archive`: tournaments of champions already built, through `arena tournament
+--archive`) into ``RUNS/NAME/archive``. Then train with `arena.training.trainer.Trainer` on the
+config that `arena train ALGO --set ...` would build (`arena.training.config.load_config`; an
+offline recipe's with ``--dataset`` its archive) into ``RUNS/NAME`` (``--resume`` continues a
+run directory that exists, within the same budget),
 play ``--games`` greedy games of the final checkpoint against `random` and against `still`
 (`arena.training.evaluation.evaluate_checkpoint`, in the env the run trained in), copy the
 checkpoint to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the config,
-seed, env options, env steps, CPU and wall time of the training (summed over resumes), the git
-commit and the figures. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
+seed, env options, env steps, CPU and wall time of the training (summed over resumes, the
+archive's games included), the git commit, the figures and, for an offline champion, its
+archive's summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
 zoo elsewhere.
 
 CPU time is this process's (`time.process_time`) plus its finished child processes'
@@ -20,6 +24,8 @@ CPU time is this process's (`time.process_time`) plus its finished child process
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
 import json
 import logging
 import resource
@@ -29,29 +35,54 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from arena import zoo
 from arena.cli.common import sigterm_as_ctrl_c
+from arena.env import ENTRY_POINT
 from arena.training.config import load_config, resume_config
 from arena.training.evaluation import evaluate_checkpoint
 from arena.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET_FILE = "zoo_build.json"  #: RUN_DIR/zoo_build.json: CPU and wall seconds so far
+ARCHIVE_DIR = "archive"  #: RUN_DIR/archive: an offline recipe's match archive (a dataset)
+ARCHIVE_FILE = "archive.json"  #: RUN_DIR/archive.json: written once the archive is complete
+
+
+@dataclass(frozen=True)
+class Archive:
+    """An offline recipe's data: ``arena tournament -e ENTRANT -e OPPONENT --games GAMES --seed
+    SEED+i --archive RUN_DIR/archive`` for each matchup ``i``, all into one dataset (both
+    fighters' trajectories of every game; `matches.archive`). ``zoo:NAME`` entrants are the
+    champions of the zoo being built (built by the recipes before this one), else the package's.
+
+    Colours alternate and each colour-swapped pair of games shares a seed; the env is mirror
+    symmetric, so the two games of a pair are the same game seen from the other side."""
+
+    matchups: tuple[tuple[str, str, int], ...]  #: (entrant, opponent, games)
+    seed: int = 0  #: matchup i is a tournament seeded ``seed + i``
+    workers: int = 1  #: tournament worker processes
+    #: the policy's target return (``agent.target_return``) is the median return of the first
+    #: matchup's entrant in its games won against this opponent
+    target_opponent: str = "still"
 
 
 @dataclass(frozen=True)
 class Recipe:
     """How one champion is trained: ``arena train ALGO --seed SEED --set OVERRIDE ...`` for a
-    budget of env steps or of wall minutes (whichever is given; both: whichever ends first)."""
+    budget of env steps or of wall minutes (whichever is given; both: whichever ends first).
+    With an `Archive` (offline agents): ``--dataset`` its games, and ``steps`` counts gradient
+    updates (then ``online_steps`` env steps of fine-tuning, if the overrides ask for them)."""
 
     name: str  #: played as zoo:NAME
     algo: str  #: registry name
     overrides: tuple[str, ...] = ()  #: `arena train --set` overrides (key=value)
     seed: int = 0
-    steps: int | None = None  #: budget in env steps
+    steps: int | None = None  #: budget in env steps (offline: gradient updates)
     minutes: float | None = None  #: budget in wall minutes of training
+    archive: Archive | None = None  #: offline agents: the match archive they learn from
 
 
 RECIPES: tuple[Recipe, ...] = (
@@ -89,6 +120,21 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=1_400_000,
     ),
+    # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
+    # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
+    # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
+    # shorter context than the paper's K=20 and a short warm-up fit the CPU budget.
+    Recipe(
+        "dt",
+        "dt",
+        overrides=(
+            "agent.context_len=10",
+            "agent.warmup_steps=500",
+            "agent.lr=3e-4",
+        ),
+        steps=4_000,
+        archive=Archive(matchups=(("zoo:ppo", "still", 80), ("zoo:ppo", "random", 20))),
+    ),
 )
 
 
@@ -115,8 +161,105 @@ def _commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
-def train(recipe: Recipe, run_dir: Path, resume: bool, extra: list[str]) -> Trainer:
-    """Train (or continue) the recipe's run until its budget is spent; return the trainer."""
+def _sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _entrant(ref: str, where: Path) -> str:
+    """A tournament entrant for `ref`: ``zoo:NAME`` from the zoo at `where` if it holds that
+    champion, else from the package's zoo (as ``zoo:NAME=PATH``, `zoo.entrant`)."""
+    if not ref.startswith(zoo.PREFIX):
+        return ref
+    names = {c.name for c in zoo.champions(where)}
+    return zoo.entrant(ref, where if ref.removeprefix(zoo.PREFIX) in names else zoo.PACKAGE_DIR)
+
+
+def make_archive(archive: Archive, run_dir: Path, env: dict, zoo_dir: Path) -> dict:
+    """Play `archive`'s tournaments into ``RUN_DIR/archive`` (once: a complete archive is
+    reused, an incomplete one is played again) and return its summary (``RUN_DIR/archive.json``):
+    the matchups, the checkpoints that played, games, steps, size, returns and CPU time."""
+    from matches.match import EnvSpec
+    from matches.tournament import TournamentConfig, TournamentError, run_tournament
+
+    summary_path = run_dir / ARCHIVE_FILE
+    if summary_path.exists():
+        return json.loads(summary_path.read_text())
+    path, db = run_dir / ARCHIVE_DIR, run_dir / "archive.db"
+    shutil.rmtree(path, ignore_errors=True)  # an interrupted archive: played again from scratch
+    db.unlink(missing_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cpu_start, start = _cpu_seconds(), time.perf_counter()
+    played = []
+    for i, (entrant, opponent, games) in enumerate(archive.matchups):
+        entrants = (_entrant(entrant, zoo_dir), _entrant(opponent, zoo_dir))
+        config = TournamentConfig(
+            entrants=entrants,
+            env=EnvSpec(ENTRY_POINT, env),
+            games=games,
+            seed=archive.seed + i,
+            db=str(db),
+            name=f"archive-{i}",
+            workers=archive.workers,
+            archive=str(path),
+        )
+        try:
+            run_tournament(config)
+        except TournamentError as exc:
+            raise SystemExit(f"archive matchup {entrant} vs {opponent}: {exc}") from None
+        refs = [e.partition("=")[2] or e for e in entrants]
+        played.append(
+            {
+                "entrant": entrant,
+                "opponent": opponent,
+                "games": games,
+                "seed": archive.seed + i,
+                "checkpoints": {
+                    n: {"path": r, "sha256": _sha256(r)}
+                    for n, r in zip((entrant, opponent), refs, strict=True)
+                    if Path(r).is_file()
+                },
+            }
+        )
+    from agents.datasets import TrajectoryDataset
+
+    ds = TrajectoryDataset(path)
+    lengths, returns = ds.episode_lengths(), ds.episode_returns()
+    infos = [ds.episode_info(i)["meta"] for i in range(ds.num_episodes)]
+    first = archive.matchups[0][0]
+    won = [
+        r
+        for r, m in zip(returns, infos, strict=True)
+        if m["entrant"] == first and m["opponent"] == archive.target_opponent and m["outcome"] == 1
+    ]
+    if not won:
+        raise SystemExit(
+            f"the archive holds no game {first} won against {archive.target_opponent}: "
+            "no return to ask for (play more games)"
+        )
+    summary = {
+        "path": str(path),
+        "matchups": played,
+        "games": int(ds.num_episodes // 2),
+        "episodes": int(ds.num_episodes),
+        "steps": int(len(ds)),  # dataset rows: both fighters' steps
+        "mb": round(sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 2**20, 1),
+        "return_max": float(returns.max()),
+        "target_games_won": len(won),
+        "target_return": float(np.median(won)),  # the median return of those wins
+        "mean_length": float(lengths.mean()),
+        "cpu_seconds": round(_cpu_seconds() - cpu_start, 1),
+        "wall_seconds": round(time.perf_counter() - start, 1),
+    }
+    summary_path.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def train(
+    recipe: Recipe, run_dir: Path, resume: bool, extra: list[str], zoo_dir: Path | None = None
+) -> Trainer:
+    """Train (or continue) the recipe's run until its budget is spent; return the trainer.
+    An offline recipe plays its archive first (`make_archive`; ``zoo_dir``: the zoo being
+    built) and trains on it, asking for the archive's target return."""
     budget_path = run_dir / BUDGET_FILE
     used = json.loads(budget_path.read_text()) if budget_path.exists() else {}
     cpu0, wall0 = used.get("cpu_seconds", 0.0), used.get("wall_seconds", 0.0)
@@ -127,15 +270,22 @@ def train(recipe: Recipe, run_dir: Path, resume: bool, extra: list[str]) -> Trai
         trainer = Trainer(resume_config(run_dir, [f"steps={steps}", *extra]), run_dir, resume=True)
     else:
         overrides = [*recipe.overrides, *extra]
+        if recipe.archive is not None:  # `arena train ALGO --dataset RUN_DIR/archive`
+            overrides = [f"dataset={run_dir / ARCHIVE_DIR}", *overrides]
         cfg = load_config(recipe.algo, None, overrides, steps=steps, seed=recipe.seed)
+        if recipe.archive is not None:  # played in the env the run trains in
+            data = make_archive(recipe.archive, run_dir, cfg.env, zoo_dir or zoo.folder())
+            overrides = [f"agent.target_return={data['target_return']}", *overrides]
+            cfg = load_config(recipe.algo, None, overrides, steps=steps, seed=recipe.seed)
         trainer = Trainer(cfg, run_dir)
     budget = float("inf") if recipe.minutes is None else recipe.minutes * 60 - wall0
     cpu_start, start = _cpu_seconds(), time.perf_counter()
 
     def progress(m: dict[str, float]) -> bool:
         used = time.perf_counter() - start
+        loss = f"loss {m['loss/action']:.4f}  " if "loss/action" in m else ""  # offline agents
         print(
-            f"{recipe.name}: steps {m['steps']:>10,.0f}  {(wall0 + used) / 60:6.1f} min  "
+            f"{recipe.name}: steps {m['steps']:>10,.0f}  {(wall0 + used) / 60:6.1f} min  {loss}"
             f"win {m.get('selfplay/win_rate', float('nan')):.2f}  "
             f"elo {m.get('elo/learner', 0):.0f}",
             flush=True,
@@ -143,7 +293,8 @@ def train(recipe: Recipe, run_dir: Path, resume: bool, extra: list[str]) -> Trai
         return used >= budget
 
     try:
-        if trainer.progress_steps < steps and budget > 0:
+        online_left = trainer.trainer_state.get("online_steps", 0) < trainer.config.online_steps
+        if (trainer.progress_steps < steps or online_left) and budget > 0:
             with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: checkpoint saved
                 trainer.fit(progress)
     finally:  # an interrupted build keeps its budget too, so that --resume goes on counting
@@ -175,9 +326,14 @@ def evaluate(checkpoint: str, games: int, seed: int, env: dict, max_steps: int) 
 def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
     """One champion: train, evaluate, copy the checkpoint into the zoo, write its entry."""
     run_dir = Path(args.runs) / recipe.name
-    trainer = train(recipe, run_dir, args.resume, args.set)
+    trainer = train(recipe, run_dir, args.resume, args.set, Path(args.zoo))
     cfg = trainer.config
     used = json.loads((run_dir / BUDGET_FILE).read_text())
+    data = {}
+    if recipe.archive is not None:  # its games count in the champion's CPU and wall time
+        data = json.loads((run_dir / ARCHIVE_FILE).read_text())
+        used = {k: used[k] + data[k] for k in ("cpu_seconds", "wall_seconds")}
+        data["online_steps"] = int(trainer.trainer_state.get("online_steps", 0))
     figures = evaluate(str(trainer.run.latest), args.games, cfg.seed + 1, cfg.env, args.max_steps)
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
@@ -196,6 +352,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         wall_seconds=round(used["wall_seconds"], 1),
         commit=commit,
         figures=figures,
+        dataset=data,
         folder=where,
     )
     zoo.write_entry(champion, where)
@@ -224,9 +381,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.only and recipe.name not in args.only:
             continue
         if args.minutes is not None or args.steps is not None:
-            recipe = Recipe(
-                recipe.name, recipe.algo, recipe.overrides, recipe.seed, args.steps, args.minutes
-            )
+            recipe = dataclasses.replace(recipe, steps=args.steps, minutes=args.minutes)
         try:
             champion = build(recipe, args)
         except KeyboardInterrupt:

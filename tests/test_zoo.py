@@ -3,6 +3,7 @@ tournament, `arena zoo` / `arena agents`, the build script, and the champions ac
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import re
@@ -14,6 +15,7 @@ from typer.testing import CliRunner
 
 import agents
 from agents.checkpoint import read, save
+from agents.datasets import TrajectoryDataset
 from arena import zoo
 from arena.cli import app
 from arena.cli.league import DEFAULT_ENTRANTS, default_entrants
@@ -282,3 +284,40 @@ def test_every_shipped_champion_loads_plays_and_beats_random():
             str(c.path), opponent="random", episodes=6, max_steps=200, env_config=c.env_config
         )
         assert report["win_rate"] > 0.5, f"{c.ref} does not beat random: {report}"
+
+
+def test_build_zoo_dt_recipe_plays_its_archive_from_the_zoo_built_and_learns_from_it(
+    tmp_path, monkeypatch
+):
+    """The offline recipe: its archive is played by the champion the build made before it (here
+    a tiny PPO), DT trains on that dataset and asks for the return of those games' wins; the
+    archive's summary and CPU time reach the manifest, and a resumed build reuses the archive."""
+    build_zoo = _build_zoo_module(monkeypatch)
+    [dt] = [r for r in build_zoo.RECIPES if r.name == "dt"]
+    archive = build_zoo.Archive((("zoo:ppo", "random", 2),), seed=3, target_opponent="random")
+    ppo_sets = ("num_envs=2", "frames_per_batch=64", "agent.epochs=1", "agent.minibatch_size=32")
+    ppo = build_zoo.Recipe("ppo", "ppo", ppo_sets)
+    monkeypatch.setattr(build_zoo, "RECIPES", (ppo, dataclasses.replace(dt, archive=archive)))
+    sets = ["env.max_steps=40", "workers=0", "eval.every=0", "batch_size=4"]
+    args = ["--steps", "64", "--games", "2", "--max-steps", "20"]
+    args += ["--runs", str(tmp_path / "runs"), "--zoo", str(tmp_path / "zoo")]
+    args += [a for s in sets for a in ("--set", s)]
+    build_zoo.main(args)
+    ppo, c = zoo.champions(tmp_path / "zoo")
+    assert (c.name, c.algorithm, c.file) == ("dt", "dt", "dt.pt")
+    [played] = c.dataset["matchups"]
+    assert played["checkpoints"]["zoo:ppo"]["path"] == str(ppo.path)  # the zoo being built's
+    assert (c.dataset["games"], c.dataset["episodes"]) == (2, 4)
+    ds = TrajectoryDataset(c.dataset["path"])
+    assert len(ds) == c.dataset["steps"] and ds.num_episodes == 4
+    entrants = {ds.episode_info(i)["meta"]["entrant"] for i in range(4)}
+    assert entrants == {"zoo:ppo", "random"}
+    assert c.config["dataset"] == c.dataset["path"] and c.config["steps"] == 64
+    assert c.config["agent"]["target_return"] == c.dataset["target_return"]
+    assert c.dataset["target_games_won"] >= 1 and c.cpu_seconds > c.dataset["cpu_seconds"] > 0
+    meta = read(c.path)
+    assert meta["algorithm"] == "dt" and meta["steps"] == c.env_steps > 0
+    assert c.figures["still"]["games"] == 2
+    build_zoo.main([*args, "--only", "dt", "--resume", "--steps", "96"])
+    [_, c2] = zoo.champions(tmp_path / "zoo")
+    assert c2.dataset == c.dataset and c2.config["steps"] == 96  # the archive was not replayed

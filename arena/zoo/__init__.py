@@ -51,6 +51,9 @@ class Champion:
     #: evaluation figures per opponent, ``{"random": {"win_rate": ..., ...}, "still": {...}}``
     #: (`arena eval` report keys), and how they were played under ``"eval"``
     figures: dict[str, Any] = field(default_factory=dict)
+    #: offline champions: the match archive it learned from (`benchmarks/build_zoo.py`'s
+    #: ``archive.json``: matchups, seeds, the checkpoints that played, games, steps, returns)
+    dataset: dict[str, Any] = field(default_factory=dict)
     folder: Path = field(default=PACKAGE_DIR, compare=False, repr=False)  #: not in the manifest
 
     @property
