@@ -165,6 +165,12 @@ def _sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _disk_bytes(folder: Path) -> int:
+    """Bytes the files under `folder` take on disk (a dataset's storage files are sparse: their
+    apparent size is the capacity's)."""
+    return sum(f.stat().st_blocks * 512 for f in folder.rglob("*") if f.is_file())
+
+
 def _entrant(ref: str, where: Path) -> str:
     """A tournament entrant for `ref`: ``zoo:NAME`` from the zoo at `where` if it holds that
     champion, else from the package's zoo (as ``zoo:NAME=PATH``, `zoo.entrant`)."""
@@ -242,7 +248,7 @@ def make_archive(archive: Archive, run_dir: Path, env: dict, zoo_dir: Path) -> d
         "games": int(ds.num_episodes // 2),
         "episodes": int(ds.num_episodes),
         "steps": int(len(ds)),  # dataset rows: both fighters' steps
-        "mb": round(sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 2**20, 1),
+        "mb": round(_disk_bytes(path) / 2**20, 1),
         "return_max": float(returns.max()),
         "target_games_won": len(won),
         "target_return": float(np.median(won)),  # the median return of those wins
