@@ -289,9 +289,11 @@ def train(
 
     def progress(m: dict[str, float]) -> bool:
         used = time.perf_counter() - start
-        loss = f"loss {m['loss/action']:.4f}  " if "loss/action" in m else ""  # offline agents
+        # Offline agents: their loss, and their fine-tuning's env steps after the updates.
+        loss = f"loss {m['loss/action']:.4f}  " if "loss/action" in m else ""
+        steps = m["online/steps"] if "online/steps" in m else m["steps"]
         print(
-            f"{recipe.name}: steps {m['steps']:>10,.0f}  {(wall0 + used) / 60:6.1f} min  {loss}"
+            f"{recipe.name}: steps {steps:>10,.0f}  {(wall0 + used) / 60:6.1f} min  {loss}"
             f"win {m.get('selfplay/win_rate', float('nan')):.2f}  "
             f"elo {m.get('elo/learner', 0):.0f}",
             flush=True,
