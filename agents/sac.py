@@ -48,6 +48,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
+from agents.errors import ConfigError
 from agents.nets import ObsEncoder, mlp
 from agents.off_policy import (
     OFF_POLICY_SEARCH_SPACE,
@@ -79,6 +80,13 @@ class SACConfig(OffPolicyConfig):
     """Initial entropy temperature alpha."""
     target_entropy: float | None = None
     """Entropy alpha is tuned toward; None means ``-|A|`` (the paper's heuristic)."""
+    backup_entropy: bool = True
+    """Keep the entropy bonus in the critic's target (the paper's soft Q). False: the critics
+    learn the env's return alone and only the actor's loss holds the bonus (jaxrl's
+    ``backup_entropy=False``). With a negative target entropy the bonus ``-alpha * log pi`` is a
+    cost per step, so in an env that ends on a fall the soft return is highest for falling at
+    once; without the backup, staying up is worth what the env's rewards say. Shared-encoder
+    layout only."""
     shared_encoder: bool = True
     """One encoder for the actor and both critics, trained by the critic loss (DrQ-v2); False:
     one encoder per network on torchrl's `SACLoss` (the layout of older checkpoints)."""
@@ -182,12 +190,14 @@ class SharedEncoderSACLoss(nn.Module):
         alpha_init: float,
         gamma: float,
         target_entropy: float,
+        backup_entropy: bool = True,
     ):
         super().__init__()
         self.actor, self.critic = actor, critic
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(alpha_init)))
         self.gamma, self.target_entropy = gamma, target_entropy
+        self.backup_entropy = backup_entropy
 
     @property
     def encoder(self) -> ObsEncoder:
@@ -204,11 +214,13 @@ class SharedEncoderSACLoss(nn.Module):
     @torch.no_grad()
     def target(self, next_features: torch.Tensor, reward: torch.Tensor, terminated: torch.Tensor):
         """``y = r + gamma * (1 - terminated) * min_i (Q'_i(s', a') - alpha * log pi(a'|s'))``
-        from s' features ``(B, F)``, rewards and flags ``(B,)``: ``(B,)``. A truncated
-        transition bootstraps; only termination stops it."""
+        from s' features ``(B, F)``, rewards and flags ``(B,)``: ``(B,)`` (without the
+        ``alpha * log pi`` term when not `backup_entropy`). A truncated transition bootstraps;
+        only termination stops it."""
         a_next, log_pi = self.sample_action(next_features)  # (B, A), (B,)
-        q_next = self.critic_target(next_features, a_next).min(0).values  # (B,)
-        v_next = q_next - self.log_alpha.exp() * log_pi
+        v_next = self.critic_target(next_features, a_next).min(0).values  # (B,)
+        if self.backup_entropy:
+            v_next = v_next - self.log_alpha.exp() * log_pi
         return reward + self.gamma * (~terminated).to(reward.dtype) * v_next
 
     def forward(self, sample: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -289,11 +301,14 @@ class SACAgent(OffPolicyAgent):
                 alpha_init=cfg.alpha_init,
                 gamma=cfg.gamma,
                 target_entropy=target_entropy,
+                backup_entropy=cfg.backup_entropy,
             )
             actor_params = list(actor_net.head.parameters())
             critic_params = [*actor_net.encoder.parameters(), *twin.parameters()]
             self._update_targets = partial(self.loss_module.update_targets, cfg.tau)
         else:
+            if not cfg.backup_entropy:
+                raise ConfigError("SAC: backup_entropy=False needs shared_encoder=True")
             self.loss_module = self._legacy_loss(actor_net, q_nets, target_entropy)
             actor_params = trainable(self.loss_module.actor_network_params)
             critic_params = trainable(self.loss_module.qvalue_network_params)

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 
 import agents
 from agents.ddpg import DDPGAgent, DDPGConfig
+from agents.errors import ConfigError
 from agents.off_policy import FrameReplay, to_replay
 from agents.sac import SACAgent, SACConfig
 from agents.toy import (
@@ -226,6 +227,32 @@ def test_sac_critic_target_is_the_one_its_critic_loss_regresses_on(image, shared
     torch.testing.assert_close(loss, (q - y).square().sum(0).mean())
 
 
+def test_sac_without_entropy_backup_targets_the_env_return_alone():
+    # backup_entropy=False: y = r + gamma * (1 - terminated) * min_i Q'_i(s', a'), no
+    # -alpha * log pi(a'|s') term; with it (the default) the same draw adds exactly that term.
+    env = ReachEnv(num_envs=4)
+    soft = make_agent("sac", env, alpha_init=0.5)
+    hard = make_agent("sac", env, alpha_init=0.5, backup_entropy=False)
+    hard.loss_module.load_state_dict(soft.loss_module.state_dict())
+    batch = one_transition(False, False)
+    reward = batch["next", "reward"].squeeze(-1)
+    lm = soft.loss_module
+    torch.manual_seed(0)
+    y_soft = soft.critic_target(batch)
+    torch.manual_seed(0)
+    y_hard = hard.critic_target(batch)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        features = lm.encoder(batch["next", "observation"])
+        a_next, log_pi = lm.sample_action(features)
+        q_next = lm.critic_target(features, a_next).min(0).values
+    gamma = soft.config.gamma
+    torch.testing.assert_close(y_hard, reward + gamma * q_next)
+    torch.testing.assert_close(y_soft, reward + gamma * (q_next - 0.5 * log_pi))
+    with pytest.raises(ConfigError, match="backup_entropy"):
+        make_agent("sac", env, backup_entropy=False, shared_encoder=False)
+
+
 def test_replay_needs_terminated():
     batch = one_transition(False, True)
     del batch["next", "terminated"]
@@ -361,11 +388,13 @@ def test_ddpg_learns_reach():
     assert ret > COMPETENT_RETURN, f"DDPG return {ret:.1f} (random {RANDOM_RETURN})"
 
 
-def test_sac_learns_reach():
+@pytest.mark.parametrize("backup_entropy", [True, False], ids=["soft-q", "no-entropy-backup"])
+def test_sac_learns_reach(backup_entropy):
     env = ReachEnv(num_envs=16)
     agent = make_agent(
         "sac",
         env,
+        backup_entropy=backup_entropy,
         hidden=(64, 64),
         encoder_dim=64,
         batch_size=128,
