@@ -136,12 +136,19 @@ RECIPES: tuple[Recipe, ...] = (
         archive=Archive(matchups=(("zoo:ppo", "still", 80), ("zoo:ppo", "random", 20))),
     ),
     # SAC: the same drill, at half an update per env step (twice the env steps of the default
-    # 1.0 in the same CPU time), from one process (the learner steps its own matches).
+    # 1.0 in the same CPU time), from one process (the learner steps its own matches). No
+    # entropy in the critics' target: with the paper's target entropy -|A| the bonus is a cost of
+    # about 3 per step against env rewards of about 0.01, so the soft return paid for falling at
+    # once (the first try: 94% of 89k steps' episodes ended in the learner's fall, 32 steps long,
+    # Q near 300). A target entropy of -3|A| (std about 0.012, the balance benchmark's
+    # least-shaking noise) rather than -|A| (std about 0.09, which fells a fighter in seconds).
     Recipe(
         "sac",
         "sac",
         overrides=(
             "agent.utd_ratio=0.5",
+            "agent.backup_entropy=false",
+            "agent.target_entropy=-63",
             "curriculum.start_distance_from=1.5",
             "curriculum.distance_rule=wins",
             "curriculum.probe_every=25000",
