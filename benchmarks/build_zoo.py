@@ -356,6 +356,9 @@ def evaluate(checkpoint: str, games: int, seed: int, env: dict, max_steps: int) 
 def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
     """One champion: train, evaluate, copy the checkpoint into the zoo, write its entry."""
     run_dir = Path(args.runs) / recipe.name
+    # The code that trains (read before training: a build takes an hour, and the checkout may
+    # move on meanwhile; a resumed build records the commit of its last leg).
+    commit = _commit()
     trainer = train(recipe, run_dir, args.resume, args.set, Path(args.zoo))
     cfg = trainer.config
     used = json.loads((run_dir / BUDGET_FILE).read_text())
@@ -368,7 +371,6 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
     file = f"{recipe.name}.pt"
-    commit = _commit()  # before the copy: a champion shipped into the package dirties it
     shutil.copyfile(trainer.run.latest, where / file)
     champion = zoo.Champion(
         name=recipe.name,
