@@ -9,11 +9,12 @@ The champions are the zoo's (`arena.zoo.champions`, played as ``zoo:NAME``) unle
 REF`` (repeatable; ``NAME=REF`` names one) says otherwise. All games are greedy, in the env's
 default configuration (the 2.5 m out-of-reach start, the full 1000-step limit): nothing here
 changes an env option. They are played as one round robin among the champions, `random` and
-`still`, ``--games`` games per pairing (colours alternate, each colour-swapped pair on one seed,
-as in `arena tournament`), by `matches.tournament.MatchRunner` in ``--workers`` processes with
-one torch thread each. With a single champion, it also plays ``--games`` games against its own
-copy, so that the between-champions figures have games to come from (labelled as such). Every
-figure below is computed from these games:
+`still`, ``--games`` games per pairing (colours alternate, every game on a seed of its own: not
+the tournament's colour-swapped pairs on one seed, which the mirror-symmetric env makes one
+game played twice by deterministic policies), by `matches.tournament.MatchRunner` in
+``--workers`` processes with one torch thread each. With a single champion, it also plays
+``--games`` games against its own copy, so that the between-champions figures have games to
+come from (labelled as such). Every figure below is computed from these games:
 
 - each champion against `random` and against `still`: its share of games won (wins / games,
   draws count as not won); targets >= 0.95 and >= 0.90, for the best champion >= 0.98 both;
@@ -42,6 +43,7 @@ benchmarks/results/skill.json); the same table is printed as markdown and, with
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -209,11 +211,14 @@ def play(
     max_steps: int | None = None,
     log=print,
 ) -> list[list[MatchResult]]:
-    """``games`` games per pairing (pairing ``i`` on series seed ``game_seed(seed, i)``), played
-    by a `MatchRunner`; the results per pairing, in game order."""
+    """``games`` games per pairing, colours alternating, game ``g`` of pairing ``i`` on its own
+    seed ``game_seed(seed, i, g)``, played by a `MatchRunner`; the results per pairing, in game
+    order. Not the tournament's series seeds (a colour-swapped pair on one seed): the env is
+    mirror symmetric, so two deterministic policies play the same game on both colours of one
+    seed, and 40 such games would be 20 games counted twice."""
     jobs, first = [], 0
     for i, (a, b) in enumerate(pairs):
-        jobs += pairing_jobs(
+        series = pairing_jobs(
             a,
             b,
             seed=game_seed(seed, i),
@@ -223,6 +228,7 @@ def play(
             max_steps=max_steps,
             meta={"pairing": i},
         )
+        jobs += [dataclasses.replace(j, seed=game_seed(seed, i, g)) for g, j in enumerate(series)]
         first += games
     log = log or (lambda _line: None)
     out: list[list[MatchResult]] = [[] for _ in pairs]
