@@ -85,21 +85,26 @@ class Recipe:
     archive: Archive | None = None  #: offline agents: the match archive they learn from
 
 
+#: A drill before bouts: fights start at 1.5 m against `still` (strike a standing target) and
+#: the start moves out 0.1 m each time the learner beats `still` in the trainer's probe games,
+#: every 25k steps; once the start is the env's own 2.5 m the opponents are the pool's.
+DRILL = (
+    "curriculum.start_distance_from=1.5",
+    "curriculum.distance_rule=wins",
+    "curriculum.probe_every=25000",
+    "curriculum.drill_opponent=still",
+)
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
-    # its trust region, and a drill before bouts: fights start at 1.5 m against `still` (strike
-    # a standing target) and the start moves out 0.1 m each time the learner beats `still` in
-    # the trainer's probe games, every 25k steps; once the start is the env's own 2.5 m the
-    # opponents are the pool's. Two collector processes; 1.4M env steps (about 1 CPU-hour here).
+    # its trust region, and the drill. Two collector processes; 1.4M env steps (about 1 CPU-hour
+    # here).
     Recipe(
         "ppo",
         "ppo",
         overrides=(
             "agent.target_kl=0.02",
-            "curriculum.start_distance_from=1.5",
-            "curriculum.distance_rule=wins",
-            "curriculum.probe_every=25000",
-            "curriculum.drill_opponent=still",
+            *DRILL,
             "eval.every=250000",
             "workers=2",
         ),
@@ -111,10 +116,7 @@ RECIPES: tuple[Recipe, ...] = (
         "i2a-ppo",
         overrides=(
             "agent.target_kl=0.02",
-            "curriculum.start_distance_from=1.5",
-            "curriculum.distance_rule=wins",
-            "curriculum.probe_every=25000",
-            "curriculum.drill_opponent=still",
+            *DRILL,
             "eval.every=250000",
             "workers=2",
         ),
@@ -149,10 +151,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.utd_ratio=0.5",
             "agent.backup_entropy=false",
             "agent.target_entropy=-63",
-            "curriculum.start_distance_from=1.5",
-            "curriculum.distance_rule=wins",
-            "curriculum.probe_every=25000",
-            "curriculum.drill_opponent=still",
+            *DRILL,
             "eval.every=100000",
         ),
         steps=300_000,
