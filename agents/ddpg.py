@@ -44,6 +44,7 @@ from agents.off_policy import (
     action_dim_of,
     behaviour,
     clip_and_step,
+    init_output_layer,
     trainable,
 )
 from agents.search import Choice, Float
@@ -118,6 +119,7 @@ class DDPGAgent(OffPolicyAgent):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             actor_net = DeterministicActor(observation_space, act_dim, cfg).to(self.device)
+            init_output_layer(actor_net.head, cfg.actor_init)
             critic_net = QNetwork(observation_space, act_dim, cfg).to(self.device)
         self.actor_encoder = actor_net.encoder  # owns the normaliser statistics
         self.actor = TensorDictModule(actor_net, in_keys=["observation"], out_keys=["action"])

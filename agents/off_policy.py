@@ -273,6 +273,16 @@ class Warmup(TensorDictModuleBase):
         return td
 
 
+def init_output_layer(head: nn.Sequential, scale: float | None) -> None:
+    """Multiply the last `nn.Linear` of `head` by `scale` and zero its bias (None: leave it)."""
+    if scale is None:
+        return
+    last = head[-1]
+    with torch.no_grad():
+        last.weight.mul_(scale)
+        last.bias.zero_()
+
+
 def behaviour(*modules: TensorDictModuleBase, explore: bool) -> TensorDictModuleBase:
     """`modules` in sequence under a fixed exploration type (sample/noise vs greedy), so
     ``collector_policy(explore=...)`` means the same whatever context a collector sets."""
@@ -340,7 +350,14 @@ class OffPolicyConfig:
     normalize_obs: bool = True
     """Normalise vector observations with running statistics."""
     warmup_steps: int = 5_000
-    """Env steps of uniform random actions, with no gradient step, before learning starts."""
+    """Env steps of warm-up actions, with no gradient step, before learning starts."""
+    warmup_uniform: bool = True
+    """Warm-up actions are uniform random (True) or the actor's own exploration (False: in an env
+    where random actions fell the agent at once, the buffer starts with what its policy does)."""
+    actor_init: float | None = None
+    """Scale of the actor's output layer at initialisation, its bias zeroed (None: PyTorch's
+    default). A small value (the DDPG paper's 3e-3) starts the policy at the zero action, which
+    in the swordfight env is the upright reference pose: the learner starts standing."""
     utd_ratio: float = 1.0
     """Gradient steps per collected env step (updates-to-data ratio)."""
     max_grad_norm: float | None = None
@@ -398,8 +415,8 @@ class OffPolicyAgent(Agent):
 
     def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
         """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
-        if not explore:
-            return self.behaviour(False)
+        if not explore or not self.config.warmup_uniform:
+            return self.behaviour(explore)
         warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
         return behaviour(self.behaviour(True), warmup, explore=True)
 

@@ -58,6 +58,7 @@ from agents.off_policy import (
     action_dim_of,
     behaviour,
     clip_and_step,
+    init_output_layer,
     trainable,
 )
 from agents.search import Choice, Float
@@ -78,6 +79,9 @@ class SACConfig(OffPolicyConfig):
     """Adam learning rate of log(alpha), the entropy temperature."""
     alpha_init: float = 1.0
     """Initial entropy temperature alpha."""
+    init_std: float = 1.0
+    """The actor's pre-tanh std where its scale output is 0 (torchrl's biased softplus); with
+    ``actor_init`` small, the std it starts with."""
     target_entropy: float | None = None
     """Entropy alpha is tuned toward; None means ``-|A|`` (the paper's heuristic)."""
     backup_entropy: bool = True
@@ -113,12 +117,20 @@ SAC_SEARCH_SPACE = MappingProxyType(
 class GaussianActorNet(nn.Module):
     """``s -> (loc, scale)`` of the pre-tanh Gaussian: encoder -> MLP -> softplus scale."""
 
-    def __init__(self, encoder: ObsEncoder, action_dim: int, hidden: tuple[int, ...]):
+    def __init__(
+        self,
+        encoder: ObsEncoder,
+        action_dim: int,
+        hidden: tuple[int, ...],
+        init_std: float = 1.0,
+    ):
         super().__init__()
         self.encoder = encoder
         self.head = mlp(encoder.out_dim, 2 * action_dim, hidden)
-        # Splits the last dim in two; scale = softplus(x + bias) + 1e-4, 1.0 at x == 0.
-        self.extract = NormalParamExtractor(scale_lb=1e-4)
+        # Splits the last dim in two; scale = softplus(x + bias) + 1e-4, `init_std` at x == 0.
+        self.extract = NormalParamExtractor(
+            scale_mapping=f"biased_softplus_{init_std}", scale_lb=1e-4
+        )
 
     def forward(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
         return self.from_features(self.encoder(obs))  # (*B, A), (*B, A)
@@ -286,7 +298,9 @@ class SACAgent(OffPolicyAgent):
 
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            actor_net = GaussianActorNet(encoder(), act_dim, cfg.hidden).to(self.device)
+            actor_net = GaussianActorNet(encoder(), act_dim, cfg.hidden, cfg.init_std)
+            actor_net = actor_net.to(self.device)
+            init_output_layer(actor_net.head, cfg.actor_init)
             if cfg.shared_encoder:
                 twin = TwinQ(cfg.encoder_dim, act_dim, cfg.hidden).to(self.device)
             else:

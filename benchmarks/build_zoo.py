@@ -95,6 +95,15 @@ DRILL = (
     "curriculum.drill_opponent=still",
 )
 
+#: Off-policy learners start standing: the actor's output layer scaled to 3e-3 (the DDPG paper's
+#: init), so its first actions are the zero action, the upright pose; warm-up on that policy
+#: rather than uniform actions; a standing stage of 20k steps rather than 100k.
+OFF_POLICY_START = (
+    "agent.actor_init=0.003",
+    "agent.warmup_uniform=false",
+    "curriculum.stand_steps=20000",
+)
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. Two collector processes; 1.4M env steps (about 1 CPU-hour
@@ -144,17 +153,37 @@ RECIPES: tuple[Recipe, ...] = (
     # once (the first try: 94% of 89k steps' episodes ended in the learner's fall, 32 steps long,
     # Q near 300). A target entropy of -3|A| (std about 0.012, the balance benchmark's
     # least-shaking noise) rather than -|A| (std about 0.09, which fells a fighter in seconds).
+    # The actor starts at the zero action, the upright pose, with that std (`actor_init`,
+    # `init_std`), and warms up on its own policy rather than uniform actions, which fell a
+    # fighter in under a second; the standing stage is short, as the start already stands.
     Recipe(
         "sac",
         "sac",
         overrides=(
+            *OFF_POLICY_START,
             "agent.utd_ratio=0.5",
             "agent.backup_entropy=false",
+            "agent.init_std=0.012",
             "agent.target_entropy=-63",
             *DRILL,
             "eval.every=100000",
         ),
-        steps=300_000,
+        steps=200_000,
+    ),
+    # DDPG: the SAC recipe's start (the paper's output-layer init of 3e-3, warm-up on its own
+    # policy), Gaussian exploration noise 0.012 rather than 0.1 (std 0.05 fells 95% of fighters
+    # within 1000 steps, see docs/benchmarks.md "Balance"), the drill; one process.
+    Recipe(
+        "ddpg",
+        "ddpg",
+        overrides=(
+            *OFF_POLICY_START,
+            "agent.utd_ratio=0.5",
+            "agent.exploration_noise=0.012",
+            *DRILL,
+            "eval.every=100000",
+        ),
+        steps=200_000,
     ),
 )
 

@@ -111,6 +111,22 @@ def test_warmup_acts_uniformly_then_hands_over(algo):
         assert (behaviour(td.clone())["action"] - greedy).abs().mean() < 0.25
 
 
+@pytest.mark.parametrize("algo", ALGOS)
+def test_actor_init_starts_at_the_zero_action_and_warmup_can_be_the_policys(algo):
+    # actor_init scales the output layer (bias zeroed): greedy actions start near 0, SAC's
+    # sampled ones at about init_std; warmup_uniform=False warms up on that policy, not uniform.
+    env = ReachEnv(num_envs=64)
+    td = env.reset()
+    extra = {"init_std": 0.05} if algo == "sac" else {"exploration_noise": 0.05}
+    agent = make_agent(algo, env, actor_init=1e-3, warmup_steps=1000, warmup_uniform=False, **extra)
+    greedy = agent.collector_policy(explore=False)(td.clone())["action"]
+    assert greedy.abs().max() < 0.01
+    noisy = agent.collector_policy(explore=True)(td.clone())["action"]
+    assert 0.03 < (noisy - greedy).std() < 0.07  # the policy's own noise, not uniform (0.58)
+    plain = make_agent(algo, env, warmup_steps=0).collector_policy(explore=False)
+    assert plain(td.clone())["action"].abs().max() > 0.05  # PyTorch's default init: far from 0
+
+
 # -- losses ----------------------------------------------------------------------------------
 
 
