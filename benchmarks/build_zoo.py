@@ -70,6 +70,15 @@ class Archive:
 
 
 @dataclass(frozen=True)
+class Stage:
+    """A further leg of a recipe's run: ``arena train --resume RUN_DIR --steps STEPS --set
+    OVERRIDE ...`` once the legs before it are done (`steps` counts the whole run's env steps)."""
+
+    steps: int
+    overrides: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Recipe:
     """How one champion is trained: ``arena train ALGO --seed SEED --set OVERRIDE ...`` for a
     budget of env steps or of wall minutes (whichever is given; both: whichever ends first).
@@ -83,6 +92,7 @@ class Recipe:
     steps: int | None = None  #: budget in env steps (offline: gradient updates)
     minutes: float | None = None  #: budget in wall minutes of training
     archive: Archive | None = None  #: offline agents: the match archive they learn from
+    then: tuple[Stage, ...] = ()  #: legs after the first, in order
 
 
 #: A drill before bouts: fights start at 1.5 m against `still` (strike a standing target) and
@@ -104,10 +114,17 @@ OFF_POLICY_START = (
     "curriculum.stand_steps=20000",
 )
 
+#: A second leg for the PPO recipes: from the env's own 2.5 m start (the "steps" rule puts it
+#: there), against `still` alone, to 2.2M env steps. The drill's probes move the start out
+#: only slowly (zoo:ppo's first leg reached 2.5 m at 1.38M steps), and a learner that gets there
+#: still finishes few games against `still`; 800k steps from the real start train the approach
+#: and strike that the champions are judged on.
+REAL_START = Stage(2_200_000, ("opponent=still", "curriculum.distance_rule=steps"))
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
-    # its trust region, and the drill. Two collector processes; 1.4M env steps (about 1 CPU-hour
-    # here).
+    # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
+    # minutes here), then `REAL_START`.
     Recipe(
         "ppo",
         "ppo",
@@ -118,6 +135,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=2",
         ),
         steps=1_400_000,
+        then=(REAL_START,),
     ),
     # I2A-PPO is PPO with an imagination core: the same drill recipe and budget.
     Recipe(
@@ -130,6 +148,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=2",
         ),
         steps=1_400_000,
+        then=(REAL_START,),
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -156,6 +175,8 @@ RECIPES: tuple[Recipe, ...] = (
     # The actor starts at the zero action, the upright pose, with that std (`actor_init`,
     # `init_std`), and warms up on its own policy rather than uniform actions, which fell a
     # fighter in under a second; the standing stage is short, as the start already stands.
+    # alpha starts at 1e-3, not 1: at 1 the actor's first updates chase entropy alone (Q is
+    # still about 0) and took the std from 0.012 to about 1 in 1k steps (95% falls).
     Recipe(
         "sac",
         "sac",
@@ -165,6 +186,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.backup_entropy=false",
             "agent.init_std=0.012",
             "agent.target_entropy=-63",
+            "agent.alpha_init=0.001",
             *DRILL,
             "eval.every=100000",
         ),
@@ -355,6 +377,15 @@ def train(
         if (trainer.progress_steps < steps or online_left) and budget > 0:
             with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: checkpoint saved
                 trainer.fit(progress)
+        for stage in recipe.then:
+            if trainer.progress_steps < steps or time.perf_counter() - start >= budget:
+                break  # the leg before it did not finish
+            steps = stage.steps  # config.toml keeps the legs' overrides before this one
+            leg = resume_config(run_dir, [f"steps={steps}", *stage.overrides, *extra])
+            trainer = Trainer(leg, run_dir, resume=True)
+            if trainer.progress_steps < steps:
+                with sigterm_as_ctrl_c():
+                    trainer.fit(progress)
     finally:  # an interrupted build keeps its budget too, so that --resume goes on counting
         used = {
             "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
@@ -424,8 +455,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--only", action="append", help="build this champion only (repeat)")
     parser.add_argument("--games", type=int, default=40, help="evaluation games per baseline")
     parser.add_argument("--max-steps", type=int, default=1000, help="env steps per eval game")
-    parser.add_argument("--minutes", type=float, help="override every recipe's budget (minutes)")
-    parser.add_argument("--steps", type=int, help="override every recipe's budget (env steps)")
+    parser.add_argument(
+        "--minutes", type=float, help="override every recipe's budget (minutes; one leg)"
+    )
+    parser.add_argument(
+        "--steps", type=int, help="override every recipe's budget (env steps; one leg)"
+    )
     parser.add_argument("--runs", default="runs/zoo", help="run directories go here")
     parser.add_argument("--zoo", default=str(zoo.folder()), help="the zoo folder to write")
     parser.add_argument("--resume", action="store_true", help="continue run directories")
@@ -441,7 +476,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.only and recipe.name not in args.only:
             continue
         if args.minutes is not None or args.steps is not None:
-            recipe = dataclasses.replace(recipe, steps=args.steps, minutes=args.minutes)
+            recipe = dataclasses.replace(recipe, steps=args.steps, minutes=args.minutes, then=())
         try:
             champion = build(recipe, args)
         except KeyboardInterrupt:

@@ -224,6 +224,24 @@ def test_build_zoo_trains_evaluates_ships_and_resumes(tmp_path, monkeypatch):
     assert c2.cpu_seconds > c.cpu_seconds
 
 
+def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypatch):
+    build_zoo = _build_zoo_module(monkeypatch)
+    sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0"]
+    sets += ["agent.epochs=1", "agent.minibatch_size=32", "env.max_steps=40"]
+    leg = build_zoo.Stage(128, ('opponent="still"', "agent.lr=1e-4"))
+    recipe = build_zoo.Recipe("ppo", "ppo", overrides=tuple(sets), steps=64, then=(leg,))
+    monkeypatch.setattr(build_zoo, "RECIPES", (recipe,))
+    args = ["--games", "2", "--max-steps", "20"]
+    args += ["--runs", str(tmp_path / "runs"), "--zoo", str(tmp_path / "zoo")]
+    build_zoo.main(args)
+    [c] = zoo.champions(tmp_path / "zoo")
+    assert c.env_steps == 128 and read(c.path)["steps"] == 128
+    assert c.config["opponent"] == "still" and c.config["agent"]["lr"] == 1e-4
+    build_zoo.main([*args, "--resume"])  # done: nothing more to train, the same entry
+    [c2] = zoo.champions(tmp_path / "zoo")
+    assert c2.env_steps == 128 and c2.config == c.config
+
+
 def test_an_interrupted_build_keeps_its_checkpoint_and_budget(tmp_path, monkeypatch):
     build_zoo = _build_zoo_module(monkeypatch)
     sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0", "checkpoint_every=64"]
