@@ -114,12 +114,14 @@ OFF_POLICY_START = (
     "curriculum.stand_steps=20000",
 )
 
-#: A second leg for the PPO recipes: from the env's own 2.5 m start (the "steps" rule puts it
-#: there), against `still` alone, to 2.2M env steps. The drill's probes move the start out
-#: only slowly (zoo:ppo's first leg reached 2.5 m at 1.38M steps), and a learner that gets there
-#: still finishes few games against `still`; 800k steps from the real start train the approach
-#: and strike that the champions are judged on.
-REAL_START = Stage(2_200_000, ("opponent=still", "curriculum.distance_rule=steps"))
+#: A second leg for the PPO recipes: against `still` alone, to 2.2M env steps. The drill's
+#: probes move the start out only slowly (zoo:ppo's first leg reached the env's 2.5 m at 1.38M
+#: steps), and a learner that gets there still finishes few games against `still`; 800k steps
+#: more train the approach and strike from the start the champions are judged on. PPO's leg
+#: keeps the "wins" rule (its start was already 2.5 m); I2A-PPO's start had stalled at 2.1 m,
+#: so its leg moves it to 2.5 m at once (the "steps" rule, past its `distance_steps`).
+REAL_START = Stage(2_200_000, ("opponent=still",))
+REAL_START_NOW = Stage(2_200_000, ("opponent=still", "curriculum.distance_rule=steps"))
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
@@ -137,7 +139,8 @@ RECIPES: tuple[Recipe, ...] = (
         steps=1_400_000,
         then=(REAL_START,),
     ),
-    # I2A-PPO is PPO with an imagination core: the same drill recipe and budget.
+    # I2A-PPO is PPO with an imagination core: the same drill recipe and budget, then
+    # `REAL_START_NOW`.
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
@@ -148,7 +151,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=2",
         ),
         steps=1_400_000,
-        then=(REAL_START,),
+        then=(REAL_START_NOW,),
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -176,7 +179,10 @@ RECIPES: tuple[Recipe, ...] = (
     # `init_std`), and warms up on its own policy rather than uniform actions, which fell a
     # fighter in under a second; the standing stage is short, as the start already stands.
     # alpha starts at 1e-3, not 1: at 1 the actor's first updates chase entropy alone (Q is
-    # still about 0) and took the std from 0.012 to about 1 in 1k steps (95% falls).
+    # still about 0) and took the std from 0.012 to about 1 in 1k steps (95% falls). Even so,
+    # and with the actor's learning rate at 3e-5, the actor leaves the upright pose within its
+    # first 2k gradient steps and the learner falls in 95% of its episodes (docs/benchmarks.md
+    # "SAC"): no SAC champion ships.
     Recipe(
         "sac",
         "sac",
@@ -187,21 +193,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.init_std=0.012",
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
-            *DRILL,
-            "eval.every=100000",
-        ),
-        steps=200_000,
-    ),
-    # DDPG: the SAC recipe's start (the paper's output-layer init of 3e-3, warm-up on its own
-    # policy), Gaussian exploration noise 0.012 rather than 0.1 (std 0.05 fells 95% of fighters
-    # within 1000 steps, see docs/benchmarks.md "Balance"), the drill; one process.
-    Recipe(
-        "ddpg",
-        "ddpg",
-        overrides=(
-            *OFF_POLICY_START,
-            "agent.utd_ratio=0.5",
-            "agent.exploration_noise=0.012",
+            "agent.actor_lr=3e-5",
             *DRILL,
             "eval.every=100000",
         ),
