@@ -17,7 +17,9 @@ Agent
     ``selfplay_defaults`` (config fields that differ from the defaults for self-play on the
     swordfight env); optionally ``search_space``, the ranges `arena tune` searches (config field
     -> `agents.search.Float` / `Int` / `Choice`; plain data, so a plugin is tunable without
-    editing arena; empty: not tunable unless ``arena tune --space FILE.toml`` gives ranges).
+    editing arena; empty: not tunable unless ``arena tune --space FILE.toml`` gives ranges);
+    optionally ``training_only``, the ``state_dict`` entries a play-only checkpoint leaves out
+    beyond the optimiser states it finds itself (`agents.checkpoint`).
     Every agent is built as
     ``Agent(observation_space, action_space, config=None, *, device="auto", seed=0)`` from the
     spaces of ONE env; `Agent.__init__` stores them, ``config`` (``config_class()`` when None),
@@ -127,6 +129,11 @@ class Agent(abc.ABC):
     #: Hyper-parameter ranges for `arena tune`: config field -> `agents.search.Float`, `Int` or
     #: `Choice` (`agents.search.check_space` holds them against ``config_class``).
     search_space: ClassVar[Mapping[str, Any]] = MappingProxyType({})
+    #: Top-level `state_dict` entries that only resuming training needs, beyond the optimiser
+    #: states `agents.checkpoint.training_only_keys` finds by their form: schedulers, sampling
+    #: generators, schedule counters. A play-only checkpoint leaves them out, and loading one
+    #: takes them from the freshly built agent; so never name an entry holding weights.
+    training_only: ClassVar[frozenset[str]] = frozenset()
 
     observation_space: gym.Space
     action_space: gym.spaces.Box

@@ -11,6 +11,8 @@ A checkpoint is ``torch.save`` of a plain dict (tensors and primitives only)::
         "steps": agent.steps,
         "state_dict": agent.state_dict(),
         "extra": {...},                             # caller metadata (trainer, run id, ...)
+        "play_only": False,                         # True: a play-only export (below)
+        "left_out": [],                             # the state_dict entries it left out
     }
 
 `load` reads it with ``torch.load(..., weights_only=True)``: torch's restricted unpickler refuses
@@ -28,6 +30,25 @@ tuples, unknown keys and values of the wrong type a `CheckpointError` naming the
 missing from a stored config takes the class's default, or, where the config class maps it in
 ``legacy_values``, the value that reproduces what checkpoints written before the field existed
 hold (a new network layout stays loadable that way).
+
+Play-only exports
+    ``save(agent, path, play_only=True)`` (or `export_play_only` on a file) writes the same
+    format without the state that only resuming training needs: ``"play_only": True`` and
+    ``"left_out"`` names the top-level ``state_dict`` entries it dropped. They are
+    `training_only_keys`: every entry in the form of a ``torch.optim.Optimizer`` state dict
+    (``{"state", "param_groups"}``: Adam's moments, found without the agent declaring them),
+    and the entries the agent class names in ``Agent.training_only`` (schedulers, sampling
+    generators, the replay schedule's counters). Never weights: everything else, critics and
+    target networks included, stays, since an entry's modules may share parameters with the
+    policy (PPO's shared encoder, the off-policy loss module that holds the actor).
+
+    `load` is as strict about a play-only file: every entry but the ones it names in
+    ``left_out`` must be there and fit, and it may only leave out training-only entries of its
+    agent. The entries left out are taken from the freshly built agent (a new optimiser, a
+    fresh generator), so the loaded agent acts exactly as the full checkpoint's. Training
+    cannot resume from it: ``load(path, resume=True)``, as the trainer resumes, refuses it
+    with a `CheckpointError` saying so (resume from the full checkpoint it was exported from).
+    A file without ``"play_only"`` (written before it existed) is a full checkpoint.
 """
 
 from __future__ import annotations
@@ -43,6 +64,7 @@ from typing import Any
 
 import gymnasium as gym
 import torch
+from torch.nn.parameter import is_lazy
 
 from agents import codec
 from agents.base import Agent
@@ -89,9 +111,32 @@ def _check_plain(obj: Any, where: str) -> None:
         )
 
 
-def save(agent: Agent, path: str | os.PathLike, **extra: Any) -> Path:
-    """Write `agent` to `path` atomically (temp file in the same folder, then ``os.replace``)."""
-    path = Path(path)
+def training_only_keys(agent: Agent, state: Mapping[str, Any]) -> set[str]:
+    """The entries of `state` (`agent`'s ``state_dict()``) that only resuming training needs:
+    the optimiser states (by their form) and those the agent's class declares in
+    ``training_only``; see the module docstring."""
+    declared = type(agent).training_only
+    return {k for k, v in state.items() if k in declared or _is_optimizer_state(v)}
+
+
+def _is_optimizer_state(value: Any) -> bool:
+    """Whether `value` has the form of ``torch.optim.Optimizer.state_dict()``."""
+    return isinstance(value, Mapping) and set(value) == {"state", "param_groups"}
+
+
+def _play_only_state(agent: Agent, state: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """`state` without its training-only entries, and their names."""
+    left_out = training_only_keys(agent, state)
+    return {k: v for k, v in state.items() if k not in left_out}, sorted(left_out)
+
+
+def save(agent: Agent, path: str | os.PathLike, *, play_only: bool = False, **extra: Any) -> Path:
+    """Write `agent` to `path` atomically (temp file in the same folder, then ``os.replace``);
+    ``play_only``: a play-only export (see the module docstring), which training cannot resume
+    from."""
+    state, left_out = agent.state_dict(), []
+    if play_only:
+        state, left_out = _play_only_state(agent, state)
     config = agent.config
     payload = {
         "format": FORMAT,
@@ -102,9 +147,32 @@ def save(agent: Agent, path: str | os.PathLike, **extra: Any) -> Path:
         "action_space": space_to_dict(agent.action_space),
         "versions": _versions(),
         "steps": int(agent.steps),
-        "state_dict": agent.state_dict(),
+        "state_dict": state,
         "extra": dict(extra),
+        "play_only": bool(play_only),
+        "left_out": left_out,
     }
+    return _write(payload, Path(path))
+
+
+def export_play_only(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Write a play-only copy of the checkpoint `src` to `dst` (it may be `src` itself): the same
+    metadata (config, versions, steps, extra), the state without its training-only entries.
+    `src` must load (a broken file is a `CheckpointError`, never exported); a play-only `src`
+    stays play-only."""
+    payload = read(src)
+    agent = load(src, device="cpu")
+    state, left_out = _play_only_state(agent, payload["state_dict"])
+    payload = {
+        **payload,
+        "state_dict": state,
+        "play_only": True,
+        "left_out": sorted({*left_out, *payload.get("left_out", [])}),
+    }
+    return _write(payload, Path(dst))
+
+
+def _write(payload: dict[str, Any], path: Path) -> Path:
     _check_plain(payload, "checkpoint")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -142,6 +210,13 @@ def read(path: str | os.PathLike) -> dict[str, Any]:
     )
     if missing:
         raise CheckpointError(f"{path} is missing {sorted(missing)}")
+    play_only, left_out = payload.get("play_only", False), payload.get("left_out", [])
+    if not isinstance(play_only, bool):
+        raise CheckpointError(f"{path}: play_only is {play_only!r}, not True or False")
+    if not isinstance(left_out, list | tuple) or not all(isinstance(k, str) for k in left_out):
+        raise CheckpointError(f"{path}: left_out is {left_out!r}, not a list of entry names")
+    if left_out and not play_only:
+        raise CheckpointError(f"{path} leaves out {sorted(left_out)} but is not play-only")
     return payload
 
 
@@ -165,15 +240,25 @@ def _one_line(exc: Exception, limit: int = 400) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _load_weights(path: Path, agent: Agent, state: Any) -> None:
+def _load_weights(path: Path, agent: Agent, state: Any, left_out: list[str]) -> None:
     """`agent.load_state_dict(state)`, strictly: the same top-level entries as the freshly built
     agent has (so a file whose metadata names another algorithm, e.g. a PPO file claiming
     ``random``, is refused rather than played as that algorithm), and every tensor in place and of
-    its shape (torch's strict loading); any failure a `CheckpointError` naming the file."""
+    its shape (torch's strict loading, then `_missing_tensors` for parts whose own loading lets a
+    missing tensor pass); any failure a `CheckpointError` naming the file. A play-only file's
+    `left_out` entries must be training-only ones of the agent: they are taken from the freshly
+    built agent."""
     what = f"{path}: its weights do not fit a {agent.name!r} agent"
     if not isinstance(state, Mapping):
         raise CheckpointError(f"{what} (state_dict is a {type(state).__name__}, not a dict)")
-    expected, given = set(agent.state_dict()), set(state)
+    fresh = agent.state_dict()
+    not_training = set(left_out) - training_only_keys(agent, fresh)
+    if not_training:
+        raise CheckpointError(
+            f"{path}: a play-only file leaving out {sorted(not_training)}, which are not "
+            f"training-only state of a {agent.name!r} agent"
+        )
+    expected, given = set(fresh) - set(left_out), set(state)
     if expected != given:
         parts = []
         if expected - given:
@@ -182,10 +267,44 @@ def _load_weights(path: Path, agent: Agent, state: Any) -> None:
             parts.append(f"unexpected {sorted(map(str, given - expected))}")
         hint = "; was it saved by another algorithm?" if given - expected else ""
         raise CheckpointError(f"{what} ({'; '.join(parts)}){hint}")
+    training = training_only_keys(agent, fresh)
+    shapes = _tensor_shapes({k: v for k, v in fresh.items() if k not in training})
     try:
-        agent.load_state_dict(dict(state))
+        agent.load_state_dict({**{k: fresh[k] for k in left_out}, **state})
     except Exception as exc:  # a changed or missing tensor, an optimiser of another shape, ...
         raise CheckpointError(f"{what} ({_one_line(exc)})") from None
+    problem = _missing_tensors(shapes, {k: v for k, v in state.items() if k not in training})
+    if problem:
+        raise CheckpointError(f"{what} ({problem})")
+
+
+def _tensor_shapes(state: Mapping[str, Any], prefix: str = "") -> dict[str, torch.Size]:
+    """Every tensor in `state`'s nested mappings by its dotted path, with its shape (lazy
+    parameters, whose shape is not known yet, left out)."""
+    out: dict[str, torch.Size] = {}
+    for key, value in state.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_tensor_shapes(value, f"{name}."))
+        elif isinstance(value, torch.Tensor) and not is_lazy(value):
+            out[name] = value.shape
+    return out
+
+
+def _missing_tensors(expected: Mapping[str, torch.Size], state: Mapping[str, Any]) -> str:
+    """What of the fresh agent's tensors (`expected`, from `_tensor_shapes`, training-only
+    entries left out) `state` lacks or holds in another shape, on one line; "" if nothing.
+    Torch's strict loading finds these in a module; this also finds them in a part that loads
+    leniently (torchrl's DDPG loss module takes a state dict missing a tensor)."""
+    given = _tensor_shapes(state)
+    missing = sorted(set(expected) - set(given))
+    changed = sorted(k for k in set(expected) & set(given) if expected[k] != given[k])
+    parts = []
+    if missing:
+        parts.append(f"missing tensors {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+    for k in changed[:3]:
+        parts.append(f"{k} has shape {tuple(given[k])}, not {tuple(expected[k])}")
+    return "; ".join(parts)
 
 
 def metadata_of(path: str | os.PathLike) -> dict[str, Any]:
@@ -203,13 +322,21 @@ def load(
     observation_space: gym.Space | None = None,
     action_space: gym.Space | None = None,
     device: str = "auto",
+    resume: bool = False,
 ) -> Agent:
     """Rebuild the agent saved at `path`.
 
     If `observation_space` / `action_space` are given they must equal the stored ones; a mismatch
-    raises `CheckpointError` naming both.
+    raises `CheckpointError` naming both. ``resume``: the caller goes on training the agent, so a
+    play-only export (no optimiser states) is a `CheckpointError` saying so.
     """
     payload = read(path)
+    if resume and payload.get("play_only", False):
+        dropped = ", ".join(payload.get("left_out", [])) or "nothing"
+        raise CheckpointError(
+            f"{path} is a play-only export (it left out {dropped}): it plays, but training "
+            "cannot resume from it; resume from the full checkpoint it was exported from"
+        )
     try:
         obs_space = space_from_dict(payload["observation_space"])
         act_space = space_from_dict(payload["action_space"])
@@ -249,7 +376,7 @@ def load(
         agent = make(name, obs_space, act_space, **kwargs)
     except (ArenaError, RuntimeError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: cannot build its {name} agent ({_one_line(exc)})") from None
-    _load_weights(path, agent, payload["state_dict"])
+    _load_weights(path, agent, payload["state_dict"], list(payload.get("left_out", [])))
     try:
         agent.steps = int(payload.get("steps", 0))
     except (TypeError, ValueError):

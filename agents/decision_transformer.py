@@ -180,6 +180,10 @@ class DecisionTransformerAgent(FineTunable):
     description = "Decision Transformer (Chen et al. 2021): return-conditioned, trained offline."
     kind = "offline"
     config_class = DTConfig
+    #: The learning-rate schedule and the window sampler's generator (AdamW's state is found by
+    #: its form); not in a play-only checkpoint. ``updates`` stays: exploration noise is seeded
+    #: by it.
+    training_only = frozenset({"scheduler", "sample_gen"})
 
     def __init__(
         self,

@@ -372,6 +372,9 @@ class OffPolicyAgent(Agent):
     """
 
     kind = "off-policy"
+    #: The replay sampler's generator, the warm-up's and the updates-to-data schedule's progress
+    #: (the optimisers are found by their form); not in a play-only checkpoint.
+    training_only = frozenset({"replay_rng", "frames_stored", "owed_updates"})
 
     #: The actor's encoder; it owns the running normaliser statistics.
     actor_encoder: ObsEncoder

@@ -23,7 +23,10 @@ Each failure raises `AgentCheckError` (an `AssertionError`) naming the agent and
   policy acts the same greedily when asked twice);
 - ``state_dict``: tensors and primitives only;
 - ``checkpoint``: `agents.checkpoint.save` then `load` (``weights_only``) gives the same type,
-  config, ``steps`` and greedy actions, before and after an update;
+  config, ``steps`` and greedy actions, before and after an update; so does a play-only
+  checkpoint (``save(..., play_only=True)``), which also explores as the full one does (same
+  torch seed), is no larger, and which ``load(..., resume=True)`` refuses; ``training_only``
+  names ``state_dict`` entries;
 - ``update``: on- and off-policy agents train 256 frames with `agents.training.train` on
   `agents.toy.ReachEnv` (image variant for a dict space; small warm-up, batch and buffer where
   the config has those fields); offline agents `prepare` and take 3 `update` steps on a tiny
@@ -325,6 +328,49 @@ def _check_round_trip(agent: Agent, path: Path, seed: int) -> None:
     assert loaded.steps == 1234, f"`steps` came back as {loaded.steps}"
     assert loaded.observation_space == agent.observation_space, "the observation space changed"
     _same_greedy_actions(agent, loaded, agent.observation_space, seed, "saved and loaded agents")
+    _check_play_only_round_trip(agent, loaded, path, seed)
+
+
+def _check_play_only_round_trip(agent: Agent, loaded: Agent, full: Path, seed: int) -> None:
+    """The play-only export of `agent` loads, acts as `loaded` (its full checkpoint) greedily
+    and exploring, and refuses to resume."""
+    import torch
+
+    from agents import checkpoint
+    from agents.errors import CheckpointError
+
+    path = full.with_name(f"{full.stem}-play.pt")
+    declared = set(type(agent).training_only)
+    assert declared <= set(agent.state_dict()), (
+        f"`training_only` names {sorted(declared - set(agent.state_dict()))}, "
+        "which are not state_dict entries"
+    )
+    checkpoint.save(agent, path, play_only=True)
+    assert path.stat().st_size <= full.stat().st_size, "the play-only file is larger"
+    play = checkpoint.load(path, device="cpu")
+    assert type(play) is type(agent) and play.config == agent.config, "play-only: not the same"
+    assert play.steps == agent.steps, f"play-only: `steps` came back as {play.steps}"
+    space = agent.observation_space
+    _same_greedy_actions(agent, play, space, seed, "an agent and its play-only export")
+    obs = sample_observation(space, 3, np.random.default_rng(seed + 3))
+    a, b = loaded.policy(), play.policy()
+    sa, sb = a.initial_state(3), b.initial_state(3)
+    for step in range(3):
+        reward = None if step == 0 else np.full(3, 0.5, np.float32)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + step)
+            x, sa = a.act(obs, sa, reward=reward, explore=True)
+            torch.manual_seed(seed + step)
+            y, sb = b.act(obs, sb, reward=reward, explore=True)
+        assert np.array_equal(x, y), (
+            f"full and play-only checkpoints explore differently at step {step}:\n{x}\n{y}"
+        )
+    try:
+        checkpoint.load(path, device="cpu", resume=True)
+    except CheckpointError as exc:
+        assert "play-only" in str(exc), f"resuming a play-only file says {exc}"
+    else:
+        raise AssertionError("load(play-only file, resume=True) did not refuse it")
 
 
 def _small_config(cls: type[Agent]) -> Any:

@@ -430,7 +430,11 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
     file = f"{recipe.name}.pt"
-    shutil.copyfile(trainer.run.latest, where / file)
+    # A play-only copy (`agents.checkpoint.export_play_only`: no optimiser states); the full
+    # checkpoint stays in the run, where --resume goes on from it.
+    from agents.checkpoint import export_play_only
+
+    export_play_only(trainer.run.latest, where / file)
     champion = zoo.Champion(
         name=recipe.name,
         algorithm=cfg.algo,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import re
 from pathlib import Path
 
 import gymnasium as gym
@@ -337,3 +338,212 @@ def test_space_mismatch_names_both_spaces(valid_file):
     assert "ok.pt" in msg and "(4,)" in msg and "(7,)" in msg
     with pytest.raises(CheckpointError, match=r"action space.*\(2,\).*\(3,\)"):
         load(valid_file, action_space=gym.spaces.Box(-1.0, 1.0, (3,), np.float32))
+
+
+# -- play-only checkpoints --------------------------------------------------------------------
+
+#: What each built-in agent's play-only checkpoint leaves out (a new agent adds its line).
+LEFT_OUT = {
+    "random": [],
+    "still": [],
+    "ppo": ["optimizer"],
+    "i2a-ppo": ["model_optimizer", "optimizer"],
+    "ddpg": ["actor_optim", "critic_optim", "frames_stored", "owed_updates", "replay_rng"],
+    "sac": [
+        "actor_optim",
+        "alpha_optim",
+        "critic_optim",
+        "frames_stored",
+        "owed_updates",
+        "replay_rng",
+    ],
+    "dt": ["optimizer", "sample_gen", "scheduler"],
+}
+#: Config fields shrunk for a quick training, where the agent's config has them.
+TINY = {
+    "hidden": (16,),
+    "encoder_dim": 16,
+    "epochs": 1,
+    "minibatch_size": 32,
+    "model_epochs": 1,
+    "model_minibatch_size": 32,
+    "batch_size": 16,
+    "buffer_size": 512,
+    "warmup_steps": 32,
+    "utd_ratio": 0.25,
+    "context_len": 3,
+    "embed_dim": 16,
+    "n_layer": 1,
+    "max_timestep": 32,
+}
+
+
+def _trained(name: str, tmp_path: Path) -> base.Agent:
+    """A small `name` agent that took a few gradient steps on ReachEnv (or on a dataset of
+    random ReachEnv-shaped episodes), so that its optimisers hold state."""
+    from dataclasses import fields, replace
+
+    from agents.datasets import TrajectoryDataset, TrajectoryWriter
+    from agents.training import train
+    from matches.archive import Episode
+
+    cls = registry.factory(name)
+    env = ReachEnv(num_envs=4, seed=0, horizon=10)
+    config = None
+    if cls.config_class is not None:
+        config = cls.config_class()
+        names = {f.name for f in fields(config)}
+        config = replace(config, **{k: v for k, v in TINY.items() if k in names})
+    agent = agents.make(
+        name, env.observation_space, env.action_space, config=config, device="cpu", seed=3
+    )
+    if cls.kind in ("on-policy", "off-policy"):
+        train(agent, env, 128, 64, seed=0)
+    elif cls.kind == "offline":
+        rng = np.random.default_rng(0)
+        episodes = [
+            Episode(
+                rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+                rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+                rng.normal(size=n).astype(np.float32),
+                terminated=True,
+                truncated=False,
+            )
+            for n in (4, 7, 9)
+        ]
+        with TrajectoryWriter(tmp_path / "data", env.observation_space, env.action_space) as w:
+            w.add_episodes(episodes)
+        agent.fit(TrajectoryDataset(tmp_path / "data"), steps=3, batch_size=4)
+    return agent
+
+
+def _play(agent: base.Agent, obs: np.ndarray, explore: bool) -> list[np.ndarray]:
+    """Four steps' actions on `obs` (torch seeded per step; rewards handed back)."""
+    policy, out = agent.policy(), []
+    state = policy.initial_state(len(obs))
+    for step in range(4):
+        reward = None if step == 0 else np.full(len(obs), 0.25, np.float32)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(step)
+            actions, state = policy.act(obs, state, reward=reward, explore=explore)
+        out.append(actions)
+    return out
+
+
+@pytest.fixture(params=sorted(agents.available()))
+def full_and_play(request, tmp_path) -> tuple[str, Path, Path]:
+    """(name, its full checkpoint, its play-only export) of a trained small agent."""
+    name = request.param
+    assert name in LEFT_OUT, f"pin what a play-only {name!r} checkpoint leaves out in LEFT_OUT"
+    agent = _trained(name, tmp_path)
+    full = save(agent, tmp_path / "full.pt", role="test")
+    play = agents.checkpoint.export_play_only(full, tmp_path / "play.pt")
+    return name, full, play
+
+
+def test_a_play_only_export_acts_as_the_full_checkpoint(full_and_play):
+    name, full, play = full_and_play
+    stored, meta = torch.load(play, weights_only=True), agents.checkpoint.read(full)
+    assert stored["play_only"] is True and stored["left_out"] == LEFT_OUT[name]
+    assert set(stored["state_dict"]) == set(meta["state_dict"]) - set(LEFT_OUT[name])
+    assert meta["play_only"] is False and meta["left_out"] == []
+    assert {k: stored[k] for k in ("config", "steps", "extra")} == {
+        k: meta[k] for k in ("config", "steps", "extra")
+    }
+    if LEFT_OUT[name]:
+        assert play.stat().st_size < full.stat().st_size
+    a, b = load(full, device="cpu"), load(play, device="cpu")
+    assert a.steps == b.steps and (a.steps > 0 or a.kind == "none")
+    obs = np.random.default_rng(5).uniform(-1, 1, (6, 4)).astype(np.float32)
+    for explore in (False, True):
+        for x, y in zip(_play(a, obs, explore), _play(b, obs, explore), strict=True):
+            np.testing.assert_array_equal(x, y)
+    again = agents.checkpoint.export_play_only(play, play)  # in place: still the same file
+    assert torch.load(again, weights_only=True)["left_out"] == LEFT_OUT[name]
+
+
+def test_resuming_from_a_play_only_export_is_refused(full_and_play):
+    _, full, play = full_and_play
+    assert load(full, device="cpu", resume=True).steps == load(full, device="cpu").steps
+    with pytest.raises(CheckpointError, match="play.pt is a play-only export.*cannot resume"):
+        load(play, device="cpu", resume=True)
+
+
+def _drop_a_weight(state: dict) -> str:
+    """Delete one tensor from the first entry that holds tensors; return its entry's name."""
+    for key, part in state.items():
+        if not isinstance(part, dict):
+            continue
+        tensors = [k for k, v in part.items() if torch.is_tensor(v)]
+        if tensors:
+            del part[tensors[0]]
+            return key
+    raise AssertionError("no weights to drop")
+
+
+def test_a_play_only_file_missing_a_weight_is_a_checkpoint_error(full_and_play, tmp_path):
+    name, _, play = full_and_play
+    payload = torch.load(play, weights_only=True)
+    if not payload["state_dict"]:
+        assert registry.factory(name).kind == "none"  # a baseline has no weights to lose
+        return
+    entry = next(iter(payload["state_dict"]))
+    for what, change, says in (
+        ("part", lambda s: s.pop(entry), re.escape(f"missing ['{entry}']")),
+        # torch's strict loading says "Missing key(s)"; a lenient part (DDPG's loss) is ours
+        ("tensor", _drop_a_weight, "Missing key|missing tensors"),
+    ):
+        broken = torch.load(play, weights_only=True)
+        change(broken["state_dict"])
+        torch.save(broken, tmp_path / f"no-{what}.pt")
+        with pytest.raises(CheckpointError, match=f"no-{what}.pt") as info:
+            load(tmp_path / f"no-{what}.pt", device="cpu")
+        assert re.search(says, str(info.value)), info.value
+    # nor may a play-only file say that it left a weight out on purpose
+    claims = torch.load(play, weights_only=True)
+    claims["state_dict"].pop(entry)
+    claims["left_out"] = sorted([*claims["left_out"], entry])
+    torch.save(claims, tmp_path / "claims.pt")
+    with pytest.raises(CheckpointError, match=f"leaving out \\['{entry}'\\], which are not"):
+        load(tmp_path / "claims.pt", device="cpu")
+
+
+def test_a_plugin_that_declares_nothing_loses_only_its_optimiser_states(tmp_path):
+    class Plugin(base.Agent):
+        name, description, kind = "test-plugin", "A linear policy with Adam.", "none"
+
+        def __init__(self, observation_space, action_space, config=None, *, device="auto", seed=0):
+            super().__init__(observation_space, action_space, config, device=device, seed=seed)
+            torch.manual_seed(seed)
+            self.net = torch.nn.Linear(4, 2)
+            self.optim = torch.optim.Adam(self.net.parameters())
+            self.rng = torch.Generator().manual_seed(seed)
+
+        def policy(self):
+            raise NotImplementedError("not played here")
+
+        def state_dict(self):
+            return {
+                "net": self.net.state_dict(),
+                "optim": self.optim.state_dict(),
+                "rng": self.rng.get_state(),
+            }
+
+        def load_state_dict(self, state):
+            self.net.load_state_dict(state["net"])
+            self.optim.load_state_dict(state["optim"])
+            self.rng.set_state(state["rng"])
+
+    registry.register(Plugin)
+    try:
+        agent = Plugin(BOX, ACT)
+        agent.net(torch.ones(3, 4)).sum().backward()
+        agent.optim.step()  # Adam's moments now hold state
+        path = save(agent, tmp_path / "plugin.pt", play_only=True)
+        stored = torch.load(path, weights_only=True)
+        assert stored["left_out"] == ["optim"] and set(stored["state_dict"]) == {"net", "rng"}
+        loaded = load(path)
+        for a, b in zip(agent.net.parameters(), loaded.net.parameters(), strict=True):
+            assert torch.equal(a, b)
+    finally:
+        registry.unregister(Plugin.name)

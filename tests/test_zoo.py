@@ -7,6 +7,7 @@ import dataclasses
 import importlib.util
 import json
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -222,6 +223,17 @@ def test_build_zoo_trains_evaluates_ships_and_resumes(tmp_path, monkeypatch):
     [c2] = zoo.champions(tmp_path / "zoo")
     assert c2.env_steps == 128 and read(c2.path)["steps"] == 128
     assert c2.cpu_seconds > c.cpu_seconds
+    # The zoo holds a play-only copy; the run keeps the full checkpoint --resume went on from.
+    latest = tmp_path / "runs" / "ppo" / "checkpoints" / "latest.pt"
+    shipped, full = read(c2.path), read(latest)
+    assert shipped["play_only"] and shipped["left_out"] == ["optimizer"]
+    assert not full["play_only"] and "optimizer" in full["state_dict"]
+    assert c2.path.stat().st_size < latest.stat().st_size
+    # ... from which training cannot resume: one line that says why
+    shutil.copyfile(c2.path, latest)
+    result = runner.invoke(app, ["train", "--resume", str(tmp_path / "runs" / "ppo")])
+    assert result.exit_code != 0 and "Traceback" not in result.output
+    assert "is a play-only export" in _text(result) and "cannot resume" in _text(result)
 
 
 def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypatch):
@@ -292,6 +304,7 @@ def test_every_shipped_champion_loads_plays_and_beats_random():
     for c in SHIPPED:
         meta = read(c.path)  # torch.load(weights_only=True)
         assert meta["algorithm"] == c.algorithm and meta["steps"] == c.env_steps, c.ref
+        assert meta["play_only"], f"{c.ref}: ship a play-only copy (export_play_only)"
         obs_space, act_space = _spaces(c.env_config)
         agent = zoo.load(c.ref, zoo.PACKAGE_DIR, observation_space=obs_space, device="cpu")
         spec = EnvSpec(ENTRY_POINT, {**c.env_config, "max_steps": 50})

@@ -244,6 +244,7 @@ class Trainer:
                     observation_space=obs_space,
                     action_space=act_space,
                     device=self.config.device,
+                    resume=True,  # a play-only export has no optimiser states to go on with
                 )
             except CheckpointError as exc:
                 raise TrainError(f"cannot resume: {exc}") from None
