@@ -91,6 +91,10 @@ class SACConfig(OffPolicyConfig):
     cost per step, so in an env that ends on a fall the soft return is highest for falling at
     once; without the backup, staying up is worth what the env's rewards say. Shared-encoder
     layout only."""
+    action_l2: float = 0.0
+    """Weight of the mean squared action in the actor's loss: TD3+BC's behaviour-cloning term
+    with the zero action as the behaviour (in the swordfight env the upright pose, which the
+    actor then leaves only where the critics say a move pays). Shared-encoder layout only."""
     shared_encoder: bool = True
     """One encoder for the actor and both critics, trained by the critic loss (DrQ-v2); False:
     one encoder per network on torchrl's `SACLoss` (the layout of older checkpoints)."""
@@ -189,7 +193,8 @@ class SharedEncoderSACLoss(nn.Module):
     Holds the actor (whose `encoder` is the one every network reads), the twin critics, their
     Polyak target heads and ``log_alpha``. ``forward(sample)`` returns the same named terms as
     torchrl's `SACLoss`: ``loss_qvalue`` (``sum_i mean_b (Q_i(s, a) - y)^2``), ``loss_actor``
-    (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``), ``loss_alpha``
+    (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``, plus ``action_l2`` times
+    the mean of ``a^2``), ``loss_alpha``
     (``-mean_b log_alpha * (log pi + target_entropy)``), ``alpha`` and ``entropy``. The three
     losses touch disjoint parameters, so one backward pass on their sum trains each part.
     """
@@ -203,9 +208,11 @@ class SharedEncoderSACLoss(nn.Module):
         gamma: float,
         target_entropy: float,
         backup_entropy: bool = True,
+        action_l2: float = 0.0,
     ):
         super().__init__()
         self.actor, self.critic = actor, critic
+        self.action_l2 = action_l2
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(alpha_init)))
         self.gamma, self.target_entropy = gamma, target_entropy
@@ -248,6 +255,8 @@ class SharedEncoderSACLoss(nn.Module):
         q_pi = self.critic(detached, action, frozen=True).min(0).values  # (B,)
         alpha = self.log_alpha.exp().detach()
         loss_actor = (alpha * log_pi - q_pi).mean()
+        if self.action_l2:
+            loss_actor = loss_actor + self.action_l2 * action.square().mean()
         log_pi = log_pi.detach()
         loss_alpha = -(self.log_alpha * (log_pi + self.target_entropy)).mean()
         return {
@@ -316,6 +325,7 @@ class SACAgent(OffPolicyAgent):
                 gamma=cfg.gamma,
                 target_entropy=target_entropy,
                 backup_entropy=cfg.backup_entropy,
+                action_l2=cfg.action_l2,
             )
             actor_params = list(actor_net.head.parameters())
             critic_params = [*actor_net.encoder.parameters(), *twin.parameters()]
@@ -323,6 +333,8 @@ class SACAgent(OffPolicyAgent):
         else:
             if not cfg.backup_entropy:
                 raise ConfigError("SAC: backup_entropy=False needs shared_encoder=True")
+            if cfg.action_l2:
+                raise ConfigError("SAC: action_l2 needs shared_encoder=True")
             self.loss_module = self._legacy_loss(actor_net, q_nets, target_entropy)
             actor_params = trainable(self.loss_module.actor_network_params)
             critic_params = trainable(self.loss_module.qvalue_network_params)

@@ -117,11 +117,9 @@ OFF_POLICY_START = (
 #: A second leg for the PPO recipes: against `still` alone, to 2.2M env steps. The drill's
 #: probes move the start out only slowly (zoo:ppo's first leg reached the env's 2.5 m at 1.38M
 #: steps), and a learner that gets there still finishes few games against `still`; 800k steps
-#: more train the approach and strike from the start the champions are judged on. PPO's leg
-#: keeps the "wins" rule (its start was already 2.5 m); I2A-PPO's start had stalled at 2.1 m,
-#: so its leg moves it to 2.5 m at once (the "steps" rule, past its `distance_steps`).
+#: more train the approach and strike from the start the champions are judged on (the "wins"
+#: rule stays: zoo:ppo's start was 2.5 m already).
 REAL_START = Stage(2_200_000, ("opponent=still",))
-REAL_START_NOW = Stage(2_200_000, ("opponent=still", "curriculum.distance_rule=steps"))
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
@@ -139,8 +137,10 @@ RECIPES: tuple[Recipe, ...] = (
         steps=1_400_000,
         then=(REAL_START,),
     ),
-    # I2A-PPO is PPO with an imagination core: the same drill recipe and budget, then
-    # `REAL_START_NOW`.
+    # I2A-PPO is PPO with an imagination core: the same drill recipe and budget. Its start
+    # stalled at 2.1 m; a second leg from 2.5 m against `still` (`REAL_START` with the start
+    # moved out at once, `curriculum.distance_rule=steps`) landed no hit in 800k steps and
+    # lost 4 of 40 games by falling where this one loses none, so it is not in the recipe.
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
@@ -151,7 +151,6 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=2",
         ),
         steps=1_400_000,
-        then=(REAL_START_NOW,),
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -195,9 +194,10 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.alpha_init=0.001",
             "agent.actor_lr=3e-5",
             *DRILL,
-            "eval.every=100000",
+            "eval.every=50000",
+            "workers=0",
         ),
-        steps=200_000,
+        steps=150_000,
     ),
 )
 

@@ -269,6 +269,26 @@ def test_sac_without_entropy_backup_targets_the_env_return_alone():
         make_agent("sac", env, backup_entropy=False, shared_encoder=False)
 
 
+def test_sac_action_l2_adds_the_mean_squared_action_to_the_actor_loss():
+    env = ReachEnv(num_envs=4)
+    plain = make_agent("sac", env)
+    pulled = make_agent("sac", env, action_l2=2.0)
+    pulled.loss_module.load_state_dict(plain.loss_module.state_dict())
+    batch = one_transition(False, False)
+    losses = []
+    for agent in (plain, pulled):
+        torch.manual_seed(0)
+        losses.append(agent.loss_module(batch)["loss_actor"])
+    torch.manual_seed(0)
+    with torch.no_grad():  # the same draws: the critic target's, then the actor's
+        lm = plain.loss_module
+        lm.sample_action(lm.encoder(batch["next", "observation"]))
+        action, _ = lm.sample_action(lm.encoder(batch["observation"]))
+    torch.testing.assert_close(losses[1] - losses[0], 2.0 * action.square().mean())
+    with pytest.raises(ConfigError, match="action_l2"):
+        make_agent("sac", env, action_l2=1.0, shared_encoder=False)
+
+
 def test_replay_needs_terminated():
     batch = one_transition(False, True)
     del batch["next", "terminated"]
