@@ -179,9 +179,12 @@ RECIPES: tuple[Recipe, ...] = (
     # fighter in under a second; the standing stage is short, as the start already stands.
     # alpha starts at 1e-3, not 1: at 1 the actor's first updates chase entropy alone (Q is
     # still about 0) and took the std from 0.012 to about 1 in 1k steps (95% falls). Even so,
-    # and with the actor's learning rate at 3e-5, the actor leaves the upright pose within its
-    # first 2k gradient steps and the learner falls in 95% of its episodes (docs/benchmarks.md
-    # "SAC"): no SAC champion ships.
+    # and with the actor's learning rate at 3e-5, 256 gradient steps took the greedy action from
+    # 0.000 to 0.95 (mean |a|): Adam moves every output weight by the learning rate in the one
+    # direction an untrained critic's action gradient points, whatever their initial scale, and
+    # the buffer, all upright poses, tells the critic nothing about large actions. So the
+    # actor's loss holds TD3+BC's behaviour term with the zero action as the behaviour
+    # (`action_l2`): at 30 the greedy action stays at about 0.002 over the same steps.
     Recipe(
         "sac",
         "sac",
@@ -193,6 +196,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
             "agent.actor_lr=3e-5",
+            "agent.action_l2=30",
             *DRILL,
             "eval.every=50000",
             "workers=0",
