@@ -8,10 +8,11 @@ archive (`Archive`: tournaments of champions already built, through `arena tourn
 --archive`) into ``RUNS/NAME/archive``. Then train with `arena.training.trainer.Trainer` on the
 config that `arena train ALGO --set ...` would build (`arena.training.config.load_config`; an
 offline recipe's with ``--dataset`` its archive) into ``RUNS/NAME`` (``--resume`` continues a
-run directory that exists, within the same budget),
-play ``--games`` greedy games of the final checkpoint against `random` and against `still`
-(`arena.training.evaluation.evaluate_checkpoint`, in the env the run trained in), copy the
-checkpoint to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the config,
+run directory that exists, within the same budget; a recipe's later legs, `Stage`, resume the
+same run with their overrides), play ``--games`` greedy games of the final checkpoint against
+`random` and against `still` (`arena.training.evaluation.evaluate_checkpoint`, in the env the
+run trained in), write its play-only copy (`agents.checkpoint.export_play_only`: no optimiser
+state) to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the config,
 seed, env options, env steps, CPU and wall time of the training (summed over resumes, the
 archive's games included), the git commit, the figures and, for an offline champion, its
 archive's summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
