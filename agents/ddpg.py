@@ -175,6 +175,12 @@ class DDPGAgent(OffPolicyAgent):
         clip_and_step(self.critic_optim, cfg.max_grad_norm)
         # The actor loss uses detached critic parameters: it moves mu only.
         loss_actor, _ = self.loss_module.loss_actor(sample)
+        if cfg.action_l2:
+            lm = self.loss_module
+            obs = sample.select("observation").detach()
+            with lm.actor_network_params.to_module(lm.actor_network):
+                action = lm.actor_network(obs)["action"]
+            loss_actor = loss_actor + cfg.action_l2 * action.square().mean()
         self.actor_optim.zero_grad(set_to_none=True)
         loss_actor.backward()
         clip_and_step(self.actor_optim, cfg.max_grad_norm)

@@ -358,6 +358,13 @@ class OffPolicyConfig:
     """Scale of the actor's output layer at initialisation, its bias zeroed (None: PyTorch's
     default). A small value (the DDPG paper's 3e-3) starts the policy at the zero action, which
     in the swordfight env is the upright reference pose: the learner starts standing."""
+    action_l2: float = 0.0
+    """Weight of the mean squared action (the actor's, on the batch's states) in the actor's
+    loss: TD3+BC's behaviour-cloning term with the zero action as the behaviour. In the
+    swordfight env that is the upright pose, which the actor then leaves only where the critic
+    says a move pays; without it an untrained critic's action gradient, followed by Adam at
+    full step size, swings the actor to the action bounds within a few hundred updates (SAC:
+    shared-encoder layout only)."""
     utd_ratio: float = 1.0
     """Gradient steps per collected env step (updates-to-data ratio)."""
     max_grad_norm: float | None = None

@@ -91,10 +91,6 @@ class SACConfig(OffPolicyConfig):
     cost per step, so in an env that ends on a fall the soft return is highest for falling at
     once; without the backup, staying up is worth what the env's rewards say. Shared-encoder
     layout only."""
-    action_l2: float = 0.0
-    """Weight of the mean squared action in the actor's loss: TD3+BC's behaviour-cloning term
-    with the zero action as the behaviour (in the swordfight env the upright pose, which the
-    actor then leaves only where the critics say a move pays). Shared-encoder layout only."""
     shared_encoder: bool = True
     """One encoder for the actor and both critics, trained by the critic loss (DrQ-v2); False:
     one encoder per network on torchrl's `SACLoss` (the layout of older checkpoints)."""

@@ -204,6 +204,26 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=150_000,
     ),
+    # DDPG: the SAC recipe's start (`OFF_POLICY_START`), its actor learning rate and its
+    # behaviour term toward the zero action (`action_l2`: the same drift of an actor that
+    # follows an untrained critic), Gaussian exploration noise 0.012 rather than 0.1 (std 0.05
+    # fells 95% of fighters within 1000 steps, docs/benchmarks.md "Balance"), the drill; one
+    # process, 150k env steps.
+    Recipe(
+        "ddpg",
+        "ddpg",
+        overrides=(
+            *OFF_POLICY_START,
+            "agent.utd_ratio=0.5",
+            "agent.exploration_noise=0.012",
+            "agent.actor_lr=3e-5",
+            "agent.action_l2=30",
+            *DRILL,
+            "eval.every=50000",
+            "workers=0",
+        ),
+        steps=150_000,
+    ),
 )
 
 

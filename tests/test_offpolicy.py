@@ -289,6 +289,23 @@ def test_sac_action_l2_adds_the_mean_squared_action_to_the_actor_loss():
         make_agent("sac", env, action_l2=1.0, shared_encoder=False)
 
 
+def test_ddpg_action_l2_pulls_the_actor_to_the_zero_action():
+    # The actor's update follows -Q + action_l2 * mean(mu(s)^2): with a large weight, a few
+    # updates on a fixed batch shrink mu(s); without it they do not (the critic's gradient).
+    env = ReachEnv(num_envs=16)
+    batch = collect(make_agent("ddpg", env), env, steps=8)
+    sizes = {}
+    for l2 in (0.0, 100.0):
+        agent = make_agent("ddpg", env, action_l2=l2, actor_init=1.0, actor_lr=1e-3)
+        obs = batch.select("observation").reshape(-1)
+        greedy = agent.collector_policy(explore=False)
+        before = greedy(obs.clone())["action"].abs().mean()
+        agent.update(batch.clone())  # 128 transitions at utd 1: 128 gradient steps
+        sizes[l2] = (before, greedy(obs.clone())["action"].abs().mean())
+    assert sizes[100.0][1] < 0.2 * sizes[100.0][0]
+    assert sizes[0.0][1] > 0.5 * sizes[0.0][0]
+
+
 def test_replay_needs_terminated():
     batch = one_transition(False, True)
     del batch["next", "terminated"]
