@@ -424,7 +424,8 @@ class OffPolicyAgent(Agent):
     # -- acting ----------------------------------------------------------------------------------
 
     def collector_policy(self, explore: bool = True) -> TensorDictModuleBase:
-        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored."""
+        """`behaviour`, its actions replaced by uniform ones until `warmup_steps` are stored (with
+        `warmup_uniform`; else the policy's own exploration from the start)."""
         if not explore or not self.config.warmup_uniform:
             return self.behaviour(explore)
         warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
