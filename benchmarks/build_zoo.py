@@ -202,13 +202,13 @@ RECIPES: tuple[Recipe, ...] = (
             "eval.every=50000",
             "workers=0",
         ),
-        steps=150_000,
+        steps=100_000,
     ),
     # DDPG: the SAC recipe's start (`OFF_POLICY_START`), its actor learning rate and its
     # behaviour term toward the zero action (`action_l2`: the same drift of an actor that
     # follows an untrained critic), Gaussian exploration noise 0.012 rather than 0.1 (std 0.05
     # fells 95% of fighters within 1000 steps, docs/benchmarks.md "Balance"), the drill; one
-    # process, 150k env steps.
+    # process, 100k env steps.
     Recipe(
         "ddpg",
         "ddpg",
@@ -222,7 +222,7 @@ RECIPES: tuple[Recipe, ...] = (
             "eval.every=50000",
             "workers=0",
         ),
-        steps=150_000,
+        steps=100_000,
     ),
 )
 
