@@ -204,26 +204,9 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=100_000,
     ),
-    # DDPG: the SAC recipe's start (`OFF_POLICY_START`), its actor learning rate and its
-    # behaviour term toward the zero action (`action_l2`: the same drift of an actor that
-    # follows an untrained critic), Gaussian exploration noise 0.012 rather than 0.1 (std 0.05
-    # fells 95% of fighters within 1000 steps, docs/benchmarks.md "Balance"), the drill; one
-    # process, 100k env steps.
-    Recipe(
-        "ddpg",
-        "ddpg",
-        overrides=(
-            *OFF_POLICY_START,
-            "agent.utd_ratio=0.5",
-            "agent.exploration_noise=0.012",
-            "agent.actor_lr=3e-5",
-            "agent.action_l2=30",
-            *DRILL,
-            "eval.every=50000",
-            "workers=0",
-        ),
-        steps=100_000,
-    ),
+    # No DDPG recipe: the SAC recipe's start and `action_l2` with DDPG (exploration noise
+    # 0.012) fell in 64-83% of its episodes from its first updates, and from 20k steps on its
+    # critic diverged (Q near 110 at 50k); docs/benchmarks.md "SAC and DDPG".
 )
 
 
