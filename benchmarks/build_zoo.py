@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from agents.checkpoint import export_play_only
 from arena import zoo
 from arena.cli.common import sigterm_as_ctrl_c
 from arena.env import ENTRY_POINT
@@ -181,11 +182,14 @@ RECIPES: tuple[Recipe, ...] = (
     # alpha starts at 1e-3, not 1: at 1 the actor's first updates chase entropy alone (Q is
     # still about 0) and took the std from 0.012 to about 1 in 1k steps (95% falls). Even so,
     # and with the actor's learning rate at 3e-5, 256 gradient steps took the greedy action from
-    # 0.000 to 0.95 (mean |a|): Adam moves every output weight by the learning rate in the one
-    # direction an untrained critic's action gradient points, whatever their initial scale, and
-    # the buffer, all upright poses, tells the critic nothing about large actions. So the
-    # actor's loss holds TD3+BC's behaviour term with the zero action as the behaviour
-    # (`action_l2`): at 30 the greedy action stays at about 0.002 over the same steps.
+    # 0.000 to 0.87 (mean |a|, `benchmarks/sac_drift.py`): Adam moves every output weight by
+    # the learning rate in the one direction an untrained critic's action gradient points,
+    # whatever their initial scale, and the buffer, all upright poses, tells the critic nothing
+    # about large actions. So the actor's loss holds TD3+BC's behaviour term with the zero
+    # action as the behaviour
+    # (`action_l2`): at 30 the greedy action stays at 0.002-0.008 over the same steps. It
+    # stands (zoo:sac: 0-38-2 against `still`, 40-0 against `random`) but has not learned to
+    # strike in 100k steps.
     Recipe(
         "sac",
         "sac",
@@ -430,10 +434,8 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
     file = f"{recipe.name}.pt"
-    # A play-only copy (`agents.checkpoint.export_play_only`: no optimiser states); the full
-    # checkpoint stays in the run, where --resume goes on from it.
-    from agents.checkpoint import export_play_only
-
+    # A play-only copy (no optimiser states); the full checkpoint stays in the run, where
+    # --resume goes on from it.
     export_play_only(trainer.run.latest, where / file)
     champion = zoo.Champion(
         name=recipe.name,
