@@ -180,16 +180,15 @@ RECIPES: tuple[Recipe, ...] = (
     # `init_std`), and warms up on its own policy rather than uniform actions, which fell a
     # fighter in under a second; the standing stage is short, as the start already stands.
     # alpha starts at 1e-3, not 1: at 1 the actor's first updates chase entropy alone (Q is
-    # still about 0) and took the std from 0.012 to about 1 in 1k steps (95% falls). Even so,
-    # and with the actor's learning rate at 3e-5, 256 gradient steps took the greedy action from
-    # 0.000 to 0.87 (mean |a|, `benchmarks/sac_drift.py`): Adam moves every output weight by
-    # the learning rate in the one direction an untrained critic's action gradient points,
-    # whatever their initial scale, and the buffer, all upright poses, tells the critic nothing
-    # about large actions. So the actor's loss holds TD3+BC's behaviour term with the zero
-    # action as the behaviour
-    # (`action_l2`): at 30 the greedy action stays at 0.002-0.008 over the same steps. It
-    # stands (zoo:sac: 0-38-2 against `still`, 40-0 against `random`) but has not learned to
-    # strike in 100k steps.
+    # still about 0) and took the entropy from -63 to +14 (std about 0.5) in 1k steps (95%
+    # falls). Even so, and with the actor's learning rate at 3e-5, 256 gradient steps took the
+    # greedy action from 0.000 to 0.87 (mean |a|, `benchmarks/sac_drift.py`): Adam moves every
+    # output weight by the learning rate in the one direction an untrained critic's action
+    # gradient points, whatever their initial scale, and the buffer, all upright poses, tells
+    # the critic nothing about large actions. So the actor's loss holds TD3+BC's behaviour term
+    # with the zero action as the behaviour (`action_l2`): at 30 the greedy action stays at
+    # 0.002-0.008 over the same steps. It stands (zoo:sac: 0-38-2 against `still`, 40-0 against
+    # `random`) but has not learned to strike in 100k steps.
     Recipe(
         "sac",
         "sac",
