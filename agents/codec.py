@@ -132,16 +132,22 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
     """``["pool.window=5", "agent.lr=1e-4", "algo=sac"]`` -> nested dict. Values are parsed as
-    TOML (``5``, ``1e-4``, ``[64, 64]``, ``true``), else kept as strings (``algo=sac``)."""
+    TOML (``5``, ``1e-4``, ``[64, 64]``, ``true``), else kept as strings (``algo=sac``). An
+    empty value (``opponent=``) is None: it clears an optional field (TOML has no null), and
+    a field that cannot be None says so."""
     out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, raw = pair.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"--set expects key=value, got {pair!r}")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
+        value: Any
+        if not raw.strip():
+            value = None
+        else:
+            try:
+                value = tomllib.loads(f"v = {raw}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = raw
         node = out
         *parents, leaf = key.strip().split(".")
         for p in parents:

@@ -21,7 +21,7 @@ from arena.cli import app
 from arena.env.core import SwordfightConfig
 from arena.env.rewards import RewardConfig
 from arena.env.swordfight_v0 import observation_space
-from arena.training.config import TrainConfig, load_config
+from arena.training.config import TrainConfig, load_config, resume_config
 from arena.training.evaluation import evaluate_checkpoint
 from arena.training.rundir import TrainError
 from arena.training.selfplay import (
@@ -425,7 +425,7 @@ def test_pool_sampling_follows_its_probabilities(tmp_path):
     for s in (10, 20, 30, 40, 50, 60):  # six snapshot files; the window keeps the last four
         (tmp_path / f"snap_{s:010d}.pt").write_bytes(b"")
     pool_files = pool.snapshots()[-4:]
-    assert [p.name for p in pool.candidates()] == [p.name for p in pool_files[2:]]
+    assert [Path(p).name for p in pool.candidates()] == [p.name for p in pool_files[2:]]
     rng = np.random.default_rng(123)
     draws = [pool.sample(rng) for _ in range(20_000)]
     latest = np.mean([d == LATEST for d in draws])
@@ -436,6 +436,54 @@ def test_pool_sampling_follows_its_probabilities(tmp_path):
     assert abs(share - 0.5) < 0.02
     fixed = OpponentPool(tmp_path, fixed="random")
     assert {fixed.sample(rng) for _ in range(50)} == {"random"}
+
+
+def test_pfsp_draws_the_league_members_the_learner_loses_to(tmp_path):
+    cfg = PoolConfig(latest_prob=0.0, league=("still", "random"), pfsp=2.0, pfsp_games=20)
+    pool = OpponentPool(tmp_path, cfg)
+    assert pool.candidates() == ["still", "random"] and pool.score("still") == 0.5
+    for _ in range(30):  # the window keeps the last 20 games with each
+        pool.record("random", +1)
+        pool.record("still", -1)
+    pool.record(LATEST, -1)  # games against the latest learner are not kept
+    assert set(pool.results) == {"random", "still"} and len(pool.results["still"]) == 20
+    assert pool.score("random") == 21 / 22 and pool.score("still") == 1 / 22
+    rng = np.random.default_rng(0)
+    draws = [pool.sample(rng) for _ in range(4000)]
+    # weights (1 - 21/22)^2 : (1 - 1/22)^2 = 1 : 441
+    share = np.mean([d == "random" for d in draws])
+    assert 0 < share < 0.006
+    uniform = OpponentPool(tmp_path, replace(cfg, pfsp=0.0))
+    for _ in range(30):
+        uniform.record("random", +1)
+    assert abs(np.mean([uniform.sample(rng) == "random" for _ in range(4000)]) - 0.5) < 0.04
+    with pytest.raises(ValueError, match="league members"):
+        PoolConfig(league=("latest",))
+    with pytest.raises(ValueError, match="pfsp must be >= 0"):
+        PoolConfig(pfsp=-1.0)
+
+
+def test_selfplay_env_keeps_the_results_of_the_pools_draws(tmp_path):
+    pool = OpponentPool(tmp_path, PoolConfig(latest_prob=0.0, league=("still",), pfsp=1.0))
+    env = SelfPlayEnv(2, pool, latest=lambda: None, config=SwordfightConfig(max_steps=3))
+    td = env.reset()
+    for _ in range(3):  # zero actions against still: both games are drawn on the time limit
+        td = env.step(td.set("action", torch.zeros(2, 21)))["next"]
+    assert list(pool.results["still"]) == [0.5, 0.5]
+    # a curriculum stage's own opponent is no draw of the pool's: its games are not kept
+    staged = OpponentPool(tmp_path, PoolConfig(latest_prob=0.0, league=("still",)))
+    env = SelfPlayEnv(
+        2,
+        staged,
+        latest=lambda: None,
+        config=SwordfightConfig(max_steps=3),
+        curriculum=CurriculumConfig(stand_steps=10, stand_opponent="random"),
+        learner_steps=lambda: 0,
+    )
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(td.set("action", torch.zeros(2, 21)))["next"]
+    assert env.opponents == ["random", "random"] and staged.results == {}
 
 
 def test_pool_window_deletes_old_snapshots(tmp_path):
@@ -614,6 +662,16 @@ def test_overrides_parse_as_toml():
     }
     with pytest.raises(ConfigError, match="pool.windw"):
         TrainConfig.from_dict({"pool": {"windw": 3}})
+
+
+def test_an_empty_override_clears_an_optional_key_on_resume(tmp_path):
+    (tmp_path / "config.toml").write_text(
+        load_config("ppo", None, ["opponent=still"], workers=0).to_toml()
+    )
+    assert resume_config(tmp_path, []).opponent == "still"
+    assert resume_config(tmp_path, ["opponent="]).opponent is None  # back to the pool
+    with pytest.raises(ConfigError, match="steps: expected int, got None"):
+        resume_config(tmp_path, ["steps="])
 
 
 def test_an_integer_written_for_a_float_agent_option_is_a_float(tmp_path):

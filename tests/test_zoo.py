@@ -137,6 +137,12 @@ def test_train_against_a_champion(tiny_zoo, tmp_path):
     assert result.exit_code == 0, result.output
     assert read(out / "checkpoints" / "latest.pt")["steps"] == 64
     assert 'opponent = "zoo:tiny"' in (out / "config.toml").read_text()
+    # the champion as a league member beside the snapshots, drawn by PFSP
+    league = ["train", "ppo", "--steps", "64", "--out", str(tmp_path / "league"), *tiny]
+    league += ["--set", 'pool.league=["zoo:tiny"]', "--set", "pool.pfsp=2"]
+    result = runner.invoke(app, [*league, "--set", "pool.latest_prob=0"])
+    assert result.exit_code == 0, result.output
+    assert 'league = ["zoo:tiny"]' in (tmp_path / "league" / "config.toml").read_text()
 
 
 def test_unknown_champion_is_a_one_line_error_everywhere(tiny_zoo, tmp_path):
@@ -145,6 +151,7 @@ def test_unknown_champion_is_a_one_line_error_everywhere(tiny_zoo, tmp_path):
         ["eval", "zoo:nope"],
         ["eval", str(tiny_zoo / "tiny.pt"), "--opponent", "zoo:nope"],
         ["train", "ppo", "--opponent", "zoo:nope", "--out", str(tmp_path / "r")],
+        ["train", "ppo", "--set", 'pool.league=["zoo:nope"]', "--out", str(tmp_path / "r")],
     ]
     for args in runs:
         result = runner.invoke(app, args)

@@ -164,7 +164,8 @@ def train_cmd(
                 dataset=dataset,
             )
             run_dir = out or f"runs/{cfg.algo}"
-        for ref in (cfg.opponent, *cfg.eval.baselines):  # an unknown zoo:NAME fails here
+        # an unknown zoo:NAME fails here
+        for ref in (cfg.opponent, *cfg.pool.league, *cfg.eval.baselines):
             if ref:
                 zoo.resolve(ref)
         with contextlib.ExitStack() as stack:

@@ -8,7 +8,10 @@ an opponent drawn from the `OpponentPool` controls the other, inside the env. An
 Opponent sampling follows Bansal et al. (2017, "Emergent Complexity via Multi-Agent
 Competition"): with probability ``latest_prob`` the current learner itself, otherwise a snapshot
 drawn uniformly from the most recent ``recent_fraction`` of a window of the last ``window``
-snapshots; or always a fixed opponent (``random``, ``still`` or a checkpoint).
+snapshots; or always a fixed opponent (``random``, ``still`` or a checkpoint). A ``league`` of
+fixed members (baselines, frozen champions, exploiters) can join the snapshots, and with
+``pfsp`` > 0 the draw among them is prioritised fictitious self-play (Vinyals et al. 2019,
+AlphaStar): opponents the learner beats less often are drawn more often.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -49,6 +53,16 @@ class PoolConfig:
     window: int = 10  #: snapshots kept (older ones are deleted)
     latest_prob: float = 0.5  #: probability that an episode's opponent is the current learner
     recent_fraction: float = 1.0  #: delta: sample snapshots from the most recent fraction only
+    #: opponents held beside the snapshots, drawn like them: agent names, checkpoints or a
+    #: champion's "zoo:NAME" (e.g. ["still", "zoo:ppo"])
+    league: tuple[str, ...] = ()
+    #: prioritised fictitious self-play: a draw that is not the latest learner picks opponent o
+    #: with weight (1 - s_o)^pfsp, s_o the learner's smoothed score against o, (points + 1) /
+    #: (games + 2) over its last `pfsp_games` finished games with o (a win 1, a draw 0.5); so
+    #: 0.5 before any game. 0: uniform. Each env process keeps the scores of the games it
+    #: plays, in memory (a resumed run starts them again)
+    pfsp: float = 0.0
+    pfsp_games: int = 50  #: the games per opponent that its PFSP score is taken over
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.latest_prob <= 1.0:
@@ -57,6 +71,13 @@ class PoolConfig:
             raise ValueError(f"recent_fraction must be in (0, 1], got {self.recent_fraction}")
         if self.window < 1 or self.snapshot_every < 1:
             raise ValueError("window and snapshot_every must be >= 1")
+        if self.pfsp < 0 or self.pfsp_games < 1:
+            raise ValueError(
+                f"pfsp must be >= 0 and pfsp_games >= 1, got {self.pfsp}, {self.pfsp_games}"
+            )
+        bad = [ref for ref in self.league if not ref.strip() or ref == LATEST]
+        if bad:
+            raise ValueError(f"league members must name an opponent other than {LATEST!r}: {bad}")
 
 
 class OpponentPool:
@@ -76,6 +97,8 @@ class OpponentPool:
         self.config = config or PoolConfig()
         self.fixed = fixed  #: an agent name or checkpoint path that is always the opponent
         self._cache: dict[str, Policy] = {}
+        #: the learner's points (1 won, 0.5 drawn, 0 lost) in its last games with each opponent
+        self.results: dict[str, deque[float]] = {}
 
     def snapshots(self) -> list[Path]:
         """Snapshot files, oldest first."""
@@ -94,22 +117,40 @@ class OpponentPool:
         for old in self.snapshots()[: -self.config.window]:
             old.unlink(missing_ok=True)
             self._cache.pop(str(old), None)
+            self.results.pop(str(old), None)
         return path
 
-    def candidates(self) -> list[Path]:
-        """The snapshots a non-latest draw picks from (the most recent fraction of the window)."""
+    def candidates(self) -> list[str]:
+        """What a non-latest draw picks from: the most recent fraction of the window's
+        snapshots (paths), then the league."""
         snaps = self.snapshots()[-self.config.window :]
         keep = max(1, math.ceil(self.config.recent_fraction * len(snaps))) if snaps else 0
-        return snaps[len(snaps) - keep :]
+        return [str(p) for p in snaps[len(snaps) - keep :]] + list(self.config.league)
+
+    def score(self, ref: str) -> float:
+        """The learner's smoothed score against `ref`: (points + 1) / (games + 2)."""
+        games = self.results.get(ref, ())
+        return (sum(games) + 1.0) / (len(games) + 2.0)
+
+    def record(self, ref: str, outcome: float) -> None:
+        """A finished game of the learner against `ref` (+1 won, 0 drawn, -1 lost), for PFSP."""
+        if ref == LATEST or ref == self.fixed:
+            return
+        games = self.results.setdefault(ref, deque(maxlen=self.config.pfsp_games))
+        games.append((float(outcome) + 1.0) / 2.0)
 
     def sample(self, rng: np.random.Generator) -> str:
-        """An opponent reference for one episode: `LATEST`, a snapshot path, or the fixed one."""
+        """An opponent reference for one episode: `LATEST`, a snapshot path, a league member,
+        or the fixed one."""
         if self.fixed is not None:
             return self.fixed
         candidates = self.candidates()
         if not candidates or rng.random() < self.config.latest_prob:
             return LATEST
-        return str(candidates[int(rng.integers(len(candidates)))])
+        if self.config.pfsp > 0:
+            weights = np.array([(1.0 - self.score(c)) ** self.config.pfsp for c in candidates])
+            return candidates[int(rng.choice(len(candidates), p=weights / weights.sum()))]
+        return candidates[int(rng.integers(len(candidates)))]
 
     @staticmethod
     def name_of(ref: str) -> str:
@@ -251,6 +292,7 @@ class SelfPlayEnv(EnvBase):
         self.episodes = np.zeros(n, np.int64)
         self._obs: dict[str, np.ndarray] | None = None
         self._first = np.ones(n, bool)  # opponent's first step of the episode (no reward yet)
+        self._drawn = np.zeros(n, bool)  # the opponent is the pool's draw (its result is kept)
 
         h, w = self.config.camera_height, self.config.camera_width
         f32 = torch.float32
@@ -343,13 +385,15 @@ class SelfPlayEnv(EnvBase):
             self.side[i] = (i + self.episodes[i]) % 2  # alternate colours episode by episode
             self.episodes[i] += 1
             ref = self.pool.sample(self.rng)
-            if self.pool.fixed is None and stage_opponent:
+            self._drawn[i] = not (self.pool.fixed is None and stage_opponent)
+            if not self._drawn[i]:
                 ref = stage_opponent
             try:
                 policy = self.pool.policy(ref, latest, self.observation_space, self.action_space)
             except (OSError, ValueError) as exc:  # a snapshot deleted or unreadable: play latest
                 log.warning("opponent %s unavailable (%s); playing the latest learner", ref, exc)
                 ref, policy = LATEST, latest
+                self._drawn[i] = False
             self.opponents[i] = ref
             self._opp_policy[i] = None if ref == LATEST else policy
             self.opp_states[i] = policy.initial_state(1)
@@ -383,6 +427,8 @@ class SelfPlayEnv(EnvBase):
         self._first[:] = False
         won, lost = out["winner"] == self.side, out["winner"] == 1 - self.side
         outcome = np.where(out["ended"] & won, 1.0, np.where(out["ended"] & lost, -1.0, 0.0))
+        for i in np.flatnonzero(out["ended"] & self._drawn):
+            self.pool.record(self.opponents[i], outcome[i])
         reward = out["reward"][rows, self.side].astype(np.float32)
         terminated = torch.from_numpy(out["terminated"]).reshape(n, 1)
         truncated = torch.from_numpy(out["truncated"]).reshape(n, 1)

@@ -119,8 +119,10 @@ class Trainer:
             except gymnasium.error.Error as exc:
                 raise ConfigError(f"--env gym:{config.gym_env}: {exc}") from None
         rng_state = self._make_agent(resume)
-        if self.selfplay and config.opponent:
-            self._check_opponent(config.opponent)
+        if self.selfplay:
+            for ref in (config.opponent, *config.pool.league):
+                if ref:
+                    self._check_opponent(ref)
         cur = config.curriculum  # the "wins" rule's start distance, kept through resumes
         self.trainer_state.setdefault(
             "start_distance", cur.start_distance(0, self.env_config.start_distance)
@@ -216,8 +218,9 @@ class Trainer:
         ]
 
     def _check_opponent(self, ref: str) -> None:
-        """Build the fixed opponent once, now: a name that is no agent, or a checkpoint that
-        does not load, must stop the run before it starts, not fall back to self-play."""
+        """Build a fixed opponent or league member once, now: a name that is no agent, or a
+        checkpoint that does not load, must stop the run before it starts, not fall back to
+        self-play."""
         try:
             self.pool.policy(ref, self.latest_policy, *self.spaces())
         except (agents.ArenaError, OSError) as exc:
