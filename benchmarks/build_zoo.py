@@ -123,6 +123,13 @@ OFF_POLICY_START = (
 #: rule stays: zoo:ppo's start was 2.5 m already).
 REAL_START = Stage(2_200_000, ("opponent=still",))
 
+#: A third leg for zoo:ppo: self-play again, from the real start, to 3M env steps. The second
+#: leg's fighter never met an opponent that strikes back (a fresh PPO trained 200k steps against
+#: it won 21 of 40). Half the games against itself, half against a league of its last ten
+#: snapshots and `still`, drawn by PFSP (AlphaStar's (1 - score)^2), so it keeps the strike that
+#: beats `still` while it learns to fight back.
+LEAGUE = Stage(3_000_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
@@ -137,7 +144,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=2",
         ),
         steps=1_400_000,
-        then=(REAL_START,),
+        then=(REAL_START, LEAGUE),
     ),
     # I2A-PPO is PPO with an imagination core: the same drill recipe and budget. Its start
     # stalled at 2.1 m; a second leg from 2.5 m against `still` (`REAL_START` with the start
