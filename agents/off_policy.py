@@ -30,7 +30,7 @@ import abc
 from collections import deque
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -40,9 +40,13 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
 from agents.base import Agent, Policy
+from agents.errors import ConfigError
 from agents.nets import FixedExploration, ObsEncoder, mlp
 from agents.policy import ModulePolicy
 from agents.search import Choice, Float
+
+if TYPE_CHECKING:
+    from agents.datasets import TrajectoryDataset
 
 #: The ranges `arena tune` searches for every off-policy agent (after rl-zoo's SAC and TD3
 #: samplers); SAC and DDPG add their own exploration setting.
@@ -74,6 +78,8 @@ REPLAY_KEYS = (
 )
 #: Kept when present (diagnostics; the losses do not read it).
 OPTIONAL_REPLAY_KEYS = (("next", "truncated"),)
+#: In a replay sample of an agent with demonstrations: ``(B,)`` bool, the row is one of them.
+DEMO_KEY = "demo"
 
 
 class FrameReplay:
@@ -223,6 +229,50 @@ def to_replay(batch: TensorDictBase, device: torch.device) -> TensorDictBase:
     return flat.to(device)
 
 
+def demonstrations(dataset: TrajectoryDataset) -> TensorDictBase:
+    """A trajectory dataset's steps (a match archive's, say) as replay transitions with
+    `REPLAY_KEYS`: s' is the next row of the same episode. The dataset does not hold the s' of
+    an episode's last step: where the episode terminated there, s stands in for it (a terminal
+    s' is never bootstrapped from); a truncated last step is left out."""
+    parts = []
+    for i in range(dataset.num_episodes):
+        ep = dataset.episode(i)
+        obs = ep.get("observation")
+        nxt = ep.get("next")
+        terminated = bool(nxt.get("terminated")[-1])
+        rows = len(ep) if terminated else len(ep) - 1
+        if rows == 0:
+            continue
+        next_obs = torch.cat([obs[1:], obs[-1:]])[:rows] if terminated else obs[1:]
+        parts.append(
+            TensorDict(
+                {
+                    "observation": obs[:rows],
+                    "action": ep.get("action")[:rows],
+                    "next": {
+                        "observation": next_obs,
+                        "reward": nxt.get("reward")[:rows],
+                        "done": nxt.get("done")[:rows],
+                        "terminated": nxt.get("terminated")[:rows],
+                    },
+                },
+                [rows],
+            )
+        )
+    if not parts:
+        raise ValueError(f"dataset {dataset.path} holds no transition to replay")
+    return torch.cat(parts)
+
+
+def behaviour_action(sample: TensorDictBase) -> torch.Tensor:
+    """``(B, A)``: what `OffPolicyConfig.action_l2` pulls the actor's action towards on each
+    row of `sample`: the demonstrated action on a demonstration's row, else the zero action."""
+    action = sample.get("action")
+    if DEMO_KEY not in sample.keys():
+        return torch.zeros_like(action)
+    return action * sample.get(DEMO_KEY).unsqueeze(-1).to(action.dtype)
+
+
 @torch.no_grad()
 def sync_obs_stats(source: ObsEncoder, *params: TensorDictBase) -> None:
     """Copy `source`'s normaliser statistics into every encoder copy held in `params`.
@@ -364,7 +414,12 @@ class OffPolicyConfig:
     swordfight env that is the upright pose, which the actor then leaves only where the critic
     says a move pays; without it an untrained critic's action gradient, followed by Adam at
     full step size, swings the actor to the action bounds within a few hundred updates (SAC:
-    shared-encoder layout only)."""
+    shared-encoder layout only). On a demonstration's rows the behaviour is the demonstrated
+    action (TD3+BC proper)."""
+    demo_ratio: float = 0.5
+    """Share of every replay sample drawn from the demonstrations, for a run that has some
+    (``arena train --set demos=DATASET``): RLPD's symmetric sampling (Ball et al. 2023) at
+    0.5."""
     utd_ratio: float = 1.0
     """Gradient steps per collected env step (updates-to-data ratio)."""
     max_grad_norm: float | None = None
@@ -400,6 +455,7 @@ class OffPolicyAgent(Agent):
             self.config.buffer_size, self.config.batch_size, self.device, seed
         )
         self.frames_stored = 0  # transitions ever added to the replay buffer
+        self.demos: FrameReplay | None = None  # `add_demonstrations`
         self.updates = 0  # gradient steps taken
         self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)
 
@@ -442,6 +498,29 @@ class OffPolicyAgent(Agent):
 
     # -- learning --------------------------------------------------------------------------------
 
+    def add_demonstrations(self, data: TensorDictBase) -> None:
+        """Replay `data` (transitions with `REPLAY_KEYS`, e.g. `demonstrations` of a dataset)
+        beside the agent's own: `demo_ratio` of every sample's rows come from it, marked by
+        `DEMO_KEY`. Kept in memory, not in checkpoints (a resumed run adds them again); the
+        observation normaliser keeps following the agent's own data."""
+        if not 0.0 < self.config.demo_ratio < 1.0:
+            raise ConfigError(f"demo_ratio must be in (0, 1), got {self.config.demo_ratio}")
+        data = to_replay(data, self.device).select(*REPLAY_KEYS)
+        self.demos = FrameReplay(len(data), 1, self.device, self._replay_rng, len(data) * 2)
+        self.demos.extend(data)
+
+    def _sample(self) -> TensorDictBase:
+        """A replay sample of ``batch_size`` rows: the agent's own, then `demo_ratio` of
+        demonstrations when it has some."""
+        if self.demos is None:
+            return self.replay.sample()
+        demos = round(self.config.batch_size * self.config.demo_ratio)
+        own = self.replay.sample(self.config.batch_size - demos).select(*REPLAY_KEYS)
+        demo = self.demos.sample(demos)
+        own.set(DEMO_KEY, torch.zeros(own.shape, dtype=torch.bool, device=self.device))
+        demo.set(DEMO_KEY, torch.ones(demo.shape, dtype=torch.bool, device=self.device))
+        return torch.cat([own, demo])
+
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Store the collected transitions, then take ``utd_ratio`` gradient steps per env step
         (none until `warmup_steps` transitions are stored); returns the steps' mean metrics."""
@@ -457,7 +536,7 @@ class OffPolicyAgent(Agent):
         self._owed_updates -= n_updates
         sums: dict[str, float] = {}
         for _ in range(n_updates):
-            for k, v in self._gradient_step(self.replay.sample()).items():
+            for k, v in self._gradient_step(self._sample()).items():
                 sums[k] = sums.get(k, 0.0) + v
             self.updates += 1
         return {k: v / n_updates for k, v in sums.items()} if n_updates else {}

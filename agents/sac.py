@@ -57,6 +57,7 @@ from agents.off_policy import (
     QNetwork,
     action_dim_of,
     behaviour,
+    behaviour_action,
     clip_and_step,
     init_output_layer,
     trainable,
@@ -190,7 +191,7 @@ class SharedEncoderSACLoss(nn.Module):
     Polyak target heads and ``log_alpha``. ``forward(sample)`` returns the same named terms as
     torchrl's `SACLoss`: ``loss_qvalue`` (``sum_i mean_b (Q_i(s, a) - y)^2``), ``loss_actor``
     (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``, plus ``action_l2`` times
-    the mean of ``a^2``), ``loss_alpha``
+    the mean of ``(a - b)^2``, b the row's `behaviour_action`), ``loss_alpha``
     (``-mean_b log_alpha * (log pi + target_entropy)``), ``alpha`` and ``entropy``. The three
     losses touch disjoint parameters, so one backward pass on their sum trains each part.
     """
@@ -252,7 +253,8 @@ class SharedEncoderSACLoss(nn.Module):
         alpha = self.log_alpha.exp().detach()
         loss_actor = (alpha * log_pi - q_pi).mean()
         if self.action_l2:
-            loss_actor = loss_actor + self.action_l2 * action.square().mean()
+            behaviour = behaviour_action(sample)
+            loss_actor = loss_actor + self.action_l2 * (action - behaviour).square().mean()
         log_pi = log_pi.detach()
         loss_alpha = -(self.log_alpha * (log_pi + self.target_entropy)).mean()
         return {

@@ -8,9 +8,16 @@ import torch
 from tensordict import TensorDict
 
 import agents
+from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.ddpg import DDPGAgent, DDPGConfig
 from agents.errors import ConfigError
-from agents.off_policy import FrameReplay, to_replay
+from agents.off_policy import (
+    DEMO_KEY,
+    FrameReplay,
+    behaviour_action,
+    demonstrations,
+    to_replay,
+)
 from agents.sac import SACAgent, SACConfig
 from agents.toy import (
     COMPETENT_PROGRESS,
@@ -521,3 +528,102 @@ def test_save_load_same_actions_and_counters(algo, image, tmp_path):
     m2 = loaded._gradient_step(sample.clone())
     assert m1 == pytest.approx(m2)
     np.testing.assert_array_equal(agent.policy().act(obs)[0], loaded.policy().act(obs)[0])
+
+
+# -- demonstrations --------------------------------------------------------------------------
+
+
+def record_oracle(path, episodes: int, seed: int = 0, horizon: int = 50) -> TrajectoryDataset:
+    """`episodes` ReachEnv episodes of the optimal policy, written as a trajectory dataset."""
+    env = ReachEnv(num_envs=1, seed=seed, horizon=horizon)
+    writer = TrajectoryWriter(path, env.observation_space, env.action_space)
+    for _ in range(episodes):
+        td, obs, acts, rews = env.reset(), [], [], []
+        while True:
+            o = td["observation"]
+            a = ((o[:, 2:] - o[:, :2]) / SPEED).clamp(-1, 1)
+            out = env.step(td.set("action", a))["next"]
+            obs.append(o[0].numpy()), acts.append(a[0].numpy())
+            rews.append(float(out["reward"][0, 0]))
+            if out["done"].any():
+                break
+            td = out
+        writer.add_episode(
+            np.stack(obs),
+            np.stack(acts),
+            np.array(rews),
+            terminated=bool(out["terminated"][0, 0]),
+            truncated=bool(out["truncated"][0, 0]),
+        )
+    writer.close()
+    return TrajectoryDataset(path)
+
+
+def test_demonstrations_are_the_datasets_steps_with_the_next_row_as_s_prime(tmp_path):
+    env = ReachEnv(num_envs=1)
+    writer = TrajectoryWriter(tmp_path / "d", env.observation_space, env.action_space)
+    obs = np.arange(20, dtype=np.float32).reshape(5, 4)
+    acts, rews = np.zeros((5, 2), np.float32), np.arange(5, dtype=np.float32)
+    writer.add_episode(obs[:3], acts[:3], rews[:3], terminated=True, truncated=False)
+    writer.add_episode(obs[3:], acts[3:], rews[3:], terminated=False, truncated=True)
+    writer.close()
+    data = demonstrations(TrajectoryDataset(tmp_path / "d"))
+    # the terminated episode's 3 steps (its last s' is its s: never bootstrapped from); the
+    # truncated one's first step only (its last step's s' was not recorded)
+    assert data.shape == (4,)
+    assert data["observation"][:, 0].tolist() == [0, 4, 8, 12]
+    assert data["next", "observation"][:, 0].tolist() == [4, 8, 8, 16]
+    assert data["next", "reward"][:, 0].tolist() == [0, 1, 2, 3]
+    assert data["next", "terminated"][:, 0].tolist() == [False, False, True, False]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_sample_holds_demo_ratio_of_demonstrations(algo, tmp_path):
+    env = ReachEnv(num_envs=4)
+    demos = demonstrations(record_oracle(tmp_path / "d", episodes=3))
+    agent = make_agent(algo, env, demo_ratio=0.25, action_l2=1.0)
+    agent.add_demonstrations(demos)
+    agent.update(collect(agent, env, steps=8))  # 32 own transitions
+    sample = agent._sample()
+    assert sample.shape == (32,) and sample[DEMO_KEY].sum() == 8
+    own = set(map(tuple, agent.replay[:]["observation"].tolist()))
+    shown = set(map(tuple, demos["observation"].tolist()))
+    rows = list(map(tuple, sample["observation"].tolist()))
+    assert all((r in shown) == d for r, d in zip(rows, sample[DEMO_KEY].tolist(), strict=True))
+    assert all(r in own for r, d in zip(rows, sample[DEMO_KEY].tolist(), strict=True) if not d)
+    # action_l2's behaviour is the demonstrated action on the demonstrations' rows, else zero
+    b = behaviour_action(sample)
+    torch.testing.assert_close(b[sample[DEMO_KEY]], sample["action"][sample[DEMO_KEY]])
+    assert not b[~sample[DEMO_KEY]].any()
+    with pytest.raises(ConfigError, match="demo_ratio"):
+        make_agent(algo, env, demo_ratio=1.0).add_demonstrations(demos)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_demonstrations_teach_reach_in_a_budget_too_small_without_them(algo, tmp_path):
+    # 1,280 env steps of a policy that starts at the zero action: too few to learn reach from
+    # its own data alone; with 40 optimal episodes replayed (half of every sample) and the
+    # behaviour term towards their actions, the same budget reaches a competent return.
+    demos = demonstrations(record_oracle(tmp_path / "d", episodes=40, seed=3))
+    returns = {}
+    for with_demos in (False, True):
+        env = ReachEnv(num_envs=16)
+        agent = make_agent(
+            algo,
+            env,
+            hidden=(64, 64),
+            encoder_dim=64,
+            batch_size=128,
+            buffer_size=20_000,
+            warmup_steps=320,
+            warmup_uniform=False,
+            actor_init=0.003,
+            action_l2=1.0,
+            utd_ratio=0.5,
+            **({"alpha_init": 0.01} if algo == "sac" else {}),
+        )
+        if with_demos:
+            agent.add_demonstrations(demos)
+        returns[with_demos] = learn(agent, 1280)
+    assert returns[True] > COMPETENT_RETURN, returns
+    assert returns[False] < COMPETENT_RETURN, returns

@@ -63,6 +63,9 @@ class TrainConfig:
     opponent: str | None = None  #: a fixed opponent (agent name or checkpoint) instead of the pool
     gym_env: str | None = None  #: train on this Gymnasium task instead (e.g. "Pendulum-v1")
     dataset: str | None = None  #: offline agents (dt): the trajectory dataset to fit
+    #: off-policy agents (ddpg, sac): a trajectory dataset (a match archive, say) whose
+    #: transitions are replayed beside the learner's own, ``agent.demo_ratio`` of every sample
+    demos: str | None = None
     batch_size: int = 64  #: offline agents: dataset batch size
     slice_len: int | None = None  #: offline agents: context length (default: the agent's)
     #: offline agents: env steps of self-play fine-tuning after the offline updates (0: none);

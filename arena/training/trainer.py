@@ -119,6 +119,8 @@ class Trainer:
             except gymnasium.error.Error as exc:
                 raise ConfigError(f"--env gym:{config.gym_env}: {exc}") from None
         rng_state = self._make_agent(resume)
+        if config.demos:
+            self._add_demonstrations(config.demos)
         if self.selfplay:
             for ref in (config.opponent, *config.pool.league):
                 if ref:
@@ -180,6 +182,30 @@ class Trainer:
                 raise ConfigError(f"--dataset {self.config.dataset}: {exc}") from None
             return ds.observation_space, ds.action_space
         return swordfight_observation_space(self.env_config), SelfPlayEnv.ACTION_SPACE
+
+    def _add_demonstrations(self, path: str) -> None:
+        """Give the off-policy agent a dataset's transitions to replay (`TrainConfig.demos`);
+        every start and resume adds them, as checkpoints do not hold replay contents."""
+        from agents.datasets import TrajectoryDataset
+        from agents.off_policy import OffPolicyAgent, demonstrations
+
+        if not isinstance(self.agent, OffPolicyAgent):
+            raise ConfigError(
+                f"demos: {self.config.algo!r} has no replay buffer; only off-policy agents "
+                f"(ddpg, sac) replay demonstrations"
+            )
+        try:
+            dataset = TrajectoryDataset(path)
+            data = demonstrations(dataset)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"demos {path}: {exc}") from None
+        if (dataset.observation_space, dataset.action_space) != self.spaces():
+            raise ConfigError(
+                f"demos {path}: recorded in another env (observation space "
+                f"{dataset.observation_space}, action space {dataset.action_space}) than this "
+                f"run's ({', '.join(map(str, self.spaces()))})"
+            )
+        self.agent.add_demonstrations(data)
 
     def _make_selfplay_env(self):
         cfg = self.config
