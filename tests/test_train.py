@@ -333,6 +333,27 @@ def test_eval_against_an_opponent(tmp_path):
     assert far["mean_return"] != greedy["mean_return"]
 
 
+def test_off_policy_runs_replay_a_tournament_archive_as_demonstrations(tmp_path):
+    archive = tmp_path / "archive"
+    args = ["tournament", "-e", "random", "-e", "still", "--games", "2", "--max-steps", "30"]
+    args += ["--workers", "1", "--db", str(tmp_path / "t.db"), "--archive", str(archive)]
+    t = runner.invoke(app, args)
+    assert t.exit_code == 0, t.output
+    demos = ["--set", f"demos={archive}"]
+    result = _train("sac", tmp_path / "sac", extra=demos)
+    assert result.exit_code == 0, result.output
+    assert f'demos = "{archive}"' in (tmp_path / "sac" / "config.toml").read_text()
+    resumed = runner.invoke(app, ["train", "--resume", str(tmp_path / "sac"), "--steps", "192"])
+    assert resumed.exit_code == 0, resumed.output  # the demonstrations are added again
+    assert load(tmp_path / "sac" / "checkpoints" / "latest.pt").steps == 192
+    for algo, bad, message in [
+        ("ppo", str(archive), "only off-policy agents"),
+        ("sac", str(tmp_path / "nowhere"), "no trajectory dataset"),
+    ]:
+        result = _train(algo, tmp_path / f"bad-{algo}", extra=["--set", f"demos={bad}"])
+        assert result.exit_code == 2 and message in _text(result), result.output
+
+
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
     archive = tmp_path / "archive"
     t = runner.invoke(
