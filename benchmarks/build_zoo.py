@@ -3,19 +3,19 @@
     python benchmarks/build_zoo.py                       # every recipe, into the package's zoo
     python benchmarks/build_zoo.py --only ppo --resume   # continue runs/zoo/ppo where it stopped
 
-For each entry of `RECIPES`: an offline recipe (the Decision Transformer) first plays its match
-archive (`Archive`: tournaments of champions already built, through `arena tournament
---archive`) into ``RUNS/NAME/archive``. Then train with `arena.training.trainer.Trainer` on the
-config that `arena train ALGO --set ...` would build (`arena.training.config.load_config`; an
-offline recipe's with ``--dataset`` its archive) into ``RUNS/NAME`` (``--resume`` continues a
+For each entry of `RECIPES`: a recipe with a match archive (`Archive`: tournaments of champions
+already built, through `arena tournament --archive`) first plays it into ``RUNS/NAME/archive``.
+Then train with `arena.training.trainer.Trainer` on the config that `arena train ALGO --set ...`
+would build (`arena.training.config.load_config`; an offline recipe's with ``--dataset`` its
+archive, an off-policy one's with ``--set demos=`` it) into ``RUNS/NAME`` (``--resume`` continues a
 run directory that exists, within the same budget; a recipe's later legs, `Stage`, resume the
 same run with their overrides), play ``--games`` greedy games of the final checkpoint against
 `random` and against `still` (`arena.training.evaluation.evaluate_checkpoint`, in the env the
 run trained in), write its play-only copy (`agents.checkpoint.export_play_only`: no optimiser
 state) to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the config,
 seed, env options, env steps, CPU and wall time of the training (summed over resumes, the
-archive's games included), the git commit, the figures and, for an offline champion, its
-archive's summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
+archive's games included), the git commit, the figures and, for a champion with an archive,
+its summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
 zoo elsewhere.
 
 CPU time is this process's (`time.process_time`) plus its finished child processes'
@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from agents.checkpoint import export_play_only
+from agents.registry import factory
 from arena import zoo
 from arena.cli.common import sigterm_as_ctrl_c
 from arena.env import ENTRY_POINT
@@ -49,7 +50,7 @@ from arena.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET_FILE = "zoo_build.json"  #: RUN_DIR/zoo_build.json: CPU and wall seconds so far
-ARCHIVE_DIR = "archive"  #: RUN_DIR/archive: an offline recipe's match archive (a dataset)
+ARCHIVE_DIR = "archive"  #: RUN_DIR/archive: a recipe's match archive (a dataset)
 ARCHIVE_FILE = "archive.json"  #: RUN_DIR/archive.json: written once the archive is complete
 
 
@@ -93,7 +94,8 @@ class Recipe:
     seed: int = 0
     steps: int | None = None  #: budget in env steps (offline: gradient updates)
     minutes: float | None = None  #: budget in wall minutes of training
-    archive: Archive | None = None  #: offline agents: the match archive they learn from
+    #: the match archive an offline agent learns from, or an off-policy one replays (``demos``)
+    archive: Archive | None = None
     then: tuple[Stage, ...] = ()  #: legs after the first, in order
 
 
@@ -206,13 +208,14 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.init_std=0.012",
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
-            "agent.actor_lr=3e-5",
+            "agent.actor_lr=1e-4",
             "agent.action_l2=30",
-            *DRILL,
+            "opponent=still",
             "eval.every=50000",
             "workers=0",
         ),
         steps=100_000,
+        archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
     ),
     # No DDPG recipe: the SAC recipe's start and `action_l2` with DDPG (exploration noise
     # 0.012) fell in 64-83% of its episodes from its first updates, and from 20k steps on its
@@ -346,8 +349,9 @@ def train(
     recipe: Recipe, run_dir: Path, resume: bool, extra: list[str], zoo_dir: Path | None = None
 ) -> Trainer:
     """Train (or continue) the recipe's run until its budget is spent; return the trainer.
-    An offline recipe plays its archive first (`make_archive`; ``zoo_dir``: the zoo being
-    built) and trains on it, asking for the archive's target return."""
+    A recipe with an archive plays it first (`make_archive`; ``zoo_dir``: the zoo being
+    built): an offline agent trains on it, asking for the archive's target return; an
+    off-policy one replays it beside its own transitions (``demos``)."""
     budget_path = run_dir / BUDGET_FILE
     used = json.loads(budget_path.read_text()) if budget_path.exists() else {}
     cpu0, wall0 = used.get("cpu_seconds", 0.0), used.get("wall_seconds", 0.0)
@@ -358,13 +362,15 @@ def train(
         trainer = Trainer(resume_config(run_dir, [f"steps={steps}", *extra]), run_dir, resume=True)
     else:
         overrides = [*recipe.overrides, *extra]
-        if recipe.archive is not None:  # `arena train ALGO --dataset RUN_DIR/archive`
-            overrides = [f"dataset={run_dir / ARCHIVE_DIR}", *overrides]
+        offline = factory(recipe.algo).kind == "offline"
+        if recipe.archive is not None:  # `--dataset RUN_DIR/archive` or `--set demos=...`
+            overrides = [f"{'dataset' if offline else 'demos'}={run_dir / ARCHIVE_DIR}", *overrides]
         cfg = load_config(recipe.algo, None, overrides, steps=steps, seed=recipe.seed)
         if recipe.archive is not None:  # played in the env the run trains in
             data = make_archive(recipe.archive, run_dir, cfg.env, zoo_dir or zoo.folder())
-            overrides = [f"agent.target_return={data['target_return']}", *overrides]
-            cfg = load_config(recipe.algo, None, overrides, steps=steps, seed=recipe.seed)
+            if offline:
+                overrides = [f"agent.target_return={data['target_return']}", *overrides]
+                cfg = load_config(recipe.algo, None, overrides, steps=steps, seed=recipe.seed)
         trainer = Trainer(cfg, run_dir)
     budget = float("inf") if recipe.minutes is None else recipe.minutes * 60 - wall0
     cpu_start, start = _cpu_seconds(), time.perf_counter()
