@@ -103,8 +103,9 @@ class RayCastCamera:
         dist_bin = np.minimum((dist * (_BINS / CUTOFF)).astype(np.intp), _BINS - 1)
         return self.lut[cls, dist_bin].reshape(*geomid.shape[:-1], *self.hw, 3)
 
-    def render_all(self, datas: list[mujoco.MjData], out: np.ndarray) -> None:
-        """Both head cameras of every match into `out` ``(N, 2, H, W, 3)``."""
+    def render_all(self, datas: list[mujoco.MjData], out: np.ndarray | None = None) -> np.ndarray:
+        """Both head cameras of every match, ``(N, 2, H, W, 3)`` uint8: into `out` if given,
+        else a fresh array; returned either way."""
         n = len(datas)
         if self._buffers is None or len(self._buffers[0]) != n:
             self._buffers = (np.empty((n, 2, self.n), np.int32), np.empty((n, 2, self.n)))
@@ -112,7 +113,11 @@ class RayCastCamera:
         for i, d in enumerate(datas):
             self.cast(d, 0, geomid[i, 0], dist[i, 0])
             self.cast(d, 1, geomid[i, 1], dist[i, 1])
-        out[...] = self.shade(geomid, dist)
+        images = self.shade(geomid, dist)  # a fresh array
+        if out is None:
+            return images
+        out[...] = images
+        return out
 
     def render(self, data: mujoco.MjData, viewer: int, out: np.ndarray) -> None:
         """Fighter `viewer`'s image into `out` ((H, W, 3) uint8)."""
@@ -162,11 +167,16 @@ class OpenGLCamera:
         finally:
             self.model.geom_rgba[:] = original
 
-    def render_all(self, datas: list[mujoco.MjData], out: np.ndarray) -> None:
-        """Both head cameras of every match into `out` ``(N, 2, H, W, 3)``."""
+    def render_all(self, datas: list[mujoco.MjData], out: np.ndarray | None = None) -> np.ndarray:
+        """Both head cameras of every match, ``(N, 2, H, W, 3)`` uint8: into `out` if given,
+        else a fresh array; returned either way."""
+        if out is None:
+            h, w = self.renderer.height, self.renderer.width
+            out = np.empty((len(datas), 2, h, w, 3), np.uint8)
         for i, d in enumerate(datas):
             self.render(d, 0, out[i, 0])
             self.render(d, 1, out[i, 1])
+        return out
 
     def close(self) -> None:
         self.renderer.close()

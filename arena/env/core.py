@@ -53,6 +53,12 @@ def _unstable_warnings(d: mujoco.MjData) -> int:
     return int(n[_BADQACC] + n[_BADQPOS] + n[_BADQVEL])
 
 
+# The step path calls ufunc reductions directly: ``a.any()`` and friends go through a Python
+# wrapper that costs about a microsecond per call on these tiny arrays, and the same C reduction.
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
+_max, _sum = np.maximum.reduce, np.add.reduce
+
+
 # Event codes of a contact pair, see `_event_table`.
 _NO_EVENT, _HIT, _BLOCK = 0, 1, 2
 
@@ -194,11 +200,23 @@ class SwordfightCore:
             ],
             axis=1,
         )  # (2, D)
-        self._torso_xy = nq + nv + L.world_sensor[:, 0, :2]  # (2, 2)
-        self._head_z = nq + nv + L.world_sensor[:, 1, 2]  # (2,)
-        self._pelvis_z = nq + nv + L.world_sensor[:, 2, 2]  # (2,)
+        # One gather reads the observation and the reward features: proprio columns, then
+        # torso x, y, head z, pelvis z (world frame).
+        self._gather_index = np.concatenate(
+            [
+                self._proprio_index,
+                nq + nv + L.world_sensor[:, 0, :2],
+                nq + nv + L.world_sensor[:, 1, 2:3],
+                nq + nv + L.world_sensor[:, 2, 2:3],
+            ],
+            axis=1,
+        )  # (2, D + 4)
         self._is_sword = L.geom_kind == KIND_SWORD
         self._proprio_dim = self.config.proprio_dim
+        # Each match's state arrays, as views (MuJoCo allocates them once; a reset keeps them).
+        self._state_views = [(d.qpos, d.qvel, d.sensordata) for d in self.datas]
+        self._neg_ctrl_low = -L.ctrl_low
+        self._no_winner = np.full(n, -1)
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -248,8 +266,8 @@ class SwordfightCore:
         Piecewise linear so that the zero action is the upright reference pose (joint angle 0):
         [-1, 0] spans [low, 0] and [0, 1] spans [0, high] of each joint's range.
         """
-        L = self.layout
-        return np.where(actions >= 0, actions * L.ctrl_high, -actions * L.ctrl_low)
+        # a * (-low) is bit for bit -a * low: IEEE negation is exact.
+        return actions * np.where(actions >= 0, self.layout.ctrl_high, self._neg_ctrl_low)
 
     def validate_actions(self, actions: np.ndarray) -> np.ndarray:
         """Check shape and finiteness (raising ValueError naming the fighter), then clip."""
@@ -257,10 +275,11 @@ class SwordfightCore:
         expected = (self.num_matches, 2, NU)
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
-        if not np.isfinite(actions).all():
+        if not _all(np.isfinite(actions), axis=None):
             m, f = np.argwhere(~np.isfinite(actions).all(axis=2))[0]
             raise ValueError(f"action for fighter {FIGHTERS[f]!r} (match {m}) holds NaN or inf")
-        return np.minimum(np.maximum(actions, -1.0), 1.0)
+        clipped = np.maximum(actions, -1.0)
+        return np.minimum(clipped, 1.0, out=clipped)
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> dict[str, Any]:
@@ -282,7 +301,7 @@ class SwordfightCore:
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, Any]]] = [[] for _ in range(n)]
         skip = self.config.frame_skip
-        for i in range(n) if running.all() else np.flatnonzero(running):
+        for i in range(n) if _all(running) else np.flatnonzero(running):
             d = self.datas[i]
             d.ctrl[L.actuator] = ctrl[i]
             # (mj_step2, mj_step1) x frame_skip, as dm_control steps: the same work as mj_step,
@@ -294,7 +313,7 @@ class SwordfightCore:
             mujoco.mj_step1(m, d)
             # On NaN or huge values MuJoCo warns and resets the data (the counts restart at
             # reset); also catch a blow-up short of its limits (NaN compares false and fails).
-            if _unstable_warnings(d) or not np.abs(d.qvel).max() < _DIVERGED_SPEED:
+            if _unstable_warnings(d) or not _max(np.abs(self._state_views[i][1])) < _DIVERGED_SPEED:
                 self.diverged[i] = True
                 continue
             if d.ncon:
@@ -312,19 +331,19 @@ class SwordfightCore:
             feats["head_above_pelvis"],
             dist_prev,
             self.dist,
-            (actions * actions).sum(axis=2) / NU,
+            _sum(actions * actions, axis=2) / NU,
         )
-        frozen = ~running | self.diverged
-        if frozen.any():
+        frozen = ~live
+        if _any(frozen):
             terms[frozen] = 0.0
-        reward = terms.sum(axis=2)
-        knocked = down.any(axis=1)
-        terminated = running & ((self.score.max(axis=1) >= self.config.hits_to_win) | knocked)
+        reward = _sum(terms, axis=2)
+        knocked = _any(down, axis=1)
+        terminated = running & ((_max(self.score, axis=1) >= self.config.hits_to_win) | knocked)
         truncated = running & ~terminated & ((self.steps >= self.config.max_steps) | self.diverged)
         ended = terminated | truncated
         self.done |= ended
-        winner = np.full(n, -1)  # only meaningful where a match ended
-        if ended.any():
+        winner = self._no_winner.copy()  # -1: only meaningful where a match ended
+        if _any(ended):
             lead = self.score[:, 0] - self.score[:, 1]
             winner[lead > 0], winner[lead < 0] = 0, 1
             one_down = down[:, 0] != down[:, 1]
@@ -346,7 +365,7 @@ class SwordfightCore:
 
     def _contacts(self, i: int, d: mujoco.MjData, new_hits: np.ndarray, events: list) -> None:
         pairs = d.contact.geom[: d.ncon]  # (ncon, 2)
-        if not self._is_sword[pairs].any() and not self.touching[i].any():
+        if not _any(self._is_sword[pairs], axis=None) and not _any(self.touching[i], axis=None):
             return  # the common case: feet on the floor, no blade touching anything
         touching = np.zeros((2, 3), bool)
         first_target = [[-1, -1, -1], [-1, -1, -1]]
@@ -385,20 +404,20 @@ class SwordfightCore:
     # ------------------------------------------------------------------ observations
     def observe(self) -> dict[str, np.ndarray]:
         """Fresh observations of every match: {"vision": (N,2,H,W,3) uint8, "proprio": (N,2,D)}."""
-        n, cfg, nq, nv = self.num_matches, self.config, self.model.nq, self.model.nv
+        n, D = self.num_matches, self._proprio_dim
         raw = np.empty((n, self._raw_width))
-        vision = np.empty((n, 2, cfg.camera_height, cfg.camera_width, 3), np.uint8)
-        for i, d in enumerate(self.datas):
-            raw[i, :nq], raw[i, nq : nq + nv], raw[i, nq + nv :] = d.qpos, d.qvel, d.sensordata
-        self.camera.render_all(self.datas, vision)
-        proprio = raw[:, self._proprio_index].astype(np.float32)  # layout: proprio_names()
-        if not np.isfinite(proprio).all():  # no NaN ever reaches an observation
+        for i, state in enumerate(self._state_views):
+            np.concatenate(state, out=raw[i])  # [qpos | qvel | sensordata]
+        vision = self.camera.render_all(self.datas)
+        gathered = raw[:, self._gather_index]  # (N, 2, D + 4)
+        proprio = gathered[..., :D].astype(np.float32)  # layout: proprio_names()
+        if not _all(np.isfinite(proprio), axis=None):  # no NaN ever reaches an observation
             np.nan_to_num(proprio, copy=False, nan=0.0, posinf=1e6, neginf=-1e6)
-        torso_xy = raw[:, self._torso_xy]  # (N, 2, 2)
-        head = raw[:, self._head_z]
+        head = gathered[..., D + 2]  # (N, 2)
+        torso_dxy = gathered[:, 0, D : D + 2] - gathered[:, 1, D : D + 2]  # (N, 2) red - blue
         self._features = {
-            "dist": np.hypot(*(torso_xy[:, 0] - torso_xy[:, 1]).T),
-            "head_above_pelvis": head - raw[:, self._pelvis_z],
+            "dist": np.hypot(torso_dxy[:, 0], torso_dxy[:, 1]),
+            "head_above_pelvis": head - gathered[..., D + 3],
             "head_height": head,
         }
         return {"vision": vision, "proprio": proprio}

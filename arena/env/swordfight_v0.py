@@ -104,6 +104,8 @@ __all__ = ["parallel_env", "env", "raw_env", "SwordfightParallelEnv", "END_REASO
 #: the episode runs).
 END_REASONS = ("", "hits_to_win", "knockdown", "time_limit", "diverged")
 
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))  # actions taken without a conversion
+
 _SHAPE_KINDS = {
     mujoco.mjtGeom.mjGEOM_CAPSULE: "capsule",
     mujoco.mjtGeom.mjGEOM_BOX: "box",
@@ -137,6 +139,7 @@ class SwordfightParallelEnv(ParallelEnv):
         self.numeric_infos = bool(numeric_infos)
         self.core = SwordfightCore(self.config, num_matches=1)
         self.possible_agents = list(FIGHTERS)
+        self._agent_set = frozenset(FIGHTERS)
         self.agents: list[str] = []
         self._obs_space = observation_space(self.config)
         self._act_space = spaces.Box(-1.0, 1.0, (NU,), np.float32)
@@ -206,29 +209,31 @@ class SwordfightParallelEnv(ParallelEnv):
                 end_reason = "time_limit"
         if self.numeric_infos:
             return self._numeric_infos(out, score, blocks, end_reason)
-        shared = {
-            "score": dict(zip(FIGHTERS, score, strict=True)),
-            "events": list(out["events"][0]) if out else [],
-            "diverged": bool(core.diverged[0]),
-            "step": int(core.steps[0]),
-        }
+        events = out["events"][0] if out else ()
+        diverged, step = bool(core.diverged[0]), int(core.steps[0])
+        winner = None
         if end_reason:
             w = int(out["winner"][0])
-            shared["winner"] = None if w < 0 else FIGHTERS[w]
-            shared["end_reason"] = end_reason
+            winner = None if w < 0 else FIGHTERS[w]
         terms = out["terms"][0].tolist() if out else [[0.0] * len(TERMS)] * 2
-        return {
-            a: {
-                **shared,
-                "score": dict(shared["score"]),
-                "events": list(shared["events"]),
-                "hits": score[f],
-                "blocks": blocks[f],
-                "down": bool(out["down"][0][f]) if out else False,
-                "reward_terms": dict(zip(TERMS, terms[f], strict=True)),
+        down = out["down"][0].tolist() if out else [False, False]
+        infos = {}
+        for f, a in enumerate(FIGHTERS):  # each agent's info its own dicts and lists
+            info = {
+                "score": dict(zip(FIGHTERS, score, strict=True)),
+                "events": list(events),
+                "diverged": diverged,
+                "step": step,
             }
-            for f, a in enumerate(FIGHTERS)
-        }
+            if end_reason:
+                info["winner"] = winner
+                info["end_reason"] = end_reason
+            info["hits"] = score[f]
+            info["blocks"] = blocks[f]
+            info["down"] = down[f]
+            info["reward_terms"] = dict(zip(TERMS, terms[f], strict=True))
+            infos[a] = info
+        return infos
 
     def _numeric_infos(
         self, out: dict | None, score: list[int], blocks: list[int], end_reason: str
@@ -256,18 +261,26 @@ class SwordfightParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"no action for fighter(s) {missing}")
-        unknown = [a for a in actions if a not in self.agents]
-        if unknown:
-            raise ValueError(f"actions for unknown agent(s) {unknown}; agents are {self.agents}")
+        # While it runs, every fighter is an agent: a dict with exactly their keys is the norm.
+        if type(actions) is not dict or actions.keys() != self._agent_set:
+            missing = [a for a in self.agents if a not in actions]
+            if missing:
+                raise ValueError(f"no action for fighter(s) {missing}")
+            unknown = [a for a in actions if a not in self.agents]
+            if unknown:
+                raise ValueError(
+                    f"actions for unknown agent(s) {unknown}; agents are {self.agents}"
+                )
         batch = np.empty((1, 2, NU))
         for f, a in enumerate(FIGHTERS):
-            if np.iscomplexobj(actions[a]):
+            act = actions[a]
+            if type(act) is np.ndarray and act.dtype in _FLOATS and act.shape == (NU,):
+                batch[0, f] = act  # the common case, cast as np.asarray(act, np.float64) would
+                continue
+            if np.iscomplexobj(act):
                 raise ValueError(f"action for fighter {a!r} must be real numbers, got complex")
             try:
-                act = np.asarray(actions[a], dtype=np.float64)
+                act = np.asarray(act, dtype=np.float64)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"action for fighter {a!r} is not numbers: {exc}") from None
             if act.shape != (NU,):
