@@ -47,10 +47,8 @@ _BADQACC, _BADQPOS, _BADQVEL = (
 )
 
 
-def _unstable_warnings(d: mujoco.MjData) -> int:
-    """How often MuJoCo has found this data unstable (it warns, then resets the data)."""
-    n = d.warning.number
-    return int(n[_BADQACC] + n[_BADQPOS] + n[_BADQVEL])
+#: indices into ``MjData.warning.number`` of the warnings that mean the simulation blew up
+_UNSTABLE = np.array([_BADQACC, _BADQPOS, _BADQVEL])
 
 
 # The step path calls ufunc reductions directly: ``a.any()`` and friends go through a Python
@@ -215,6 +213,8 @@ class SwordfightCore:
         self._proprio_dim = self.config.proprio_dim
         # Each match's state arrays, as views (MuJoCo allocates them once; a reset keeps them).
         self._state_views = [(d.qpos, d.qvel, d.sensordata) for d in self.datas]
+        self._ctrl_views = [d.ctrl for d in self.datas]
+        self._warning_counts = [d.warning.number for d in self.datas]
         self._neg_ctrl_low = -L.ctrl_low
         self._no_winner = np.full(n, -1)
 
@@ -303,7 +303,7 @@ class SwordfightCore:
         skip = self.config.frame_skip
         for i in range(n) if _all(running) else np.flatnonzero(running):
             d = self.datas[i]
-            d.ctrl[L.actuator] = ctrl[i]
+            self._ctrl_views[i][L.actuator] = ctrl[i]
             # (mj_step2, mj_step1) x frame_skip, as dm_control steps: the same work as mj_step,
             # but it ends with positions, sensors, cameras and contacts computed for the state
             # reached, not one physics step behind it. The middle pairs are whole mj_steps.
@@ -313,7 +313,8 @@ class SwordfightCore:
             mujoco.mj_step1(m, d)
             # On NaN or huge values MuJoCo warns and resets the data (the counts restart at
             # reset); also catch a blow-up short of its limits (NaN compares false and fails).
-            if _unstable_warnings(d) or not _max(np.abs(self._state_views[i][1])) < _DIVERGED_SPEED:
+            qvel, warnings = self._state_views[i][1], self._warning_counts[i]
+            if _any(warnings[_UNSTABLE]) or not _max(np.abs(qvel)) < _DIVERGED_SPEED:
                 self.diverged[i] = True
                 continue
             if d.ncon:

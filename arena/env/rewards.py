@@ -57,11 +57,11 @@ def reward_terms(
     ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step; ``down[..., f]`` is
     1 where fighter f was knocked down this step."""
     raw = np.empty((*head_above_pelvis.shape, len(TERMS)))
-    raw[..., 0] = new_hits - new_hits[..., ::-1]
-    down = down.astype(float)
-    raw[..., 1] = down[..., ::-1] - down
+    # Each term computed straight into its column (the env steps this every step: no temporaries).
+    np.subtract(new_hits, new_hits[..., ::-1], out=raw[..., 0])
+    np.subtract(down[..., ::-1], down, out=raw[..., 1], dtype=float)
     raw[..., 2] = head_above_pelvis
-    raw[..., 3] = (dist_prev - dist_now)[..., None]
+    np.subtract(dist_prev[..., None], dist_now[..., None], out=raw[..., 3])
     raw[..., 4] = action_sq
     raw *= weights
     return raw
