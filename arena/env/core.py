@@ -47,8 +47,10 @@ _BADQACC, _BADQPOS, _BADQVEL = (
 )
 
 
-#: indices into ``MjData.warning.number`` of the warnings that mean the simulation blew up
-_UNSTABLE = np.array([_BADQACC, _BADQPOS, _BADQVEL])
+#: the slice of ``MjData.warning.number`` holding the warnings that mean the simulation blew up
+#: (MuJoCo numbers them next to each other)
+_UNSTABLE = slice(min(_BADQACC, _BADQPOS, _BADQVEL), max(_BADQACC, _BADQPOS, _BADQVEL) + 1)
+assert _UNSTABLE.stop - _UNSTABLE.start == 3
 
 
 # The step path calls ufunc reductions directly: ``a.any()`` and friends go through a Python
@@ -301,7 +303,8 @@ class SwordfightCore:
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, Any]]] = [[] for _ in range(n)]
         skip = self.config.frame_skip
-        for i in range(n) if _all(running) else np.flatnonzero(running):
+        all_running = bool(_all(running))
+        for i in range(n) if all_running else np.flatnonzero(running):
             d = self.datas[i]
             self._ctrl_views[i][L.actuator] = ctrl[i]
             # (mj_step2, mj_step1) x frame_skip, as dm_control steps: the same work as mj_step,
@@ -324,7 +327,10 @@ class SwordfightCore:
         feats = self._features
         live = running & ~self.diverged
         down = live[:, None] & (feats["head_height"] < self.config.knockdown_height)
-        dist_prev, self.dist = self.dist, np.where(running, feats["dist"], self.dist)
+        dist_prev = self.dist
+        self.dist = (
+            feats["dist"].copy() if all_running else np.where(running, feats["dist"], dist_prev)
+        )
         terms = reward_terms(
             self.reward_weights,
             new_hits,
@@ -365,8 +371,10 @@ class SwordfightCore:
         }
 
     def _contacts(self, i: int, d: mujoco.MjData, new_hits: np.ndarray, events: list) -> None:
-        pairs = d.contact.geom[: d.ncon]  # (ncon, 2)
-        if not _any(self._is_sword[pairs], axis=None) and not _any(self.touching[i], axis=None):
+        pairs = d.contact.geom  # (ncon, 2)
+        if not _any(self._is_sword.take(pairs), axis=None) and not _any(
+            self.touching[i], axis=None
+        ):
             return  # the common case: feet on the floor, no blade touching anything
         touching = np.zeros((2, 3), bool)
         first_target = [[-1, -1, -1], [-1, -1, -1]]

@@ -275,7 +275,7 @@ class SwordfightParallelEnv(ParallelEnv):
         for f, a in enumerate(FIGHTERS):
             act = actions[a]
             if type(act) is np.ndarray and act.dtype in _FLOATS and act.shape == (NU,):
-                batch[0, f] = act  # the common case, cast as np.asarray(act, np.float64) would
+                batch[0, f] = act  # the common case: the assignment casts as np.asarray would
                 continue
             if np.iscomplexobj(act):
                 raise ValueError(f"action for fighter {a!r} must be real numbers, got complex")
