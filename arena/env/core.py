@@ -47,16 +47,11 @@ _BADQACC, _BADQPOS, _BADQVEL = (
 )
 
 
-#: the slice of ``MjData.warning.number`` holding the warnings that mean the simulation blew up
-#: (MuJoCo numbers them next to each other)
-_UNSTABLE = slice(min(_BADQACC, _BADQPOS, _BADQVEL), max(_BADQACC, _BADQPOS, _BADQVEL) + 1)
-assert _UNSTABLE.stop - _UNSTABLE.start == 3
-
-
-# The step path calls ufunc reductions directly: ``a.any()`` and friends go through a Python
-# wrapper that costs about a microsecond per call on these tiny arrays, and the same C reduction.
-_any, _all = np.logical_or.reduce, np.logical_and.reduce
-_max, _sum = np.maximum.reduce, np.add.reduce
+# The step path works on tiny arrays, where the call costs more than the work: it tests boolean
+# arrays with `np.count_nonzero` (about 3x cheaper than ``.any()``/``.all()``) and calls ufunc
+# reductions directly (``a.sum()`` and friends go through a Python wrapper to the same C loop).
+_count = np.count_nonzero
+_any, _max, _sum = np.logical_or.reduce, np.maximum.reduce, np.add.reduce
 
 
 # Event codes of a contact pair, see `_event_table`.
@@ -277,7 +272,7 @@ class SwordfightCore:
         expected = (self.num_matches, 2, NU)
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
-        if not _all(np.isfinite(actions), axis=None):
+        if _count(np.isfinite(actions)) != actions.size:
             m, f = np.argwhere(~np.isfinite(actions).all(axis=2))[0]
             raise ValueError(f"action for fighter {FIGHTERS[f]!r} (match {m}) holds NaN or inf")
         clipped = np.maximum(actions, -1.0)
@@ -303,7 +298,7 @@ class SwordfightCore:
         new_hits = np.zeros((n, 2))
         events: list[list[dict[str, Any]]] = [[] for _ in range(n)]
         skip = self.config.frame_skip
-        all_running = bool(_all(running))
+        all_running = _count(running) == n
         for i in range(n) if all_running else np.flatnonzero(running):
             d = self.datas[i]
             self._ctrl_views[i][L.actuator] = ctrl[i]
@@ -316,8 +311,9 @@ class SwordfightCore:
             mujoco.mj_step1(m, d)
             # On NaN or huge values MuJoCo warns and resets the data (the counts restart at
             # reset); also catch a blow-up short of its limits (NaN compares false and fails).
-            qvel, warnings = self._state_views[i][1], self._warning_counts[i]
-            if _any(warnings[_UNSTABLE]) or not _max(np.abs(qvel)) < _DIVERGED_SPEED:
+            warned = self._warning_counts[i]  # MuJoCo counts warnings, then resets the data
+            unstable = warned[_BADQACC] or warned[_BADQPOS] or warned[_BADQVEL]
+            if unstable or not _max(np.abs(self._state_views[i][1])) < _DIVERGED_SPEED:
                 self.diverged[i] = True
                 continue
             if d.ncon:
@@ -341,7 +337,7 @@ class SwordfightCore:
             _sum(actions * actions, axis=2) / NU,
         )
         frozen = ~live
-        if _any(frozen):
+        if _count(frozen):
             terms[frozen] = 0.0
         reward = _sum(terms, axis=2)
         knocked = _any(down, axis=1)
@@ -350,7 +346,7 @@ class SwordfightCore:
         ended = terminated | truncated
         self.done |= ended
         winner = self._no_winner.copy()  # -1: only meaningful where a match ended
-        if _any(ended):
+        if _count(ended):
             lead = self.score[:, 0] - self.score[:, 1]
             winner[lead > 0], winner[lead < 0] = 0, 1
             one_down = down[:, 0] != down[:, 1]
@@ -372,9 +368,7 @@ class SwordfightCore:
 
     def _contacts(self, i: int, d: mujoco.MjData, new_hits: np.ndarray, events: list) -> None:
         pairs = d.contact.geom  # (ncon, 2)
-        if not _any(self._is_sword.take(pairs), axis=None) and not _any(
-            self.touching[i], axis=None
-        ):
+        if not _count(self._is_sword.take(pairs)) and not _count(self.touching[i]):
             return  # the common case: feet on the floor, no blade touching anything
         touching = np.zeros((2, 3), bool)
         first_target = [[-1, -1, -1], [-1, -1, -1]]
@@ -420,7 +414,7 @@ class SwordfightCore:
         vision = self.camera.render_all(self.datas)
         gathered = raw[:, self._gather_index]  # (N, 2, D + 4)
         proprio = gathered[..., :D].astype(np.float32)  # layout: proprio_names()
-        if not _all(np.isfinite(proprio), axis=None):  # no NaN ever reaches an observation
+        if _count(np.isfinite(proprio)) != proprio.size:  # no NaN ever reaches an observation
             np.nan_to_num(proprio, copy=False, nan=0.0, posinf=1e6, neginf=-1e6)
         head = gathered[..., D + 2]  # (N, 2)
         torso_dxy = gathered[:, 0, D : D + 2] - gathered[:, 1, D : D + 2]  # (N, 2) red - blue
