@@ -299,6 +299,7 @@ class SwordfightCore:
         events: list[list[dict[str, Any]]] = [[] for _ in range(n)]
         skip = self.config.frame_skip
         all_running = _count(running) == n
+        blew_up = False
         for i in range(n) if all_running else np.flatnonzero(running):
             d = self.datas[i]
             self._ctrl_views[i][L.actuator] = ctrl[i]
@@ -314,15 +315,19 @@ class SwordfightCore:
             warned = self._warning_counts[i]  # MuJoCo counts warnings, then resets the data
             unstable = warned[_BADQACC] or warned[_BADQPOS] or warned[_BADQVEL]
             if unstable or not _max(np.abs(self._state_views[i][1])) < _DIVERGED_SPEED:
-                self.diverged[i] = True
+                self.diverged[i] = blew_up = True
                 continue
             if d.ncon:
                 self._contacts(i, d, new_hits, events[i])
-        self.steps += running
+        # The common case, every match running and none blown up, skips the masks below (a match
+        # that blew up earlier is done, so it is not running).
+        all_live = all_running and not blew_up
+        self.steps += 1 if all_running else running
         obs = self.observe()
         feats = self._features
-        live = running & ~self.diverged
-        down = live[:, None] & (feats["head_height"] < self.config.knockdown_height)
+        knocked_down = feats["head_height"] < self.config.knockdown_height
+        live = running if all_live else running & ~self.diverged
+        down = knocked_down if all_live else live[:, None] & knocked_down
         dist_prev = self.dist
         self.dist = (
             feats["dist"].copy() if all_running else np.where(running, feats["dist"], dist_prev)
@@ -336,13 +341,19 @@ class SwordfightCore:
             self.dist,
             _sum(actions * actions, axis=2) / NU,
         )
-        frozen = ~live
-        if _count(frozen):
-            terms[frozen] = 0.0
+        if not all_live:
+            frozen = ~live
+            if _count(frozen):
+                terms[frozen] = 0.0
         reward = _sum(terms, axis=2)
         knocked = _any(down, axis=1)
-        terminated = running & ((_max(self.score, axis=1) >= self.config.hits_to_win) | knocked)
-        truncated = running & ~terminated & ((self.steps >= self.config.max_steps) | self.diverged)
+        terminated = (_max(self.score, axis=1) >= self.config.hits_to_win) | knocked
+        timeout = self.steps >= self.config.max_steps
+        if all_live:
+            truncated = ~terminated & timeout
+        else:
+            terminated &= running
+            truncated = running & ~terminated & (timeout | self.diverged)
         ended = terminated | truncated
         self.done |= ended
         winner = self._no_winner.copy()  # -1: only meaningful where a match ended

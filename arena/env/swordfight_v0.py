@@ -292,7 +292,8 @@ class SwordfightParallelEnv(ParallelEnv):
         self._last = out["obs"]
         ended = bool(out["ended"][0])
         obs = self._split(out["obs"])
-        rewards = dict(zip(FIGHTERS, out["reward"][0].tolist(), strict=True))
+        reward = out["reward"][0].tolist()
+        rewards = {a: reward[f] for f, a in enumerate(FIGHTERS)}
         terminated = dict.fromkeys(FIGHTERS, bool(out["terminated"][0]))
         truncated = dict.fromkeys(FIGHTERS, bool(out["truncated"][0]))
         infos = self._infos(out)
