@@ -312,7 +312,7 @@ class SwordfightCore:
             mujoco.mj_step1(m, d)
             # On NaN or huge values MuJoCo warns and resets the data (the counts restart at
             # reset); also catch a blow-up short of its limits (NaN compares false and fails).
-            warned = self._warning_counts[i]  # MuJoCo counts warnings, then resets the data
+            warned = self._warning_counts[i]
             unstable = warned[_BADQACC] or warned[_BADQPOS] or warned[_BADQVEL]
             if unstable or not _max(np.abs(self._state_views[i][1])) < _DIVERGED_SPEED:
                 self.diverged[i] = blew_up = True
