@@ -135,7 +135,7 @@ LEAGUE = Stage(3_000_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
-    # minutes here), then `REAL_START`.
+    # minutes here), then `REAL_START` and `LEAGUE` (3M env steps, 121 CPU minutes in all).
     Recipe(
         "ppo",
         "ppo",

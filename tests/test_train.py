@@ -192,6 +192,17 @@ def test_ctrl_c_leaves_a_loadable_checkpoint(tmp_path):
         trainer.fit(progress)
     agent = load(tmp_path / "run" / "checkpoints" / "latest.pt")
     assert agent.steps == 128
+
+    def cleanup_fails(m):  # Ctrl-C inside a context manager whose exit then raises
+        try:
+            raise KeyboardInterrupt
+        finally:
+            raise RuntimeError("Converting a tensordict to boolean value is not permitted")
+
+    resumed = Trainer(replace(cfg, steps=10_000), tmp_path / "run", resume=True)
+    with pytest.raises(KeyboardInterrupt):
+        resumed.fit(cleanup_fails)
+    assert load(tmp_path / "run" / "checkpoints" / "latest.pt").steps == 192
     # short of its target: no final evaluation
     assert json.loads((tmp_path / "run" / "elo.json").read_text())["games"] == []
 

@@ -495,6 +495,13 @@ class Trainer:
             raise
         except OSError as exc:  # the run directory stopped taking writes (metrics, pool, ...)
             raise self.write_failure(exc) from None
+        except Exception as exc:
+            # Ctrl-C (or `kill`) landing inside a library's context manager can come out as the
+            # error its cleanup raised (tensordict's `to_module` does); it is still a stop.
+            if not _interrupted(exc):
+                raise
+            self.save_checkpoint()
+            raise KeyboardInterrupt from exc
         self.save_checkpoint()
         return {
             "steps": self.agent.steps,
@@ -503,3 +510,15 @@ class Trainer:
             "run_dir": str(self.run.root),
             "algo": self.config.algo,
         }
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether `exc` was raised while a KeyboardInterrupt was being handled."""
+    seen: set[int] = set()
+    cause = exc.__context__
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__context__
+    return False
