@@ -217,26 +217,12 @@ RECIPES: tuple[Recipe, ...] = (
         steps=100_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
     ),
-    # DDPG: the SAC recipe's start, demonstrations and behaviour term, with exploration noise
-    # 0.012 (SAC's std). Without the demonstrations it fell in 64-83% of its episodes from its
-    # first updates, and from 20k steps on its critic diverged (Q near 110 at 50k);
+    # No DDPG recipe. The SAC recipe's start and `action_l2` with DDPG (exploration noise
+    # 0.012) fell in 64-83% of its episodes from its first updates, and from 20k steps on its
+    # critic diverged (Q near 110 at 50k). With the SAC recipe's demonstrations as well (actor
+    # lr 1e-4) its Q doubled every 3k steps from the first updates (0.04 at 7k, 1.4 at 18k, 26
+    # at 25k, for returns of about 1) and it fell in every episode from 20k on; stopped at 25k.
     # docs/benchmarks.md "SAC and DDPG".
-    Recipe(
-        "ddpg",
-        "ddpg",
-        overrides=(
-            *OFF_POLICY_START,
-            "agent.utd_ratio=0.5",
-            "agent.exploration_noise=0.012",
-            "agent.actor_lr=1e-4",
-            "agent.action_l2=30",
-            "opponent=still",
-            "eval.every=50000",
-            "workers=0",
-        ),
-        steps=100_000,
-        archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
-    ),
 )
 
 
