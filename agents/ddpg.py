@@ -43,7 +43,7 @@ from agents.off_policy import (
     QNetwork,
     action_dim_of,
     behaviour,
-    behaviour_action,
+    behaviour_loss,
     clip_and_step,
     init_output_layer,
     trainable,
@@ -181,8 +181,8 @@ class DDPGAgent(OffPolicyAgent):
             obs = sample.select("observation").detach()
             with lm.actor_network_params.to_module(lm.actor_network):
                 action = lm.actor_network(obs)["action"]
-            behaviour = behaviour_action(sample)
-            loss_actor = loss_actor + cfg.action_l2 * (action - behaviour).square().mean()
+            pull = behaviour_loss(action, sample, cfg.behaviour_on_own_rows)
+            loss_actor = loss_actor + cfg.action_l2 * pull
         self.actor_optim.zero_grad(set_to_none=True)
         loss_actor.backward()
         clip_and_step(self.actor_optim, cfg.max_grad_norm)

@@ -273,6 +273,17 @@ def behaviour_action(sample: TensorDictBase) -> torch.Tensor:
     return action * sample.get(DEMO_KEY).unsqueeze(-1).to(action.dtype)
 
 
+def behaviour_loss(action: torch.Tensor, sample: TensorDictBase, own_rows: bool) -> torch.Tensor:
+    """The mean of ``(a - b)^2`` over the rows of `sample` and the actuators, ``a`` the actor's
+    `action` and ``b`` the row's `behaviour_action`; over the demonstrations' rows only where
+    `sample` has some and not `own_rows` (`OffPolicyConfig.behaviour_on_own_rows`)."""
+    squared = (action - behaviour_action(sample)).square().mean(-1)  # (B,)
+    if own_rows or DEMO_KEY not in sample.keys():
+        return squared.mean()
+    demo = sample.get(DEMO_KEY).to(squared.dtype)
+    return (squared * demo).sum() / demo.sum().clamp(min=1.0)
+
+
 @torch.no_grad()
 def sync_obs_stats(source: ObsEncoder, *params: TensorDictBase) -> None:
     """Copy `source`'s normaliser statistics into every encoder copy held in `params`.
@@ -416,6 +427,10 @@ class OffPolicyConfig:
     full step size, swings the actor to the action bounds within a few hundred updates (SAC:
     shared-encoder layout only). On a demonstration's rows the behaviour is the demonstrated
     action (TD3+BC proper)."""
+    behaviour_on_own_rows: bool = True
+    """With demonstrations: `action_l2` also pulls the actor towards the zero action on the
+    agent's own rows (False: on the demonstrations' rows only, towards their actions, so the
+    two do not pull the actor apart on states both visit)."""
     demo_ratio: float = 0.5
     """Share of every replay sample drawn from the demonstrations, for a run that has some
     (``arena train --set demos=DATASET``): RLPD's symmetric sampling (Ball et al. 2023) at

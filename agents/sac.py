@@ -57,7 +57,7 @@ from agents.off_policy import (
     QNetwork,
     action_dim_of,
     behaviour,
-    behaviour_action,
+    behaviour_loss,
     clip_and_step,
     init_output_layer,
     trainable,
@@ -191,7 +191,7 @@ class SharedEncoderSACLoss(nn.Module):
     Polyak target heads and ``log_alpha``. ``forward(sample)`` returns the same named terms as
     torchrl's `SACLoss`: ``loss_qvalue`` (``sum_i mean_b (Q_i(s, a) - y)^2``), ``loss_actor``
     (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``, plus ``action_l2`` times
-    the mean of ``(a - b)^2``, b the row's `behaviour_action`), ``loss_alpha``
+    `behaviour_loss`), ``loss_alpha``
     (``-mean_b log_alpha * (log pi + target_entropy)``), ``alpha`` and ``entropy``. The three
     losses touch disjoint parameters, so one backward pass on their sum trains each part.
     """
@@ -206,10 +206,11 @@ class SharedEncoderSACLoss(nn.Module):
         target_entropy: float,
         backup_entropy: bool = True,
         action_l2: float = 0.0,
+        behaviour_on_own_rows: bool = True,
     ):
         super().__init__()
         self.actor, self.critic = actor, critic
-        self.action_l2 = action_l2
+        self.action_l2, self.behaviour_on_own_rows = action_l2, behaviour_on_own_rows
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(alpha_init)))
         self.gamma, self.target_entropy = gamma, target_entropy
@@ -253,8 +254,8 @@ class SharedEncoderSACLoss(nn.Module):
         alpha = self.log_alpha.exp().detach()
         loss_actor = (alpha * log_pi - q_pi).mean()
         if self.action_l2:
-            behaviour = behaviour_action(sample)
-            loss_actor = loss_actor + self.action_l2 * (action - behaviour).square().mean()
+            pull = behaviour_loss(action, sample, self.behaviour_on_own_rows)
+            loss_actor = loss_actor + self.action_l2 * pull
         log_pi = log_pi.detach()
         loss_alpha = -(self.log_alpha * (log_pi + self.target_entropy)).mean()
         return {
@@ -324,6 +325,7 @@ class SACAgent(OffPolicyAgent):
                 target_entropy=target_entropy,
                 backup_entropy=cfg.backup_entropy,
                 action_l2=cfg.action_l2,
+                behaviour_on_own_rows=cfg.behaviour_on_own_rows,
             )
             actor_params = list(actor_net.head.parameters())
             critic_params = [*actor_net.encoder.parameters(), *twin.parameters()]

@@ -15,6 +15,7 @@ from agents.off_policy import (
     DEMO_KEY,
     FrameReplay,
     behaviour_action,
+    behaviour_loss,
     demonstrations,
     to_replay,
 )
@@ -595,6 +596,10 @@ def test_a_sample_holds_demo_ratio_of_demonstrations(algo, tmp_path):
     b = behaviour_action(sample)
     torch.testing.assert_close(b[sample[DEMO_KEY]], sample["action"][sample[DEMO_KEY]])
     assert not b[~sample[DEMO_KEY]].any()
+    a = torch.rand(32, 2)
+    squared = (a - b).square().mean(-1)
+    torch.testing.assert_close(behaviour_loss(a, sample, True), squared.mean())
+    torch.testing.assert_close(behaviour_loss(a, sample, False), squared[sample[DEMO_KEY]].mean())
     with pytest.raises(ConfigError, match="demo_ratio"):
         make_agent(algo, env, demo_ratio=1.0).add_demonstrations(demos)
 
