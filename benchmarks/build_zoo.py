@@ -178,7 +178,7 @@ RECIPES: tuple[Recipe, ...] = (
         steps=4_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 80), ("zoo:ppo", "random", 20))),
     ),
-    # SAC: the same drill, at half an update per env step (twice the env steps of the default
+    # SAC: first the same drill, at half an update per env step (twice the env steps of the default
     # 1.0 in the same CPU time), from one process (the learner steps its own matches). No
     # entropy in the critics' target: with the paper's target entropy -|A| the bonus is a cost of
     # about 3 per step against env rewards of about 0.01, so the soft return paid for falling at
@@ -196,8 +196,11 @@ RECIPES: tuple[Recipe, ...] = (
     # gradient points, whatever their initial scale, and the buffer, all upright poses, tells
     # the critic nothing about large actions. So the actor's loss holds TD3+BC's behaviour term
     # with the zero action as the behaviour (`action_l2`): at 30 the greedy action stays at
-    # 0.002-0.008 over the same steps. It stands (zoo:sac: 0-38-2 against `still`, 40-0 against
-    # `random`) but has not learned to strike in 100k steps.
+    # 0.002-0.008 over the same steps. It stood (0-38-2 against `still`, 40-0 against `random`)
+    # but did not strike in 100k steps. So it now also replays zoo:ppo's games against `still`
+    # (`demos`, half of every sample, the behaviour term towards their actions on their rows)
+    # and trains against `still` from the real start, with the actor's learning rate at 1e-4:
+    # zoo:sac, 0-40-0 against `still` (no fall, still no hit), 40-0 against `random`.
     Recipe(
         "sac",
         "sac",
