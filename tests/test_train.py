@@ -15,8 +15,9 @@ from typer.testing import CliRunner
 import agents
 from agents.checkpoint import load, read
 from agents.codec import parse_overrides
-from agents.datasets import TrajectoryDataset
+from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.errors import ConfigError
+from agents.toy import ReachEnv
 from arena.cli import app
 from arena.env.core import SwordfightConfig
 from arena.env.rewards import RewardConfig
@@ -350,6 +351,12 @@ def test_off_policy_runs_replay_a_tournament_archive_as_demonstrations(tmp_path)
     args += ["--workers", "1", "--db", str(tmp_path / "t.db"), "--archive", str(archive)]
     t = runner.invoke(app, args)
     assert t.exit_code == 0, t.output
+    env = ReachEnv(num_envs=1)  # a dataset of another env's spaces
+    writer = TrajectoryWriter(tmp_path / "reach", env.observation_space, env.action_space)
+    writer.add_episode(
+        np.zeros((2, 4)), np.zeros((2, 2)), np.zeros(2), terminated=True, truncated=False
+    )
+    writer.close()
     demos = ["--set", f"demos={archive}"]
     result = _train("sac", tmp_path / "sac", extra=demos)
     assert result.exit_code == 0, result.output
@@ -360,6 +367,7 @@ def test_off_policy_runs_replay_a_tournament_archive_as_demonstrations(tmp_path)
     for algo, bad, message in [
         ("ppo", str(archive), "only off-policy agents"),
         ("sac", str(tmp_path / "nowhere"), "no trajectory dataset"),
+        ("sac", str(tmp_path / "reach"), "recorded in another env"),
     ]:
         result = _train(algo, tmp_path / f"bad-{algo}", extra=["--set", f"demos={bad}"])
         assert result.exit_code == 2 and message in _text(result), result.output

@@ -196,16 +196,15 @@ class Trainer:
             )
         try:
             dataset = TrajectoryDataset(path)
-            data = demonstrations(dataset)
+            if (dataset.observation_space, dataset.action_space) != self.spaces():
+                raise ValueError(
+                    f"recorded in another env (observation space "
+                    f"{dataset.observation_space}, action space {dataset.action_space}) than "
+                    f"this run's ({', '.join(map(str, self.spaces()))})"
+                )
+            self.agent.add_demonstrations(demonstrations(dataset))
         except (OSError, ValueError) as exc:
             raise ConfigError(f"demos {path}: {exc}") from None
-        if (dataset.observation_space, dataset.action_space) != self.spaces():
-            raise ConfigError(
-                f"demos {path}: recorded in another env (observation space "
-                f"{dataset.observation_space}, action space {dataset.action_space}) than this "
-                f"run's ({', '.join(map(str, self.spaces()))})"
-            )
-        self.agent.add_demonstrations(data)
 
     def _make_selfplay_env(self):
         cfg = self.config
