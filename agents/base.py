@@ -40,6 +40,11 @@ Agent
       ``finetune_round(episodes, writer, offline_dataset, updates, batch_size)`` per round.
     - ``"none"`` (baselines): nothing; the agent only gives a policy.
 
+    Kickstarting (Schmitt et al. 2018, https://arxiv.org/abs/1803.03835): an agent that can
+    learn from a teacher overrides ``set_teacher(teacher)``; the trainer calls it once, before
+    the first batch, with a `Teacher` (observations in the collector's layout -> the teacher's
+    greedy actions) when ``--set teacher=ENTRANT`` asks for one. The default refuses.
+
     For every kind: ``policy()`` for evaluation games, opponent snapshots and tournaments (it
     shares the agent's weights), and ``state_dict()`` / ``load_state_dict()`` for checkpoints
     (`agents.checkpoint`: tensors and primitives only, read back with ``weights_only=True``;
@@ -51,7 +56,7 @@ This package never imports `arena`.
 from __future__ import annotations
 
 import abc
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
@@ -66,6 +71,9 @@ if TYPE_CHECKING:
     from agents.datasets import TrajectoryDataset, TrajectoryWriter
 
 Observation = np.ndarray | dict[str, np.ndarray]
+#: ``teacher(obs)``: a batch of observations as the collector holds them (a ``(B, ...)`` tensor
+#: or TensorDict under ``"observation"``) -> the teacher's greedy actions, ``(B, A)`` in [-1, 1].
+Teacher = Callable[[Any], "torch.Tensor"]
 Kind = Literal["on-policy", "off-policy", "offline", "none"]
 KINDS: tuple[str, ...] = ("on-policy", "off-policy", "offline", "none")
 
@@ -182,6 +190,10 @@ class Agent(abc.ABC):
     def update(self, batch: Any) -> dict[str, float]:
         """Learn from `batch`; return named metrics (``loss/critic``, ...)."""
         return {}
+
+    def set_teacher(self, teacher: Teacher) -> None:
+        """Learn from `teacher`'s actions beside the agent's own objective (kickstarting)."""
+        raise ConfigError(f"teacher: agent {self.name!r} does not learn from a teacher")
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: weights, optimiser states, counters (tensors/primitives)."""

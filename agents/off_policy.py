@@ -39,7 +39,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
-from agents.base import Agent, Policy
+from agents.base import Agent, Policy, Teacher
 from agents.errors import ConfigError
 from agents.nets import FixedExploration, ObsEncoder, mlp
 from agents.policy import ModulePolicy
@@ -80,6 +80,8 @@ REPLAY_KEYS = (
 OPTIONAL_REPLAY_KEYS = (("next", "truncated"),)
 #: In a replay sample of an agent with demonstrations: ``(B,)`` bool, the row is one of them.
 DEMO_KEY = "demo"
+#: A sample's behaviour actions where a teacher gave them (`OffPolicyAgent.set_teacher`).
+BEHAVIOUR_KEY = "behaviour_action"
 
 
 class FrameReplay:
@@ -266,7 +268,10 @@ def demonstrations(dataset: TrajectoryDataset) -> TensorDictBase:
 
 def behaviour_action(sample: TensorDictBase) -> torch.Tensor:
     """``(B, A)``: what `OffPolicyConfig.action_l2` pulls the actor's action towards on each
-    row of `sample`: the demonstrated action on a demonstration's row, else the zero action."""
+    row of `sample`: the demonstrated action on a demonstration's row, the teacher's on the
+    agent's own rows where it has one (`BEHAVIOUR_KEY`), else the zero action."""
+    if BEHAVIOUR_KEY in sample.keys():
+        return sample.get(BEHAVIOUR_KEY)
     action = sample.get("action")
     if DEMO_KEY not in sample.keys():
         return torch.zeros_like(action)
@@ -428,9 +433,10 @@ class OffPolicyConfig:
     shared-encoder layout only). On a demonstration's rows the behaviour is the demonstrated
     action (TD3+BC proper)."""
     behaviour_on_own_rows: bool = True
-    """With demonstrations: `action_l2` also pulls the actor towards the zero action on the
-    agent's own rows (False: on the demonstrations' rows only, towards their actions, so the
-    two do not pull the actor apart on states both visit)."""
+    """With demonstrations: `action_l2` also pulls the actor towards the zero action (or the
+    teacher's action, with a teacher) on the agent's own rows (False: on the demonstrations'
+    rows only, towards their actions, so the two do not pull the actor apart on states both
+    visit)."""
     demo_ratio: float = 0.5
     """Share of every replay sample drawn from the demonstrations, for a run that has some
     (``arena train --set demos=DATASET``): RLPD's symmetric sampling (Ball et al. 2023) at
@@ -471,6 +477,7 @@ class OffPolicyAgent(Agent):
         )
         self.frames_stored = 0  # transitions ever added to the replay buffer
         self.demos: FrameReplay | None = None  # `add_demonstrations`
+        self.teacher: Teacher | None = None  # `set_teacher`
         self.updates = 0  # gradient steps taken
         self._owed_updates = 0.0  # fractional gradient steps carried over (utd_ratio)
 
@@ -524,17 +531,37 @@ class OffPolicyAgent(Agent):
         self.demos = FrameReplay(len(data), 1, self.device, self._replay_rng, len(data) * 2)
         self.demos.extend(data)
 
+    def set_teacher(self, teacher: Teacher) -> None:
+        """Kickstarting: the behaviour `action_l2` pulls the actor towards on the agent's own
+        rows becomes `teacher`'s greedy action on their states, rather than the zero action."""
+        if self.config.action_l2 <= 0 or not self.config.behaviour_on_own_rows:
+            raise ConfigError(
+                "teacher: the teacher's actions are the behaviour that agent.action_l2 pulls "
+                "towards on the agent's own rows; set action_l2 > 0 and behaviour_on_own_rows"
+            )
+        self.teacher = teacher
+
     def _sample(self) -> TensorDictBase:
         """A replay sample of ``batch_size`` rows: the agent's own, then `demo_ratio` of
-        demonstrations when it has some."""
+        demonstrations when it has some; with a teacher, its actions on the own rows' states
+        under `BEHAVIOUR_KEY` (the demonstrations' rows hold their own actions there)."""
         if self.demos is None:
-            return self.replay.sample()
+            return self._with_teacher(self.replay.sample())
         demos = round(self.config.batch_size * self.config.demo_ratio)
-        own = self.replay.sample(self.config.batch_size - demos).select(*REPLAY_KEYS)
+        own = self._with_teacher(self.replay.sample(self.config.batch_size - demos))
+        own = own.select(*REPLAY_KEYS, *([BEHAVIOUR_KEY] if self.teacher else []))
         demo = self.demos.sample(demos)
+        if self.teacher is not None:
+            demo.set(BEHAVIOUR_KEY, demo.get("action"))
         own.set(DEMO_KEY, torch.zeros(own.shape, dtype=torch.bool, device=self.device))
         demo.set(DEMO_KEY, torch.ones(demo.shape, dtype=torch.bool, device=self.device))
         return torch.cat([own, demo])
+
+    def _with_teacher(self, sample: TensorDictBase) -> TensorDictBase:
+        if self.teacher is not None:
+            action = self.teacher(sample.get("observation"))
+            sample.set(BEHAVIOUR_KEY, action.reshape(sample.get("action").shape))
+        return sample
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Store the collected transitions, then take ``utd_ratio`` gradient steps per env step

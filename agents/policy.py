@@ -4,6 +4,7 @@ A torchrl agent acts through tensordict modules that read ``"observation"`` and 
 ``"action"``; `ModulePolicy` wraps two of them (one greedy, one exploring) behind the numpy
 `Policy` contract of `agents.base`. It holds the modules themselves, so it shares the agent's
 weights: a policy taken before training acts with the trained weights afterwards.
+`policy_teacher` goes the other way: any numpy `Policy` as a learner's `agents.base.Teacher`.
 """
 
 from __future__ import annotations
@@ -13,10 +14,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from agents.base import Observation, Policy
+from agents.base import Observation, Policy, Teacher
+from agents.errors import ConfigError
 from agents.nets import obs_to_torch
 
 
@@ -50,3 +52,26 @@ class ModulePolicy(Policy):
         td = self.modules[bool(explore)](td)
         action = td.get("action").reshape(len(td), *self.action_space.shape)  # (B, A)
         return action.clamp(-1.0, 1.0).cpu().numpy().astype(np.float32), state
+
+
+def policy_teacher(policy: Policy, name: str) -> Teacher:
+    """`policy`'s greedy actions on a learner's observation batches (kickstarting): torch
+    observations in, numpy to the policy, a float32 ``(B, A)`` tensor back on their device.
+    The policy must act on each observation alone (no per-episode state): the learner's batches
+    are shuffled states, not episodes."""
+    if policy.initial_state(1) is not None:
+        raise ConfigError(
+            f"teacher {name!r} keeps a state from step to step; a teacher must act on each "
+            "observation alone"
+        )
+
+    @torch.no_grad()
+    def teacher(obs: torch.Tensor | TensorDictBase) -> torch.Tensor:
+        if isinstance(obs, TensorDictBase):
+            x: Observation = {k: v.cpu().numpy() for k, v in obs.items()}
+        else:
+            x = obs.cpu().numpy()
+        action, _ = policy.act(x, None, explore=False)
+        return torch.as_tensor(action, dtype=torch.float32, device=obs.device)
+
+    return teacher

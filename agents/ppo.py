@@ -16,6 +16,9 @@ Read top to bottom: config -> networks -> loss -> agent.
   "bootstrap on truncated, not on terminated".
 - Loss: torchrl's `ClipPPOLoss` (surrogate + value + entropy terms), minibatch epochs,
   per-minibatch advantage normalisation, global gradient-norm clipping.
+- Kickstarting (`set_teacher`, Schmitt et al. 2018): the teacher's greedy actions on the
+  rollout's observations, once per update; every minibatch adds ``teacher_coef`` times the
+  distillation term (`distill_loss`) on the actor's mean, read from the loss's own actor call.
 - Observation normalisation: the encoders' running statistics are updated once per rollout, at
   the *end* of `update`, so the log-probs stored at collection, the GAE values and every epoch's
   loss see the same normalisation.
@@ -39,7 +42,8 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from agents.base import Agent, Policy
+from agents.base import Agent, Policy, Teacher
+from agents.errors import ConfigError
 from agents.nets import FixedExploration, ObsEncoder, mlp
 from agents.policy import ModulePolicy
 from agents.search import Choice, Float, Int
@@ -87,6 +91,11 @@ class PPOConfig:
     """Stop a rollout's epochs early once an epoch's mean approximate KL to the behaviour
     policy exceeds ``1.5 * target_kl`` (SB3's rule; None: always run every epoch). Keeps updates
     inside the trust region when a small std makes every step of the mean a large ratio."""
+    teacher_coef: float = 1.0
+    """With a teacher (kickstarting, ``arena train --set teacher=ENTRANT``): weight of the
+    distillation term, the KL from the teacher's greedy action to the policy's Gaussian with the
+    policy's own std, ``sum_i (loc_i - atanh(a_i))^2 / (2 std_i^2)`` (gradient to the mean only,
+    so the teacher does not shrink the exploration), added to every minibatch's loss."""
 
 
 #: What `arena tune ppo` searches (after rl-zoo's PPO sampler, without its rollout length,
@@ -196,6 +205,42 @@ def make_loss(actor, critic, config: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
     return loss, gae
 
 
+#: Where `PPOAgent.update` keeps the teacher's pre-tanh actions on the rollout's rows.
+TEACHER_KEY = "teacher_loc"
+#: The teacher's actions are clamped to this before atanh (a saturated action's pre-tanh value
+#: is unbounded).
+TEACHER_BOUND = 1.0 - 1e-3
+
+
+def distill_loss(loc: torch.Tensor, teacher_loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """The KL from the teacher's Gaussian to the policy's, both with the policy's std `scale`
+    (detached) and the teacher's mean `teacher_loc`: ``sum_i (loc_i - t_i)^2 / (2 s_i^2)``,
+    averaged over the rows."""
+    return ((loc - teacher_loc).square() / (2 * scale.detach().square())).sum(-1).mean()
+
+
+class _LocCapture:
+    """The ``loc`` output of `net`'s forward calls inside a ``with`` block (the one the PPO
+    loss makes for the minibatch's log-probs), so a term on the mean needs no second actor
+    forward, which for I2A would imagine every rollout again."""
+
+    def __init__(self, net: nn.Module):
+        self.net, self.locs = net, []
+
+    def __enter__(self) -> _LocCapture:
+        self.handle = self.net.register_forward_hook(lambda m, i, out: self.locs.append(out[0]))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.handle.remove()
+
+    @property
+    def loc(self) -> torch.Tensor:
+        if len(self.locs) != 1:
+            raise RuntimeError(f"the PPO loss ran the actor {len(self.locs)} times, not once")
+        return self.locs[0]
+
+
 # --------------------------------------------------------------------------------------------
 # Agent
 
@@ -233,6 +278,7 @@ class PPOAgent(Agent):
         self.params = self._ppo_parameters()
         self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
         self.updates = 0
+        self.teacher: Teacher | None = None
 
     def _make_networks(self, observation_space, action_dim: int, config: PPOConfig):
         return make_networks(observation_space, action_dim, config)
@@ -258,6 +304,11 @@ class PPOAgent(Agent):
         encoders = {id(e): e for e in (self.actor_net.encoder, self.critic.module.encoder)}
         return list(encoders.values())
 
+    def set_teacher(self, teacher: Teacher) -> None:
+        if self.config.teacher_coef <= 0:
+            raise ConfigError(f"teacher: teacher_coef must be > 0, got {self.config.teacher_coef}")
+        self.teacher = teacher
+
     @property
     def actor_net(self) -> GaussianActorNet:
         return self.actor.module[0].module
@@ -269,6 +320,9 @@ class PPOAgent(Agent):
         with torch.no_grad():
             self.gae(batch)  # writes "advantage", "value_target", "state_value"
         flat = batch.reshape(-1)  # (N*T,)
+        if self.teacher is not None:
+            action = self.teacher(flat["observation"]).clamp(-TEACHER_BOUND, TEACHER_BOUND)
+            flat.set(TEACHER_KEY, torch.atanh(action).reshape(flat["action"].shape))
         n = flat.shape[0]
         sums: dict[str, float] = {}
         count = epochs = 0
@@ -278,10 +332,16 @@ class PPOAgent(Agent):
             perm = torch.randperm(n, device=self.device)
             for start in range(0, n, cfg.minibatch_size):
                 mb = flat[perm[start : start + cfg.minibatch_size]]
-                terms = self.loss(mb)
+                with _LocCapture(self.actor_net) as actor_out:
+                    terms = self.loss(mb)
                 total = terms["loss_objective"] + terms["loss_critic"]
                 if "loss_entropy" in terms.keys():
                     total = total + terms["loss_entropy"]
+                if self.teacher is not None:
+                    scale = self.actor_net.log_std.clamp(-5.0, 2.0).exp()
+                    distill = distill_loss(actor_out.loc, mb[TEACHER_KEY], scale)
+                    total = total + cfg.teacher_coef * distill
+                    sums["loss/teacher"] = sums.get("loss/teacher", 0.0) + float(distill.detach())
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
                 grad_norm = nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)

@@ -602,16 +602,28 @@ def test_a_sample_holds_demo_ratio_of_demonstrations(algo, tmp_path):
     torch.testing.assert_close(behaviour_loss(a, sample, False), squared[sample[DEMO_KEY]].mean())
     with pytest.raises(ConfigError, match="demo_ratio"):
         make_agent(algo, env, demo_ratio=1.0).add_demonstrations(demos)
+    # with a teacher: its actions on the own rows' states, the demonstrated ones on theirs
+    agent.set_teacher(lambda obs: obs[:, 2:] - obs[:, :2])
+    sample = agent._sample()
+    own, b = ~sample[DEMO_KEY], behaviour_action(sample)
+    torch.testing.assert_close(
+        b[own], (sample["observation"][:, 2:] - sample["observation"][:, :2])[own]
+    )
+    torch.testing.assert_close(b[~own], sample["action"][~own])
+    with pytest.raises(ConfigError, match="action_l2 > 0"):
+        make_agent(algo, env).set_teacher(lambda obs: obs)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_demonstrations_teach_reach_in_a_budget_too_small_without_them(algo, tmp_path):
+def test_demonstrations_or_a_teacher_teach_reach_in_a_budget_too_small_without(algo, tmp_path):
     # 1,280 env steps of a policy that starts at the zero action: too few to learn reach from
     # its own data alone; with 40 optimal episodes replayed (half of every sample) and the
-    # behaviour term towards their actions, the same budget reaches a competent return.
+    # behaviour term towards their actions, or with the behaviour term towards the optimal
+    # policy's actions on its own states (a teacher), the same budget reaches a competent return
+    # (DDPG: -47 alone, -13 with demonstrations, -6 with the teacher; SAC: -32, -11, -6).
     demos = demonstrations(record_oracle(tmp_path / "d", episodes=40, seed=3))
     returns = {}
-    for with_demos in (False, True):
+    for with_demos in (False, True, "teacher"):
         env = ReachEnv(num_envs=16)
         agent = make_agent(
             algo,
@@ -627,8 +639,10 @@ def test_demonstrations_teach_reach_in_a_budget_too_small_without_them(algo, tmp
             utd_ratio=0.5,
             **({"alpha_init": 0.01} if algo == "sac" else {}),
         )
-        if with_demos:
+        if with_demos == "teacher":  # kickstarting: the optimal policy's actions on own states
+            agent.set_teacher(lambda obs: ((obs[:, 2:] - obs[:, :2]) / SPEED).clamp(-1, 1))
+        elif with_demos:
             agent.add_demonstrations(demos)
         returns[with_demos] = learn(agent, 1280)
-    assert returns[True] > COMPETENT_RETURN, returns
+    assert returns[True] > COMPETENT_RETURN and returns["teacher"] > COMPETENT_RETURN, returns
     assert returns[False] < COMPETENT_RETURN, returns

@@ -6,13 +6,15 @@ import math
 from functools import partial
 
 import numpy as np
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.objectives.value import GAE
 
 import agents
-from agents.ppo import PPOAgent, PPOConfig
-from agents.toy import COMPETENT_PROGRESS, COMPETENT_RETURN, ReachEnv, blind_return
+from agents.i2a_ppo import I2AAgent
+from agents.ppo import PPOAgent, PPOConfig, distill_loss
+from agents.toy import COMPETENT_PROGRESS, COMPETENT_RETURN, SPEED, ReachEnv, blind_return
 from agents.training import evaluate, train
 
 SMALL = PPOConfig(hidden=(16,), encoder_dim=16, epochs=2, minibatch_size=64)
@@ -184,6 +186,28 @@ def test_ppo_learns_reach_with_collector_processes():
     collected = np.mean([m["train/episode_return"] for m in metrics[-4:]])
     score = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
     assert score > COMPETENT_RETURN and collected > -30, (score, collected)
+
+
+@pytest.mark.parametrize("cls", [PPOAgent, I2AAgent])
+def test_a_teacher_kickstarts_reach_in_a_budget_too_small_without_it(cls):
+    """4,096 env steps: PPO and I2A-PPO alone stay near random's -52; pulled towards the
+    optimal policy's actions (`set_teacher`) they reach a competent return (-10 and -9)."""
+    scores = {}
+    for taught in (False, True):
+        env = ReachEnv(num_envs=16, seed=0)
+        agent = cls(env.observation_space, env.action_space, device="cpu", seed=0)
+        if taught:
+            agent.set_teacher(lambda obs: ((obs[:, 2:] - obs[:, :2]) / SPEED).clamp(-1, 1))
+        metrics = train(agent, env, total_frames=4096, frames_per_batch=1024, seed=0)
+        scores[taught] = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
+        assert ("loss/teacher" in metrics[-1]) == taught
+    assert scores[True] > COMPETENT_RETURN > scores[False], scores
+
+
+def test_distill_loss_is_the_kl_between_gaussians_of_one_std():
+    loc, teacher, scale = torch.tensor([[0.0, 1.0]]), torch.tensor([[0.5, 1.0]]), torch.tensor(0.5)
+    # KL(N(0.5, 0.5) || N(0, 0.5)) = 0.5^2 / (2 * 0.5^2) = 0.5; the second actuator adds 0
+    assert float(distill_loss(loc, teacher, scale)) == pytest.approx(0.5)
 
 
 def test_ppo_learns_reach_from_pixels():

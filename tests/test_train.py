@@ -17,7 +17,9 @@ from agents.checkpoint import load, read
 from agents.codec import parse_overrides
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.errors import ConfigError
+from agents.policy import policy_teacher
 from agents.toy import ReachEnv
+from arena import zoo
 from arena.cli import app
 from arena.env.core import SwordfightConfig
 from arena.env.rewards import RewardConfig
@@ -371,6 +373,46 @@ def test_off_policy_runs_replay_a_tournament_archive_as_demonstrations(tmp_path)
     ]:
         result = _train(algo, tmp_path / f"bad-{algo}", extra=["--set", f"demos={bad}"])
         assert result.exit_code == 2 and message in _text(result), result.output
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_a_champion_teaches_a_learner_through_a_resume(algo, tmp_path, monkeypatch):
+    monkeypatch.setenv(zoo.ZOO_DIR_ENV, str(Path(zoo.__file__).parent))  # the shipped zoo:ppo
+    out = tmp_path / algo
+    extra = _sets("teacher=zoo:ppo", *(["agent.action_l2=1"] if algo == "sac" else []))
+    result = _train(algo, out, extra=extra)
+    assert result.exit_code == 0, result.output
+    assert 'teacher = "zoo:ppo"' in (out / "config.toml").read_text()
+    resumed = runner.invoke(app, ["train", "--resume", str(out), "--steps", "192"])
+    assert resumed.exit_code == 0, resumed.output  # the teacher is built again
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    if algo == "ppo":  # its own term; SAC's is inside loss/actor
+        assert rows[-1]["steps"] == 192 and rows[-1]["loss/teacher"] > 0
+
+
+def test_a_teacher_that_cannot_teach_is_a_clear_error(tmp_path):
+    for algo, teacher, extra, message in [
+        ("ppo", "nobody", [], "teacher 'nobody' is neither a registered agent"),
+        ("ppo", "latest", [], "'latest' is the learner itself"),
+        ("ppo", "dt", [], "teacher 'dt': no target return"),  # untrained: it cannot act
+        ("ppo", "random", ["agent.teacher_coef=0"], "teacher_coef must be > 0"),
+        ("sac", "random", [], "set action_l2 > 0"),
+    ]:
+        result = _train(algo, tmp_path / teacher, extra=_sets(f"teacher={teacher}", *extra))
+        assert result.exit_code == 2 and message in _text(result), (teacher, result.output)
+
+    class Recurrent(agents.Policy):
+        def initial_state(self, batch_size):
+            return torch.zeros(batch_size)
+
+        def act(self, obs, state=None, *, reward=None, explore=False):
+            return np.zeros((len(obs), 21), np.float32), state
+
+    with pytest.raises(ConfigError, match="keeps a state from step to step"):
+        policy_teacher(Recurrent(), "recurrent")
+    still = agents.make("still", observation_space(SwordfightConfig()), SelfPlayEnv.ACTION_SPACE)
+    with pytest.raises(ConfigError, match="agent 'still' does not learn from a teacher"):
+        still.set_teacher(policy_teacher(still.policy(), "still"))
 
 
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):

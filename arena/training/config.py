@@ -66,6 +66,10 @@ class TrainConfig:
     #: off-policy agents (ddpg, sac): a trajectory dataset (a match archive, say) whose
     #: transitions are replayed beside the learner's own, ``agent.demo_ratio`` of every sample
     demos: str | None = None
+    #: kickstarting: an entrant (agent name, checkpoint or ``zoo:NAME``) whose greedy actions on
+    #: the learner's states its policy is pulled towards (PPO family: ``agent.teacher_coef``
+    #: times a distillation term; ddpg, sac: ``agent.action_l2`` towards them on its own rows)
+    teacher: str | None = None
     batch_size: int = 64  #: offline agents: dataset batch size
     slice_len: int | None = None  #: offline agents: context length (default: the agent's)
     #: offline agents: env steps of self-play fine-tuning after the offline updates (0: none);

@@ -38,7 +38,7 @@ from arena.training.config import TrainConfig
 from arena.training.evaluation import TrainingElo, evaluate_learner, evaluate_learner_on
 from arena.training.metrics import MetricsLog
 from arena.training.rundir import RunDir, TrainError
-from arena.training.selfplay import OpponentPool, SelfPlayEnv, make_worker_env
+from arena.training.selfplay import LATEST, OpponentPool, SelfPlayEnv, make_worker_env
 from matches.series import game_seed
 
 Progress = Callable[[dict[str, float]], bool | None]
@@ -121,10 +121,12 @@ class Trainer:
         rng_state = self._make_agent(resume)
         if config.demos:
             self._add_demonstrations(config.demos)
+        if config.teacher:
+            self._set_teacher(config.teacher)
         if self.selfplay:
             for ref in (config.opponent, *config.pool.league):
                 if ref:
-                    self._check_opponent(ref)
+                    self._entrant("opponent", ref)
         cur = config.curriculum  # the "wins" rule's start distance, kept through resumes
         self.trainer_state.setdefault(
             "start_distance", cur.start_distance(0, self.env_config.start_distance)
@@ -206,6 +208,15 @@ class Trainer:
         except (OSError, ValueError) as exc:
             raise ConfigError(f"demos {path}: {exc}") from None
 
+    def _set_teacher(self, ref: str) -> None:
+        """Build the teacher (`TrainConfig.teacher`) and hand it to the agent; every start and
+        resume does, as checkpoints do not hold it."""
+        from agents.policy import policy_teacher
+
+        if ref == LATEST:
+            raise ConfigError("teacher: 'latest' is the learner itself; name another entrant")
+        self.agent.set_teacher(policy_teacher(self._entrant("teacher", ref), ref))
+
     def _make_selfplay_env(self):
         cfg = self.config
         if self.workers == 0:  # in this process: the opponent "latest" shares the agent's weights
@@ -242,15 +253,17 @@ class Trainer:
             for w in range(self.workers)
         ]
 
-    def _check_opponent(self, ref: str) -> None:
-        """Build a fixed opponent or league member once, now: a name that is no agent, or a
-        checkpoint that does not load, must stop the run before it starts, not fall back to
-        self-play."""
+    def _entrant(self, role: str, ref: str) -> agents.Policy:
+        """The policy `ref` names, for a fixed opponent, a league member or the teacher: a name
+        that is no agent, or a checkpoint that does not load, must stop the run before it
+        starts, not fall back to self-play."""
         try:
-            self.pool.policy(ref, self.latest_policy, *self.spaces())
-        except (agents.ArenaError, OSError) as exc:
+            return self.pool.policy(ref, getattr(self, "latest_policy", None), *self.spaces())
+        except (agents.ArenaError, OSError, ValueError) as exc:
+            if ref in agents.available():  # an agent that cannot act untrained (dt)
+                raise ConfigError(f"{role} {ref!r}: {exc}") from None
             raise ConfigError(
-                f"opponent {ref!r} is neither a registered agent "
+                f"{role} {ref!r} is neither a registered agent "
                 f"({', '.join(agents.available())}) nor a checkpoint that loads: {exc}"
             ) from None
 
