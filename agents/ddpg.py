@@ -62,6 +62,11 @@ class DDPGConfig(OffPolicyConfig):
 
     exploration_noise: float = 0.1
     """Std of the Gaussian noise added to actions in [-1, 1] when exploring."""
+    q_normalize: bool = False
+    """Divide the actor's Q term by the batch's mean ``|Q(s, a)|`` (detached) where that is
+    above 1: TD3+BC's ``lambda = alpha / mean |Q|`` with alpha 1 (Fujimoto and Gu 2021), never
+    amplifying the small Q of the first updates. A growing Q then does not swamp `action_l2`'s
+    pull on the actor."""
 
 
 #: What `arena tune ddpg` searches (after rl-zoo's TD3/DDPG sampler).
@@ -176,6 +181,8 @@ class DDPGAgent(OffPolicyAgent):
         clip_and_step(self.critic_optim, cfg.max_grad_norm)
         # The actor loss uses detached critic parameters: it moves mu only.
         loss_actor, _ = self.loss_module.loss_actor(sample)
+        if cfg.q_normalize:
+            loss_actor = loss_actor / meta["pred_value"].detach().abs().mean().clamp(min=1.0)
         if cfg.action_l2:
             lm = self.loss_module
             obs = sample.select("observation").detach()

@@ -148,20 +148,25 @@ RECIPES: tuple[Recipe, ...] = (
         steps=1_400_000,
         then=(REAL_START, LEAGUE),
     ),
-    # I2A-PPO is PPO with an imagination core: the same drill recipe and budget. Its start
-    # stalled at 2.1 m; a second leg from 2.5 m against `still` (`REAL_START` with the start
-    # moved out at once, `curriculum.distance_rule=steps`) landed no hit in 800k steps and
-    # lost 4 of 40 games by falling where this one loses none, so it is not in the recipe.
+    # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
+    # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
+    # zoo:ppo's greedy actions on its own states (`agent.teacher_coef`) beside PPO's objective.
+    # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
+    # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
+    # 800k steps (2-38-0 against `still` in the skill benchmark).
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
         overrides=(
+            "teacher=zoo:ppo",
             "agent.target_kl=0.02",
-            *DRILL,
-            "eval.every=250000",
+            "curriculum.stand_steps=0",
+            'pool.league=["still"]',
+            "pool.pfsp=2",
+            "eval.every=100000",
             "workers=2",
         ),
-        steps=1_400_000,
+        steps=500_000,
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -213,11 +218,31 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.alpha_init=0.001",
             "agent.actor_lr=1e-4",
             "agent.action_l2=30",
+            "teacher=zoo:ppo",
             "opponent=still",
-            "eval.every=50000",
+            "eval.every=20000",
             "workers=0",
         ),
-        steps=100_000,
+        steps=60_000,
+        archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
+    ),
+    # DDPG on the SAC recipe's start, demonstrations and teacher, exploring with SAC's std.
+    Recipe(
+        "ddpg",
+        "ddpg",
+        overrides=(
+            *OFF_POLICY_START,
+            "agent.utd_ratio=0.5",
+            "agent.exploration_noise=0.012",
+            "agent.actor_lr=1e-4",
+            "agent.action_l2=30",
+            "agent.q_normalize=true",
+            "teacher=zoo:ppo",
+            "opponent=still",
+            "eval.every=20000",
+            "workers=0",
+        ),
+        steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
     ),
     # No DDPG recipe. The SAC recipe's start and `action_l2` with DDPG (exploration noise
@@ -269,6 +294,15 @@ def _entrant(ref: str, where: Path) -> str:
         return ref
     names = {c.name for c in zoo.champions(where)}
     return zoo.entrant(ref, where if ref.removeprefix(zoo.PREFIX) in names else zoo.PACKAGE_DIR)
+
+
+def _champion_paths(override: str, where: Path) -> str:
+    """A ``teacher=zoo:NAME`` override with the champion's checkpoint path, from the zoo at
+    `where` if it holds that champion, else from the package's (as `_entrant` does)."""
+    key, _, ref = override.partition("=")
+    if key != "teacher" or not ref.startswith(zoo.PREFIX):
+        return override
+    return f"{key}={_entrant(ref, where).partition('=')[2]}"
 
 
 def make_archive(archive: Archive, run_dir: Path, env: dict, zoo_dir: Path) -> dict:
@@ -367,7 +401,9 @@ def train(
             raise SystemExit(f"{run_dir} holds a run; pass --resume to continue it")
         trainer = Trainer(resume_config(run_dir, [f"steps={steps}", *extra]), run_dir, resume=True)
     else:
-        overrides = [*recipe.overrides, *extra]
+        overrides = [
+            _champion_paths(o, zoo_dir or zoo.folder()) for o in (*recipe.overrides, *extra)
+        ]
         offline = factory(recipe.algo).kind == "offline"
         if recipe.archive is not None:  # `--dataset RUN_DIR/archive` or `--set demos=...`
             overrides = [f"{'dataset' if offline else 'demos'}={run_dir / ARCHIVE_DIR}", *overrides]

@@ -314,6 +314,20 @@ def test_ddpg_action_l2_pulls_the_actor_to_the_zero_action():
     assert sizes[0.0][1] > 0.5 * sizes[0.0][0]
 
 
+def test_ddpg_q_normalize_keeps_the_actors_q_term_at_unit_scale():
+    # TD3+BC's lambda: the Q term divided by the batch's mean |Q| (above 1), so a critic that
+    # grows by 1000 leaves the actor's loss (and gradient) where it was.
+    env = ReachEnv(num_envs=16)
+    batch = collect(make_agent("ddpg", env), env, steps=2)
+    for normalize in (False, True):
+        agent = make_agent("ddpg", env, q_normalize=normalize, warmup_steps=0, utd_ratio=0.25)
+        with torch.no_grad():
+            agent.critic.module.head[-1].bias += 1000.0
+        metrics = agent.update(batch.clone())
+        assert metrics["train/q_mean"] > 900
+        assert (abs(metrics["loss/actor"]) < 1.1) == normalize, metrics
+
+
 def test_replay_needs_terminated():
     batch = one_transition(False, True)
     del batch["next", "terminated"]
@@ -430,11 +444,13 @@ def learn(agent, frames: int) -> float:
     return evaluate(agent, ReachEnv(num_envs=16, seed=1), episodes=64)
 
 
-def test_ddpg_learns_reach():
+@pytest.mark.parametrize("q_normalize", [False, True])
+def test_ddpg_learns_reach(q_normalize):
     env = ReachEnv(num_envs=16)
     agent = make_agent(
         "ddpg",
         env,
+        q_normalize=q_normalize,
         hidden=(64, 64),
         encoder_dim=64,
         batch_size=128,
