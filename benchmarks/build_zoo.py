@@ -205,7 +205,9 @@ RECIPES: tuple[Recipe, ...] = (
     # but did not strike in 100k steps. So it now also replays zoo:ppo's games against `still`
     # (`demos`, half of every sample, the behaviour term towards their actions on their rows)
     # and trains against `still` from the real start, with the actor's learning rate at 1e-4:
-    # zoo:sac, 0-40-0 against `still` (no fall, still no hit), 40-0 against `random`.
+    # 0-40-0 against `still` (no fall, still no hit), 40-0 against `random`. So zoo:ppo now
+    # also teaches it (`teacher`: the behaviour term pulls towards zoo:ppo's action on its own
+    # rows too, not the zero action), in 60k env steps: zoo:sac, 38-0-2 against `still`.
     Recipe(
         "sac",
         "sac",
@@ -245,12 +247,6 @@ RECIPES: tuple[Recipe, ...] = (
         steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
     ),
-    # No DDPG recipe. The SAC recipe's start and `action_l2` with DDPG (exploration noise
-    # 0.012) fell in 64-83% of its episodes from its first updates, and from 20k steps on its
-    # critic diverged (Q near 110 at 50k). With the SAC recipe's demonstrations as well (actor
-    # lr 1e-4) its Q doubled every 3k steps from the first updates (0.04 at 7k, 1.4 at 18k, 26
-    # at 25k, for returns of about 1) and it fell in every episode from 20k on; stopped at 25k.
-    # docs/benchmarks.md "SAC and DDPG".
 )
 
 
