@@ -34,13 +34,15 @@ hold (a new network layout stays loadable that way).
 Play-only exports
     ``save(agent, path, play_only=True)`` (or `export_play_only` on a file) writes the same
     format without the state that only resuming training needs: ``"play_only": True`` and
-    ``"left_out"`` names the top-level ``state_dict`` entries it dropped. They are
+    ``"left_out"`` names the ``state_dict`` entries it dropped. They are
     `training_only_keys`: every entry in the form of a ``torch.optim.Optimizer`` state dict
     (``{"state", "param_groups"}``: Adam's moments, found without the agent declaring them),
     and the entries the agent class names in ``Agent.training_only`` (schedulers, sampling
-    generators, the replay schedule's counters). Never weights: everything else, critics and
-    target networks included, stays, since an entry's modules may share parameters with the
-    policy (PPO's shared encoder, the off-policy loss module that holds the actor).
+    generators, the replay schedule's counters). A name ``ENTRY/PREFIX`` there leaves out the
+    tensors of entry ENTRY (a module's state dict) whose names start with PREFIX: weights the
+    policy never reads, such as DDPG's critic and target networks inside its loss module. No
+    other weights: an entry's modules may share parameters with the policy (PPO's shared
+    encoder, SAC's loss module, whose critic shares the actor's encoder).
 
     `load` is as strict about a play-only file: every entry but the ones it names in
     ``left_out`` must be there and fit, and it may only leave out training-only entries of its
@@ -57,7 +59,7 @@ import dataclasses
 import logging
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -114,9 +116,35 @@ def _check_plain(obj: Any, where: str) -> None:
 def training_only_keys(agent: Agent, state: Mapping[str, Any]) -> set[str]:
     """The entries of `state` (`agent`'s ``state_dict()``) that only resuming training needs:
     the optimiser states (by their form) and those the agent's class declares in
-    ``training_only``; see the module docstring."""
+    ``training_only``, ``ENTRY/PREFIX`` ones where entry ENTRY holds tensors named so; see the
+    module docstring."""
     declared = type(agent).training_only
-    return {k for k, v in state.items() if k in declared or _is_optimizer_state(v)}
+    keys = {k for k, v in state.items() if k in declared or _is_optimizer_state(v)}
+    for name in declared:
+        entry, sep, prefix = name.partition(PART)
+        if sep and any(k.startswith(prefix) for k in state.get(entry, {})):
+            keys.add(name)
+    return keys
+
+
+#: Separates an entry from the prefix of its tensors' names in a `training_only` name.
+PART = "/"
+
+
+def _split(left_out: Sequence[str]) -> tuple[set[str], dict[str, list[str]]]:
+    """`left_out` as whole entries and, per entry, the prefixes of the tensors left out."""
+    whole, parts = set(), {}
+    for name in left_out:
+        entry, sep, prefix = name.partition(PART)
+        if sep:
+            parts.setdefault(entry, []).append(prefix)
+        else:
+            whole.add(name)
+    return whole, parts
+
+
+def _is_left_out(key: str, prefixes: Sequence[str]) -> bool:
+    return any(key.startswith(p) for p in prefixes)
 
 
 def _is_optimizer_state(value: Any) -> bool:
@@ -125,9 +153,13 @@ def _is_optimizer_state(value: Any) -> bool:
 
 
 def _play_only_state(agent: Agent, state: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
-    """`state` without its training-only entries, and their names."""
+    """`state` without its training-only entries and tensors, and their names."""
     left_out = training_only_keys(agent, state)
-    return {k: v for k, v in state.items() if k not in left_out}, sorted(left_out)
+    whole, parts = _split(sorted(left_out))
+    kept = {k: v for k, v in state.items() if k not in whole}
+    for entry, prefixes in parts.items():
+        kept[entry] = {k: v for k, v in kept[entry].items() if not _is_left_out(k, prefixes)}
+    return kept, sorted(left_out)
 
 
 def save(agent: Agent, path: str | os.PathLike, *, play_only: bool = False, **extra: Any) -> Path:
@@ -258,7 +290,8 @@ def _load_weights(path: Path, agent: Agent, state: Any, left_out: list[str]) -> 
             f"{path}: a play-only file leaving out {sorted(not_training)}, which are not "
             f"training-only state of a {agent.name!r} agent"
         )
-    expected, given = set(fresh) - set(left_out), set(state)
+    whole, parts = _split(left_out)
+    expected, given = set(fresh) - whole, set(state)
     if expected != given:
         parts = []
         if expected - given:
@@ -269,8 +302,14 @@ def _load_weights(path: Path, agent: Agent, state: Any, left_out: list[str]) -> 
         raise CheckpointError(f"{what} ({'; '.join(parts)}){hint}")
     training = training_only_keys(agent, fresh)
     shapes = _tensor_shapes({k: v for k, v in fresh.items() if k not in training})
+    state = dict(state)
+    for entry, prefixes in parts.items():  # the tensors left out, from the fresh agent
+        if not isinstance(state[entry], Mapping):
+            raise CheckpointError(f"{what} ({entry} is a {type(state[entry]).__name__})")
+        fill = {k: v for k, v in fresh[entry].items() if _is_left_out(k, prefixes)}
+        state[entry] = {**fill, **state[entry]}
     try:
-        agent.load_state_dict({**{k: fresh[k] for k in left_out}, **state})
+        agent.load_state_dict({**{k: fresh[k] for k in whole}, **state})
     except Exception as exc:  # a changed or missing tensor, an optimiser of another shape, ...
         raise CheckpointError(f"{what} ({_one_line(exc)})") from None
     problem = _missing_tensors(shapes, {k: v for k, v in state.items() if k not in training})

@@ -108,6 +108,16 @@ class DDPGAgent(OffPolicyAgent):
     description = "DDPG: deterministic actor-critic with target networks and replay (off-policy)."
     config_class = DDPGConfig
     search_space = DDPG_SEARCH_SPACE
+    #: A play-only file keeps the actor alone of the loss module's networks: the critic and
+    #: both targets share no parameter with it (`agents.checkpoint`, ``ENTRY/PREFIX``).
+    training_only = OffPolicyAgent.training_only | {
+        f"loss_module/{part}."
+        for part in (
+            "value_network_params",
+            "target_value_network_params",
+            "target_actor_network_params",
+        )
+    }
 
     def __init__(
         self,

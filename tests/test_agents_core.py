@@ -348,7 +348,16 @@ LEFT_OUT = {
     "still": [],
     "ppo": ["optimizer"],
     "i2a-ppo": ["model_optimizer", "optimizer"],
-    "ddpg": ["actor_optim", "critic_optim", "frames_stored", "owed_updates", "replay_rng"],
+    "ddpg": [
+        "actor_optim",
+        "critic_optim",
+        "frames_stored",
+        "loss_module/target_actor_network_params.",
+        "loss_module/target_value_network_params.",
+        "loss_module/value_network_params.",
+        "owed_updates",
+        "replay_rng",
+    ],
     "sac": [
         "actor_optim",
         "alpha_optim",
@@ -452,6 +461,11 @@ def test_a_play_only_export_acts_as_the_full_checkpoint(full_and_play):
     }
     if LEFT_OUT[name]:
         assert play.stat().st_size < full.stat().st_size
+    for part in LEFT_OUT[name]:  # ENTRY/PREFIX: those tensors of the entry, not the entry
+        entry, sep, prefix = part.partition("/")
+        if sep:
+            kept = stored["state_dict"][entry]
+            assert kept and not any(k.startswith(prefix) for k in kept), (entry, prefix)
     a, b = load(full, device="cpu"), load(play, device="cpu")
     assert a.steps == b.steps and (a.steps > 0 or a.kind == "none")
     obs = np.random.default_rng(5).uniform(-1, 1, (6, 4)).astype(np.float32)
