@@ -229,6 +229,11 @@ RECIPES: tuple[Recipe, ...] = (
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
     ),
     # DDPG on the SAC recipe's start, demonstrations and teacher, exploring with SAC's std.
+    # Without a teacher its critic diverged (Q near 110 at 50k steps; with the demonstrations
+    # Q doubled every 3k steps), every episode a fall. With the teacher too, Q still climbed
+    # (5.5 at 25k) and the actor followed it down (64% falls); the Q term in the actor's loss
+    # divided by mean |Q| (`q_normalize`, TD3+BC) keeps the behaviour term in charge: zoo:ddpg,
+    # 38-0-2 against `still` (docs/benchmarks.md "Kickstarting").
     Recipe(
         "ddpg",
         "ddpg",
