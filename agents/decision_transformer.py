@@ -30,6 +30,10 @@ Read top to bottom: config -> network -> agent -> numpy policy.
   the writer computes them), and the agent keeps training on batches that mix offline and
   online windows. The target return follows the best episode return seen so far, so the policy
   asks for what it has achieved.
+  With a teacher (`set_teacher`, ``arena train dt --set teacher=ENTRANT``), each online
+  episode's actions are relabelled with the teacher's greedy actions on its states before they
+  are stored (DAgger, Ross et al. 2011): the DT learns what the teacher would have done where
+  the DT itself went, the states an offline archive of the teacher's own games does not cover.
   The Online DT's entropy-regularised stochastic actor (torchrl's `OnlineDTLoss`) is not used:
   its exploration here is fixed Gaussian noise on a deterministic actor.
 """
@@ -49,7 +53,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import DTLoss
 
-from agents.base import FineTunable, Observation, Policy
+from agents.base import FineTunable, Observation, Policy, Teacher
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.nets import ObsEncoder, obs_to_torch
 
@@ -219,6 +223,7 @@ class DecisionTransformerAgent(FineTunable):
         self.prepared = False
         #: Best episode return of the training data; the default target return.
         self.best_return: float | None = None
+        self.teacher: Teacher | None = None  # `set_teacher`
 
     # -- data ----------------------------------------------------------------------------------
 
@@ -312,6 +317,8 @@ class DecisionTransformerAgent(FineTunable):
         and take `updates` gradient steps on batches mixing `offline_dataset` and all online
         windows."""
         episodes = list(episodes)
+        if self.teacher is not None:
+            episodes = [_relabelled(ep, self.teacher) for ep in episodes]
         writer.add_episodes(episodes)
         returns = [float(np.sum(ep.rewards, dtype=np.float64)) for ep in episodes]
         steps = sum(len(ep.rewards) for ep in episodes)
@@ -329,6 +336,11 @@ class DecisionTransformerAgent(FineTunable):
         }
 
     # -- acting --------------------------------------------------------------------------------
+
+    def set_teacher(self, teacher: Teacher) -> None:
+        """DAgger in online fine-tuning: `finetune_round` stores the teacher's actions on the
+        episodes' states in place of the actions played."""
+        self.teacher = teacher
 
     def observe_returns(self, returns: np.ndarray) -> None:
         """Raise the default target return to the best of `returns` (episodes played online)."""
@@ -486,6 +498,30 @@ class DTPolicy(Policy):
 # ----------------------------------------------------------------------------------------------
 # Online fine-tuning
 # ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Relabelled:
+    """An `EpisodeLike` with the teacher's actions (`DecisionTransformerAgent.set_teacher`)."""
+
+    observations: Any
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: bool
+    truncated: bool
+    meta: dict[str, Any]
+
+
+def _relabelled(episode: EpisodeLike, teacher: Teacher) -> _Relabelled:
+    actions = teacher(obs_to_torch(episode.observations)).cpu().numpy().astype(np.float32)
+    return _Relabelled(
+        episode.observations,
+        actions.reshape(np.shape(episode.actions)),
+        episode.rewards,
+        episode.terminated,
+        episode.truncated,
+        {**episode.meta, "actions": "teacher"},
+    )
 
 
 class EpisodeLike(Protocol):

@@ -132,6 +132,15 @@ REAL_START = Stage(2_200_000, ("opponent=still",))
 #: beats `still` while it learns to fight back.
 LEAGUE = Stage(3_000_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
+#: A second leg for the Decision Transformer: online fine-tuning against `still` (20k env
+#: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
+#: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
+#: approach and then falls or walks onto the blade where it drifts off zoo:ppo's states.
+DAGGER = Stage(
+    4_000,
+    ("online_steps=20000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
+)
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
@@ -182,6 +191,7 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=4_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 80), ("zoo:ppo", "random", 20))),
+        then=(DAGGER,),
     ),
     # SAC: first the same drill, at half an update per env step (twice the env steps of the default
     # 1.0 in the same CPU time), from one process (the learner steps its own matches). No
@@ -431,18 +441,23 @@ def train(
         )
         return used >= budget
 
-    try:
+    def unfinished(trainer: Trainer) -> bool:
         online_left = trainer.trainer_state.get("online_steps", 0) < trainer.config.online_steps
-        if (trainer.progress_steps < steps or online_left) and budget > 0:
+        return trainer.progress_steps < steps or online_left
+
+    try:
+        if unfinished(trainer) and budget > 0:
             with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: checkpoint saved
                 trainer.fit(progress)
         for stage in recipe.then:
-            if trainer.progress_steps < steps or time.perf_counter() - start >= budget:
+            if unfinished(trainer) or time.perf_counter() - start >= budget:
                 break  # the leg before it did not finish
             steps = stage.steps  # config.toml keeps the legs' overrides before this one
-            leg = resume_config(run_dir, [f"steps={steps}", *stage.overrides, *extra])
+            where = zoo_dir or zoo.folder()
+            overrides = [_champion_paths(o, where) for o in (*stage.overrides, *extra)]
+            leg = resume_config(run_dir, [f"steps={steps}", *overrides])
             trainer = Trainer(leg, run_dir, resume=True)
-            if trainer.progress_steps < steps:
+            if unfinished(trainer):
                 with sigterm_as_ctrl_c():
                     trainer.fit(progress)
     finally:  # an interrupted build keeps its budget too, so that --resume goes on counting

@@ -15,7 +15,7 @@ from agents.decision_transformer import (
     DecisionTransformerNet,
     DTConfig,
 )
-from agents.toy import RANDOM_RETURN, SPEED, ReachEnv
+from agents.toy import COMPETENT_PROGRESS, RANDOM_RETURN, SPEED, ReachEnv
 from matches.archive import Episode
 
 SMALL = DTConfig(context_len=5, embed_dim=32, n_layer=2, n_head=2, max_timestep=64, dropout=0.1)
@@ -318,3 +318,28 @@ def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
     trained = play_reach(agent.policy(), 200, seed=123, explore=False)[1]
     print(f"mean return: untrained {untrained:.2f}, after 6 online rounds {trained:.2f}")
     assert trained >= 0.3, (untrained, trained)
+
+
+def test_a_teacher_relabels_the_online_episodes_dagger(tmp_path):
+    """Two online rounds (200 updates each) from scratch: alone the DT stays near random (about
+    0.07, "progress" reward); with the optimal policy as its teacher, whose actions on the
+    states it visited replace its own (`set_teacher`, DAgger), it reaches the optimum (about
+    1.0; optimal 0.97, the best target-blind policy 0.30)."""
+    env = ReachEnv(1)
+    scores = {}
+    for taught in (False, True):
+        config = replace(LEARN, explore_std=0.5)
+        agent = DecisionTransformerAgent(
+            env.observation_space, env.action_space, config, device="cpu"
+        )
+        agent.best_return = 0.0
+        if taught:
+            agent.set_teacher(lambda obs: ((obs[:, 2:] - obs[:, :2]) / SPEED).clamp(-1, 1))
+        with TrajectoryWriter(tmp_path / str(taught), env.observation_space, env.action_space) as w:
+            for r in range(2):
+                episodes, _ = play_reach(agent.policy(), 100, seed=1000 + r, explore=True)
+                agent.finetune_round(episodes, w, None, updates=200)
+        scores[taught] = play_reach(agent.policy(), 200, seed=123, explore=False)[1]
+        stored = TrajectoryDataset(tmp_path / str(taught))
+        assert (stored.episode_info(0)["meta"].get("actions") == "teacher") == taught
+    assert scores[True] > COMPETENT_PROGRESS > scores[False], scores
