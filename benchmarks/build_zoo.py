@@ -180,7 +180,8 @@ RECIPES: tuple[Recipe, ...] = (
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
-    # shorter context than the paper's K=20 and a short warm-up fit the CPU budget.
+    # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
+    # alone it went 4-0-36 against `still` (34 falls); after `DAGGER`, 38-0-2.
     Recipe(
         "dt",
         "dt",
