@@ -341,9 +341,10 @@ def _check_play_only_round_trip(agent: Agent, loaded: Agent, full: Path, seed: i
 
     path = full.with_name(f"{full.stem}-play.pt")
     declared = set(type(agent).training_only)
-    assert declared <= set(agent.state_dict()), (
-        f"`training_only` names {sorted(declared - set(agent.state_dict()))}, "
-        "which are not state_dict entries"
+    found = checkpoint.training_only_keys(agent, agent.state_dict())
+    assert declared <= found, (
+        f"`training_only` names {sorted(declared - found)}, which are not state_dict entries "
+        "(nor ENTRY/PREFIX with tensors of that entry named so)"
     )
     checkpoint.save(agent, path, play_only=True)
     assert path.stat().st_size <= full.stat().st_size, "the play-only file is larger"

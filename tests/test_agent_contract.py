@@ -100,9 +100,15 @@ class OfflineByName(Good):
     name, kind = "test-offline-by-name", "offline"
 
 
+class UnknownTrainingOnly(Good):
+    name = "test-unknown-training-only"
+    training_only = frozenset({"nowhere/weights."})  # no entry "nowhere" in its state_dict
+
+
 @pytest.mark.parametrize(
     "cls, check",
     [
+        (UnknownTrainingOnly, "checkpoint"),
         (OutOfBounds, "act"),
         (Unseeded, "seed"),
         (Unsafe, "state_dict"),
