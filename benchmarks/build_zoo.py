@@ -118,6 +118,18 @@ OFF_POLICY_START = (
     "curriculum.stand_steps=20000",
 )
 
+#: What the SAC and DDPG recipes share after their own options: the actor's learning rate
+#: raised for the imitation, the behaviour term at 30, zoo:ppo as the teacher, `still` from the
+#: real start, one process.
+TAUGHT_OFF_POLICY = (
+    "agent.actor_lr=1e-4",
+    "agent.action_l2=30",
+    "teacher=zoo:ppo",
+    "opponent=still",
+    "eval.every=20000",
+    "workers=0",
+)
+
 #: A second leg for the PPO recipes: against `still` alone, to 2.2M env steps. The drill's
 #: probes move the start out only slowly (zoo:ppo's first leg reached the env's 2.5 m at 1.38M
 #: steps), and a learner that gets there still finishes few games against `still`; 800k steps
@@ -229,12 +241,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.init_std=0.012",
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
-            "agent.actor_lr=1e-4",
-            "agent.action_l2=30",
-            "teacher=zoo:ppo",
-            "opponent=still",
-            "eval.every=20000",
-            "workers=0",
+            *TAUGHT_OFF_POLICY,
         ),
         steps=60_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
@@ -252,13 +259,8 @@ RECIPES: tuple[Recipe, ...] = (
             *OFF_POLICY_START,
             "agent.utd_ratio=0.5",
             "agent.exploration_noise=0.012",
-            "agent.actor_lr=1e-4",
-            "agent.action_l2=30",
             "agent.q_normalize=true",
-            "teacher=zoo:ppo",
-            "opponent=still",
-            "eval.every=20000",
-            "workers=0",
+            *TAUGHT_OFF_POLICY,
         ),
         steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
