@@ -290,7 +290,7 @@ def _load_weights(path: Path, agent: Agent, state: Any, left_out: list[str]) -> 
             f"{path}: a play-only file leaving out {sorted(not_training)}, which are not "
             f"training-only state of a {agent.name!r} agent"
         )
-    whole, parts = _split(left_out)
+    whole, partial = _split(left_out)
     expected, given = set(fresh) - whole, set(state)
     if expected != given:
         parts = []
@@ -303,7 +303,7 @@ def _load_weights(path: Path, agent: Agent, state: Any, left_out: list[str]) -> 
     training = training_only_keys(agent, fresh)
     shapes = _tensor_shapes({k: v for k, v in fresh.items() if k not in training})
     state = dict(state)
-    for entry, prefixes in parts.items():  # the tensors left out, from the fresh agent
+    for entry, prefixes in partial.items():  # the tensors left out, from the fresh agent
         if not isinstance(state[entry], Mapping):
             raise CheckpointError(f"{what} ({entry} is a {type(state[entry]).__name__})")
         fill = {k: v for k, v in fresh[entry].items() if _is_left_out(k, prefixes)}
