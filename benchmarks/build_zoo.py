@@ -29,6 +29,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import re
 import resource
 import shutil
 import subprocess
@@ -153,6 +154,21 @@ DAGGER = Stage(
     ("online_steps=20000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
 )
 
+#: A defence drill (Won et al. 2021's skills before bouts: keep the shield towards a moving
+#: blade): a leg against the champions that strike, zoo:ppo, zoo:sac and zoo:ddpg, and `still`
+#: (PFSP: those that beat the learner most, most often) beside its own snapshots, with a reward
+#: for each blade its shield stops (``env.rewards.block``, 0 in the env's default) and the
+#: teacher's pull cut to a tenth, as zoo:ppo never blocks. The taught champions all strike like
+#: zoo:ppo and none defended: 4% of the blade contacts between them were blocks.
+DEFENCE = Stage(
+    1_000_000,
+    (
+        'pool.league=["still", "zoo:ppo", "zoo:sac", "zoo:ddpg"]',
+        "env.rewards.block=1.0",
+        "agent.teacher_coef=0.1",
+    ),
+)
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
@@ -168,26 +184,6 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=1_400_000,
         then=(REAL_START, LEAGUE),
-    ),
-    # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
-    # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
-    # zoo:ppo's greedy actions on its own states (`agent.teacher_coef`) beside PPO's objective.
-    # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
-    # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
-    # 800k steps (2-38-0 against `still` in the skill benchmark).
-    Recipe(
-        "i2a-ppo",
-        "i2a-ppo",
-        overrides=(
-            "teacher=zoo:ppo",
-            "agent.target_kl=0.02",
-            "curriculum.stand_steps=0",
-            'pool.league=["still"]',
-            "pool.pfsp=2",
-            "eval.every=100000",
-            "workers=2",
-        ),
-        steps=500_000,
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -265,6 +261,28 @@ RECIPES: tuple[Recipe, ...] = (
         steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
     ),
+    # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
+    # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
+    # zoo:ppo's greedy actions on its own states (`agent.teacher_coef`) beside PPO's objective.
+    # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
+    # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
+    # 800k steps (2-38-0 against `still` in the skill benchmark). Then `DEFENCE`. Built after
+    # the champions its defence leg fights.
+    Recipe(
+        "i2a-ppo",
+        "i2a-ppo",
+        overrides=(
+            "teacher=zoo:ppo",
+            "agent.target_kl=0.02",
+            "curriculum.stand_steps=0",
+            'pool.league=["still"]',
+            "pool.pfsp=2",
+            "eval.every=100000",
+            "workers=2",
+        ),
+        steps=500_000,
+        then=(DEFENCE,),
+    ),
 )
 
 
@@ -311,12 +329,16 @@ def _entrant(ref: str, where: Path) -> str:
 
 
 def _champion_paths(override: str, where: Path) -> str:
-    """A ``teacher=zoo:NAME`` override with the champion's checkpoint path, from the zoo at
-    `where` if it holds that champion, else from the package's (as `_entrant` does)."""
-    key, _, ref = override.partition("=")
-    if key != "teacher" or not ref.startswith(zoo.PREFIX):
+    """A ``teacher=zoo:NAME``, ``opponent=zoo:NAME`` or ``pool.league=[...]`` override with each
+    ``zoo:NAME`` in it replaced by the champion's checkpoint path, from the zoo at `where` if it
+    holds that champion, else from the package's (as `_entrant` does)."""
+    key, _, value = override.partition("=")
+    if key not in ("teacher", "opponent", "pool.league"):
         return override
-    return f"{key}={_entrant(ref, where).partition('=')[2]}"
+    return f"{key}={_ZOO_REF.sub(lambda m: _entrant(m[0], where).partition('=')[2], value)}"
+
+
+_ZOO_REF = re.compile(re.escape(zoo.PREFIX) + r"[\w.-]+")
 
 
 def make_archive(archive: Archive, run_dir: Path, env: dict, zoo_dir: Path) -> dict:

@@ -146,8 +146,9 @@ def test_reward_is_exactly_sum_of_terms():
 
 
 def test_shaping_scales_non_outcome_terms():
-    w1 = SwordfightConfig.from_kwargs(shaping=1.0).rewards.weights()
-    w0 = SwordfightConfig.from_kwargs(shaping=0.0).rewards.weights()
+    rewards = {"block": 0.5}  # off by default
+    w1 = SwordfightConfig.from_kwargs(rewards=rewards, shaping=1.0).rewards.weights()
+    w0 = SwordfightConfig.from_kwargs(rewards=rewards, shaping=0.0).rewards.weights()
     assert (w0[:2] == w1[:2]).all() and (w1[:2] != 0).all()  # hit, knockdown: outcome terms
     assert (w0[2:] == 0).all() and (w1[2:] != 0).all()
     with pytest.raises(ValueError, match="shaping"):
@@ -195,9 +196,24 @@ def test_hit_and_block_on_hand_built_states(target, kind):
     else:
         assert infos["blue"]["blocks"] == 1
         assert infos["red"]["reward_terms"]["hit"] == 0.0 == infos["blue"]["reward_terms"]["hit"]
+        assert infos["blue"]["reward_terms"]["block"] == 0.0  # blocks earn nothing by default
         assert infos["red"]["score"] == {"red": 0, "blue": 0}
     # zero-sum outcome
     assert infos["red"]["reward_terms"]["hit"] + infos["blue"]["reward_terms"]["hit"] == 0.0
+
+
+def test_a_block_reward_pays_the_shield_once_per_contact():
+    env = swordfight_v0.parallel_env(hits_to_win=3, rewards={"block": 0.5})
+    env.reset(seed=0)
+    _place_blue_on_red_blade(env, "shield", from_tip=0.0)
+    _, rewards, _, _, infos = env.step(zero_actions())
+    assert infos["blue"]["blocks"] == 1
+    assert infos["blue"]["reward_terms"]["block"] == 0.5  # shaping 1
+    assert infos["red"]["reward_terms"]["block"] == 0.0
+    assert rewards["blue"] == sum(infos["blue"]["reward_terms"].values())
+    _place_blue_on_red_blade(env, "shield", from_tip=0.0)
+    _, _, _, _, infos = env.step(zero_actions())  # still on the shield: the same block
+    assert infos["blue"]["reward_terms"]["block"] == 0.0
 
 
 def test_contact_counts_once_until_blade_leaves():

@@ -243,6 +243,17 @@ def test_build_zoo_trains_evaluates_ships_and_resumes(tmp_path, monkeypatch):
     assert "is a play-only export" in _text(result) and "cannot resume" in _text(result)
 
 
+def test_build_zoo_names_the_champions_it_builds_by_path(tiny_zoo, monkeypatch):
+    build_zoo = _build_zoo_module(monkeypatch)
+    path = str(tiny_zoo / "tiny.pt")
+    paths = build_zoo._champion_paths
+    assert paths("teacher=zoo:tiny", tiny_zoo) == f"teacher={path}"
+    assert paths('opponent="zoo:tiny"', tiny_zoo) == f'opponent="{path}"'
+    league = paths('pool.league=["still", "zoo:tiny"]', tiny_zoo)
+    assert league == f'pool.league=["still", "{path}"]'
+    assert paths("agent.lr=1e-4", tiny_zoo) == "agent.lr=1e-4"
+
+
 def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypatch):
     build_zoo = _build_zoo_module(monkeypatch)
     sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0"]

@@ -283,7 +283,7 @@ class SwordfightCore:
         """Advance every running match by one env step (``frame_skip`` physics steps).
 
         Returns a dict of fresh arrays: ``obs`` ({"vision": (N,2,H,W,3), "proprio": (N,2,D)}),
-        ``reward`` (N,2), ``terms`` (N,2,5) in `TERMS` order, ``terminated``/``truncated``
+        ``reward`` (N,2), ``terms`` (N,2,6) in `TERMS` order, ``terminated``/``truncated``
         (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``down`` (N,2: knocked down this
         step), ``events`` (a list per match of {"type", "attacker", "target", "part", "pos"}
         dicts, "pos" the world contact point in metres), ``winner`` (N,) -1 draw/none, 0, 1.
@@ -296,6 +296,7 @@ class SwordfightCore:
         running = ~self.done
         ctrl = self.action_to_ctrl(actions)
         new_hits = np.zeros((n, 2))
+        new_blocks = np.zeros((n, 2))  # blades each fighter's shield stopped this step
         events: list[list[dict[str, Any]]] = [[] for _ in range(n)]
         skip = self.config.frame_skip
         all_running = _count(running) == n
@@ -318,7 +319,7 @@ class SwordfightCore:
                 self.diverged[i] = blew_up = True
                 continue
             if d.ncon:
-                self._contacts(i, d, new_hits, events[i])
+                self._contacts(i, d, new_hits, new_blocks, events[i])
         # The common case, every match running and none blown up, skips the masks below (a match
         # that blew up earlier is done, so it is not running).
         all_live = all_running and not blew_up
@@ -340,6 +341,7 @@ class SwordfightCore:
             dist_prev,
             self.dist,
             _sum(actions * actions, axis=2) / NU,
+            new_blocks,
         )
         if not all_live:
             frozen = ~live
@@ -377,7 +379,9 @@ class SwordfightCore:
             "winner": winner,
         }
 
-    def _contacts(self, i: int, d: mujoco.MjData, new_hits: np.ndarray, events: list) -> None:
+    def _contacts(
+        self, i: int, d: mujoco.MjData, new_hits: np.ndarray, new_blocks: np.ndarray, events: list
+    ) -> None:
         pairs = d.contact.geom  # (ncon, 2)
         if not _count(self._is_sword.take(pairs)) and not _count(self.touching[i]):
             return  # the common case: feet on the floor, no blade touching anything
@@ -405,6 +409,7 @@ class SwordfightCore:
                 new_hits[i, f] += 1
             else:
                 self.blocks[i, target] += 1
+                new_blocks[i, target] += 1
             events.append(
                 {
                     "type": "hit" if code == _HIT else "block",

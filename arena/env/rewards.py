@@ -7,6 +7,9 @@
 - ``upright``: head height above the pelvis, metres (about 0.6 standing, 0 or less fallen).
 - ``approach``: decrease of the torso-to-torso distance since the last step, metres.
 - ``control``: minus the mean squared action.
+- ``block``: +``block`` to a fighter whose shield stopped a new blade contact (a block; it counts
+  once, as a hit does). Off (0) by default: the game does not score blocks, so this is a training
+  lever, a defence drill's reward, not a rule.
 
 The non-outcome terms are multiplied by ``shaping`` in [0, 1], so a trainer can anneal from dense
 to sparse rewards.
@@ -18,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TERMS = ("hit", "knockdown", "upright", "approach", "control")
+TERMS = ("hit", "knockdown", "upright", "approach", "control", "block")
 
 
 @dataclass(frozen=True)
@@ -30,17 +33,25 @@ class RewardConfig:
     upright: float = 0.01  #: per metre of head height above the pelvis, per step
     approach: float = 0.5  #: per metre the distance to the opponent shrank this step
     control: float = 0.001  #: per unit of mean squared action, per step
-    shaping: float = 1.0  #: scale in [0, 1] on upright, approach and control
+    block: float = 0.0  #: per blade stopped by this fighter's shield (off by default)
+    shaping: float = 1.0  #: scale in [0, 1] on upright, approach, control and block
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.shaping <= 1.0:
             raise ValueError(f"RewardConfig.shaping must be in [0, 1], got {self.shaping}")
 
     def weights(self) -> np.ndarray:
-        """``(5,)`` effective weight of each term in `TERMS` order."""
+        """``(6,)`` effective weight of each term in `TERMS` order."""
         s = self.shaping
         return np.array(
-            [self.hit, self.knockdown, s * self.upright, s * self.approach, -s * self.control]
+            [
+                self.hit,
+                self.knockdown,
+                s * self.upright,
+                s * self.approach,
+                -s * self.control,
+                s * self.block,
+            ]
         )
 
 
@@ -52,10 +63,12 @@ def reward_terms(
     dist_prev: np.ndarray,
     dist_now: np.ndarray,
     action_sq: np.ndarray,
+    new_blocks: np.ndarray,
 ) -> np.ndarray:
-    """``(..., 2, 5)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
-    ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step; ``down[..., f]`` is
-    1 where fighter f was knocked down this step."""
+    """``(..., 2, 6)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
+    ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step, ``new_blocks[..., f]``
+    blades fighter f's shield stopped; ``down[..., f]`` is 1 where fighter f was knocked down
+    this step."""
     raw = np.empty((*head_above_pelvis.shape, len(TERMS)))
     # Each term computed straight into its column (the env steps this every step: no temporaries).
     np.subtract(new_hits, new_hits[..., ::-1], out=raw[..., 0])
@@ -63,5 +76,6 @@ def reward_terms(
     raw[..., 2] = head_above_pelvis
     np.subtract(dist_prev[..., None], dist_now[..., None], out=raw[..., 3])
     raw[..., 4] = action_sq
+    raw[..., 5] = new_blocks
     raw *= weights
     return raw

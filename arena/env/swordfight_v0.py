@@ -49,9 +49,10 @@ humanoid lies there for the rest of the episode and "standing" is hardly learnab
 **Rewards** (each term in ``info[agent]["reward_terms"]``; the reward is exactly their sum):
 ``hit`` (+w to the attacker, -w to the one hit: zero-sum; a contact counts once), ``knockdown``
 (+3 to the fighter left standing, -3 to the one down: a bout's worth), ``upright``
-(head above pelvis), ``approach`` (distance closed this step), ``control`` (action cost). The
-last three are scaled by ``shaping`` in [0, 1]. A blade on the shield is a block: reported in info,
-no reward.
+(head above pelvis), ``approach`` (distance closed this step), ``control`` (action cost) and
+``block`` (+w to the fighter whose shield stopped a blade; w = 0 by default, so blocks earn
+nothing unless a trainer asks, as a defence drill does). The last four are scaled by ``shaping``
+in [0, 1]. A blade on the shield is a block: reported in info, not a hit.
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
 ``blocks``, ``down`` (this fighter was knocked down this step), ``events`` (this step's hits and
