@@ -155,15 +155,15 @@ DAGGER = Stage(
 )
 
 #: A defence drill (Won et al. 2021's skills before bouts: keep the shield towards a moving
-#: blade): a leg against the champions that strike, zoo:ppo, zoo:sac and zoo:ddpg, and `still`
-#: (PFSP: those that beat the learner most, most often) beside its own snapshots, with a reward
-#: for each blade its shield stops (``env.rewards.block``, 0 in the env's default) and the
-#: teacher's pull cut to a tenth, as zoo:ppo never blocks. The taught champions all strike like
-#: zoo:ppo and none defended: 4% of the blade contacts between them were blocks.
+#: blade): a leg against zoo:ppo, whose strike every taught champion copies, and `still` (PFSP:
+#: the one that beats the learner more, more often) beside its own snapshots, with a reward for
+#: each blade its shield stops (``env.rewards.block``, 0 in the env's default) and the teacher's
+#: pull cut to a tenth, as zoo:ppo never blocks. Taught by zoo:ppo alone, the champions struck
+#: and none defended: 4% of the blade contacts between them were blocks.
 DEFENCE = Stage(
     1_000_000,
     (
-        'pool.league=["still", "zoo:ppo", "zoo:sac", "zoo:ddpg"]',
+        'pool.league=["still", "zoo:ppo"]',
         "env.rewards.block=1.0",
         "agent.teacher_coef=0.1",
     ),
@@ -336,6 +336,21 @@ def _champion_paths(override: str, where: Path) -> str:
     if key not in ("teacher", "opponent", "pool.league"):
         return override
     return f"{key}={_ZOO_REF.sub(lambda m: _entrant(m[0], where).partition('=')[2], value)}"
+
+
+def _portable(value, where: Path):
+    """`value` (a config: dicts, lists, strings) with each champion checkpoint path that
+    `_champion_paths` wrote, in the zoo at `where` or the package's, named ``zoo:NAME`` again:
+    the manifest names the champions it was built from, not this machine's folders."""
+    if isinstance(value, dict):
+        return {k: _portable(v, where) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_portable(v, where) for v in value]
+    if isinstance(value, str) and value.endswith(".pt"):
+        path = Path(value)
+        if path.parent in (where.resolve(), zoo.PACKAGE_DIR.resolve()):
+            return zoo.PREFIX + path.stem
+    return value
 
 
 _ZOO_REF = re.compile(re.escape(zoo.PREFIX) + r"[\w.-]+")
@@ -536,7 +551,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         name=recipe.name,
         algorithm=cfg.algo,
         file=file,
-        config=cfg.to_dict(),
+        config=_portable(cfg.to_dict(), where),
         seed=cfg.seed,
         env_config=dict(cfg.env),
         env_steps=int(trainer.agent.steps),

@@ -252,6 +252,10 @@ def test_build_zoo_names_the_champions_it_builds_by_path(tiny_zoo, monkeypatch):
     league = paths('pool.league=["still", "zoo:tiny"]', tiny_zoo)
     assert league == f'pool.league=["still", "{path}"]'
     assert paths("agent.lr=1e-4", tiny_zoo) == "agent.lr=1e-4"
+    # ... and the manifest names them again
+    config = {"teacher": path, "pool": {"league": ["still", path]}, "dataset": "/x/a.pt"}
+    named = {"teacher": "zoo:tiny", "pool": {"league": ["still", "zoo:tiny"]}, "dataset": "/x/a.pt"}
+    assert build_zoo._portable(config, tiny_zoo) == named
 
 
 def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypatch):
