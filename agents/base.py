@@ -140,8 +140,11 @@ class Agent(abc.ABC):
     #: Top-level `state_dict` entries that only resuming training needs, beyond the optimiser
     #: states `agents.checkpoint.training_only_keys` finds by their form: schedulers, sampling
     #: generators, schedule counters. A play-only checkpoint leaves them out, and loading one
-    #: takes them from the freshly built agent; so never name an entry holding weights.
-    training_only: ClassVar[frozenset[str]] = frozenset()
+    #: takes them from the freshly built agent; so never name an entry holding weights that
+    #: acting uses. ``ENTRY/PREFIX`` names the tensors of entry ENTRY (a module's state dict)
+    #: whose names start with PREFIX: critics and target networks. An agent whose layout depends
+    #: on its config sets it per instance, in ``__init__``.
+    training_only: frozenset[str] = frozenset()
 
     observation_space: gym.Space
     action_space: gym.spaces.Box

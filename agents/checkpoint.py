@@ -118,7 +118,7 @@ def training_only_keys(agent: Agent, state: Mapping[str, Any]) -> set[str]:
     the optimiser states (by their form) and those the agent's class declares in
     ``training_only``, ``ENTRY/PREFIX`` ones where entry ENTRY holds tensors named so; see the
     module docstring."""
-    declared = type(agent).training_only
+    declared = agent.training_only
     keys = {k for k, v in state.items() if k in declared or _is_optimizer_state(v)}
     for name in declared:
         entry, sep, prefix = name.partition(PART)

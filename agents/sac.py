@@ -317,6 +317,13 @@ class SACAgent(OffPolicyAgent):
         self.actor_encoder = actor_net.encoder  # owns the normaliser statistics
         self.actor = make_actor(actor_net)
         if cfg.shared_encoder:
+            # A play-only file keeps the actor (the encoder is its) and alpha: the twin critic's
+            # heads and their targets are for training alone (3.7 MB -> 1.5 MB on the swordfight
+            # env's spaces). The older layout keeps everything.
+            self.training_only = type(self).training_only | {
+                "loss_module/critic.",
+                "loss_module/critic_target.",
+            }
             self.loss_module = SharedEncoderSACLoss(
                 actor_net,
                 twin,

@@ -340,7 +340,7 @@ def _check_play_only_round_trip(agent: Agent, loaded: Agent, full: Path, seed: i
     from agents.errors import CheckpointError
 
     path = full.with_name(f"{full.stem}-play.pt")
-    declared = set(type(agent).training_only)
+    declared = set(agent.training_only)
     found = checkpoint.training_only_keys(agent, agent.state_dict())
     assert declared <= found, (
         f"`training_only` names {sorted(declared - found)}, which are not state_dict entries "

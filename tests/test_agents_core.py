@@ -363,6 +363,8 @@ LEFT_OUT = {
         "alpha_optim",
         "critic_optim",
         "frames_stored",
+        "loss_module/critic.",
+        "loss_module/critic_target.",
         "owed_updates",
         "replay_rng",
     ],
