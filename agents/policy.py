@@ -9,6 +9,7 @@ weights: a policy taken before training acts with the trained weights afterwards
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -54,9 +55,10 @@ class ModulePolicy(Policy):
         return action.clamp(-1.0, 1.0).cpu().numpy().astype(np.float32), state
 
 
-def policy_teacher(policy: Policy, name: str) -> Teacher:
+def policy_teacher(policy: Policy, name: str, hold: Mapping[int, float] | None = None) -> Teacher:
     """`policy`'s greedy actions on a learner's observation batches (kickstarting): torch
-    observations in, numpy to the policy, a float32 ``(B, A)`` tensor back on their device.
+    observations in, numpy to the policy, a float32 ``(B, A)`` tensor back on their device;
+    ``hold`` (action index -> value) overrides those dimensions with fixed values.
     The policy must act on each observation alone (no per-episode state): the learner's batches
     are shuffled states, not episodes."""
     if policy.initial_state(1) is not None:
@@ -64,6 +66,8 @@ def policy_teacher(policy: Policy, name: str) -> Teacher:
             f"teacher {name!r} keeps a state from step to step; a teacher must act on each "
             "observation alone"
         )
+    index = list(hold or ())
+    held = np.array([hold[i] for i in index], np.float32) if hold else None
 
     @torch.no_grad()
     def teacher(obs: torch.Tensor | TensorDictBase) -> torch.Tensor:
@@ -72,6 +76,9 @@ def policy_teacher(policy: Policy, name: str) -> Teacher:
         else:
             x = obs.cpu().numpy()
         action, _ = policy.act(x, None, explore=False)
+        if held is not None:
+            action = np.array(action, np.float32)
+            action[:, index] = held
         return torch.as_tensor(action, dtype=torch.float32, device=obs.device)
 
     return teacher

@@ -155,17 +155,22 @@ DAGGER = Stage(
 )
 
 #: A defence drill (Won et al. 2021's skills before bouts: keep the shield towards a moving
-#: blade): a leg against zoo:ppo, whose strike every taught champion copies, and `still` (PFSP:
-#: the one that beats the learner more, more often) beside its own snapshots, with a reward for
-#: each blade its shield stops (``env.rewards.block``, 0 in the env's default) and the teacher's
-#: pull cut to a tenth, as zoo:ppo never blocks. Taught by zoo:ppo alone, the champions struck
-#: and none defended: 4% of the blade contacts between them were blocks.
+#: blade). Taught by zoo:ppo alone, the champions struck and none defended: 4% of the blade
+#: contacts between them were blocks. A leg with a reward for blocks alone did not change that
+#: (blocks fell from 0.0041 to 0.0026 per step over 500k steps): their exploration (std about
+#: 0.05 around the zero action, whose shield arm hangs at the side) never reaches a guard. There
+#: is one: `benchmarks/guard_pose.py` found shield-arm poses that stop 58% of zoo:ppo's blade
+#: contacts (none without). So the leg teaches that guard: the teacher, zoo:ppo, holds the
+#: shield arm at it (`teacher_hold`), beside a reward for each blade its shield stops
+#: (``env.rewards.block``, 0 in the env's default), against zoo:ppo itself and `still` (PFSP)
+#: beside the learner's own snapshots.
+GUARD = {18: 0.383, 19: -0.643, 20: -0.207}  #: benchmarks/results/guard_pose.json's guard
 DEFENCE = Stage(
-    1_000_000,
+    850_000,
     (
         'pool.league=["still", "zoo:ppo"]',
         "env.rewards.block=1.0",
-        "agent.teacher_coef=0.1",
+        "teacher_hold={" + ", ".join(f"{i} = {v}" for i, v in GUARD.items()) + "}",
     ),
 )
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 from typer.testing import CliRunner
 
 import agents
@@ -379,10 +380,11 @@ def test_off_policy_runs_replay_a_tournament_archive_as_demonstrations(tmp_path)
 def test_a_champion_teaches_a_learner_through_a_resume(algo, tmp_path, monkeypatch):
     monkeypatch.setenv(zoo.ZOO_DIR_ENV, str(Path(zoo.__file__).parent))  # the shipped zoo:ppo
     out = tmp_path / algo
-    extra = _sets("teacher=zoo:ppo", *(["agent.action_l2=1"] if algo == "sac" else []))
-    result = _train(algo, out, extra=extra)
+    own = ["agent.action_l2=1"] if algo == "sac" else ["teacher_hold={20 = -0.2}"]
+    result = _train(algo, out, extra=_sets("teacher=zoo:ppo", *own))
     assert result.exit_code == 0, result.output
     assert 'teacher = "zoo:ppo"' in (out / "config.toml").read_text()
+    assert resume_config(out, []).teacher_hold == ({} if algo == "sac" else {"20": -0.2})
     resumed = runner.invoke(app, ["train", "--resume", str(out), "--steps", "192"])
     assert resumed.exit_code == 0, resumed.output  # the teacher is built again
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
@@ -397,8 +399,12 @@ def test_a_teacher_that_cannot_teach_is_a_clear_error(tmp_path):
         ("ppo", "dt", [], "teacher 'dt': no target return"),  # untrained: it cannot act
         ("ppo", "random", ["agent.teacher_coef=0"], "teacher_coef must be > 0"),
         ("sac", "random", [], "set action_l2 > 0"),
+        ("ppo", "random", ["teacher_hold={21 = 0.5}"], "action index 21 is out of range"),
+        ("ppo", "random", ["teacher_hold={18 = 2.0}"], "teacher_hold maps action indices"),
+        ("ppo", "", ["teacher_hold={18 = 0.5}"], "teacher_hold needs a teacher"),
     ]:
-        result = _train(algo, tmp_path / teacher, extra=_sets(f"teacher={teacher}", *extra))
+        out = tmp_path / f"{teacher}-{len(extra)}-{message[:8]}"
+        result = _train(algo, out, extra=_sets(f"teacher={teacher}", *extra))
         assert result.exit_code == 2 and message in _text(result), (teacher, result.output)
 
     class Recurrent(agents.Policy):
@@ -413,6 +419,18 @@ def test_a_teacher_that_cannot_teach_is_a_clear_error(tmp_path):
     still = agents.make("still", observation_space(SwordfightConfig()), SelfPlayEnv.ACTION_SPACE)
     with pytest.raises(ConfigError, match="agent 'still' does not learn from a teacher"):
         still.set_teacher(policy_teacher(still.policy(), "still"))
+
+
+def test_a_teacher_can_hold_action_dimensions_at_a_pose():
+    space = observation_space(SwordfightConfig())
+    still = agents.make("still", space, SelfPlayEnv.ACTION_SPACE)
+    sample = {k: torch.as_tensor(np.stack([v.sample()] * 3)) for k, v in space.items()}
+    obs = TensorDict(sample, batch_size=[3])
+    plain = policy_teacher(still.policy(), "still")(obs)
+    held = policy_teacher(still.policy(), "still", hold={18: 0.4, 19: -0.7})(obs)
+    assert plain.shape == held.shape == (3, 21) and not plain.any()  # still: the zero action
+    assert (held[:, 18] == 0.4).all() and (held[:, 19] == pytest.approx(-0.7))
+    assert not held[:, :18].any() and not held[:, 20].any()
 
 
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):

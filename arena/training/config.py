@@ -70,6 +70,10 @@ class TrainConfig:
     #: the learner's states its policy is pulled towards (PPO family: ``agent.teacher_coef``
     #: times a distillation term; ddpg, sac: ``agent.action_l2`` towards them on its own rows)
     teacher: str | None = None
+    #: action dimensions the teacher's actions hold at a fixed value, ``{index: value}`` (TOML
+    #: ``{18 = 0.4}``): a posture taught beside the teacher's skill. The defence drill holds the
+    #: shield arm at the guard that `benchmarks/guard_pose.py` found against the teacher's strike.
+    teacher_hold: dict[str, float] = field(default_factory=dict)
     batch_size: int = 64  #: offline agents: dataset batch size
     slice_len: int | None = None  #: offline agents: context length (default: the agent's)
     #: offline agents: env steps of self-play fine-tuning after the offline updates (0: none);
@@ -91,6 +95,14 @@ class TrainConfig:
             _at_least(self, slice_len=1)
         if not self.online_utd > 0:
             raise ValueError(f"online_utd must be > 0, got {self.online_utd}")
+        for key, value in self.teacher_hold.items():
+            if not str(key).isdigit() or not -1.0 <= float(value) <= 1.0:
+                raise ValueError(
+                    f"teacher_hold maps action indices to values in [-1, 1], got {key!r} = "
+                    f"{value!r}"
+                )
+        if self.teacher_hold and not self.teacher:
+            raise ValueError("teacher_hold needs a teacher")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:

@@ -215,7 +215,14 @@ class Trainer:
 
         if ref == LATEST:
             raise ConfigError("teacher: 'latest' is the learner itself; name another entrant")
-        self.agent.set_teacher(policy_teacher(self._entrant("teacher", ref), ref))
+        hold = {int(k): float(v) for k, v in self.config.teacher_hold.items()}
+        dims = self.agent.action_space.shape[0]
+        if any(i >= dims for i in hold):
+            raise ConfigError(
+                f"teacher_hold: action index {max(hold)} is out of range for the {dims} "
+                "action dimensions"
+            )
+        self.agent.set_teacher(policy_teacher(self._entrant("teacher", ref), ref, hold=hold))
 
     def _make_selfplay_env(self):
         cfg = self.config
