@@ -110,6 +110,12 @@ DRILL = (
     "curriculum.drill_opponent=still",
 )
 
+#: The shield-arm guard (actions 18-20 held at these values) that `benchmarks/guard_pose.py`
+#: found against zoo:ppo's strike (benchmarks/results/guard_pose.json): the teachers of the
+#: defence drill and of the off-policy and DT recipes hold it (`teacher_hold`, see `DEFENCE`).
+GUARD = {18: 0.383, 19: -0.643, 20: -0.207}
+TEACHER_HOLDS_GUARD = "teacher_hold={" + ", ".join(f"{i} = {v}" for i, v in GUARD.items()) + "}"
+
 #: Off-policy learners start standing: the actor's output layer scaled to 3e-3 (the DDPG paper's
 #: init), so its first actions are the zero action, the upright pose; warm-up on that policy
 #: rather than uniform actions; a standing stage of 20k steps rather than 100k.
@@ -120,12 +126,13 @@ OFF_POLICY_START = (
 )
 
 #: What the SAC and DDPG recipes share after their own options: the actor's learning rate
-#: raised for the imitation, the behaviour term at 30, zoo:ppo as the teacher, `still` from the
-#: real start, one process.
+#: raised for the imitation, the behaviour term at 30, zoo:ppo holding the guard as the
+#: teacher, `still` from the real start, one process.
 TAUGHT_OFF_POLICY = (
     "agent.actor_lr=1e-4",
     "agent.action_l2=30",
     "teacher=zoo:ppo",
+    TEACHER_HOLDS_GUARD,
     "opponent=still",
     "eval.every=20000",
     "workers=0",
@@ -146,12 +153,20 @@ REAL_START = Stage(2_200_000, ("opponent=still",))
 LEAGUE = Stage(3_000_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (20k env
-#: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
-#: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
-#: approach and then falls or walks onto the blade where it drifts off zoo:ppo's states.
+#: steps, 0.1 updates per step) with zoo:ppo holding the guard as its teacher, whose actions on
+#: the states the DT visits replace its own in the online episodes (DAgger): offline, the DT
+#: copies zoo:ppo's approach and then falls or walks onto the blade where it drifts off
+#: zoo:ppo's states.
 DAGGER = Stage(
     4_000,
-    ("online_steps=20000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
+    (
+        "online_steps=20000",
+        "online_utd=0.1",
+        "teacher=zoo:ppo",
+        TEACHER_HOLDS_GUARD,
+        "opponent=still",
+        "eval.every=0",
+    ),
 )
 
 #: A defence drill (Won et al. 2021's skills before bouts: keep the shield towards a moving
@@ -164,13 +179,12 @@ DAGGER = Stage(
 #: shield arm at it (`teacher_hold`), beside a reward for each blade its shield stops
 #: (``env.rewards.block``, 0 in the env's default), against zoo:ppo itself and `still` (PFSP)
 #: beside the learner's own snapshots.
-GUARD = {18: 0.383, 19: -0.643, 20: -0.207}  #: benchmarks/results/guard_pose.json's guard
 DEFENCE = Stage(
     850_000,
     (
         'pool.league=["still", "zoo:ppo"]',
         "env.rewards.block=1.0",
-        "teacher_hold={" + ", ".join(f"{i} = {v}" for i, v in GUARD.items()) + "}",
+        TEACHER_HOLDS_GUARD,
     ),
 )
 
