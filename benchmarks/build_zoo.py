@@ -110,12 +110,6 @@ DRILL = (
     "curriculum.drill_opponent=still",
 )
 
-#: The shield-arm guard (actions 18-20 held at these values) that `benchmarks/guard_pose.py`
-#: found against zoo:ppo's strike (benchmarks/results/guard_pose.json): the teachers of the
-#: defence drill and of the off-policy and DT recipes hold it (`teacher_hold`, see `DEFENCE`).
-GUARD = {18: 0.383, 19: -0.643, 20: -0.207}
-TEACHER_HOLDS_GUARD = "teacher_hold={" + ", ".join(f"{i} = {v}" for i, v in GUARD.items()) + "}"
-
 #: Off-policy learners start standing: the actor's output layer scaled to 3e-3 (the DDPG paper's
 #: init), so its first actions are the zero action, the upright pose; warm-up on that policy
 #: rather than uniform actions; a standing stage of 20k steps rather than 100k.
@@ -126,13 +120,12 @@ OFF_POLICY_START = (
 )
 
 #: What the SAC and DDPG recipes share after their own options: the actor's learning rate
-#: raised for the imitation, the behaviour term at 30, zoo:ppo holding the guard as the
-#: teacher, `still` from the real start, one process.
+#: raised for the imitation, the behaviour term at 30, zoo:ppo as the teacher, `still` from the
+#: real start, one process.
 TAUGHT_OFF_POLICY = (
     "agent.actor_lr=1e-4",
     "agent.action_l2=30",
     "teacher=zoo:ppo",
-    TEACHER_HOLDS_GUARD,
     "opponent=still",
     "eval.every=20000",
     "workers=0",
@@ -153,39 +146,12 @@ REAL_START = Stage(2_200_000, ("opponent=still",))
 LEAGUE = Stage(3_000_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (20k env
-#: steps, 0.1 updates per step) with zoo:ppo holding the guard as its teacher, whose actions on
-#: the states the DT visits replace its own in the online episodes (DAgger): offline, the DT
-#: copies zoo:ppo's approach and then falls or walks onto the blade where it drifts off
-#: zoo:ppo's states.
+#: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
+#: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
+#: approach and then falls or walks onto the blade where it drifts off zoo:ppo's states.
 DAGGER = Stage(
     4_000,
-    (
-        "online_steps=20000",
-        "online_utd=0.1",
-        "teacher=zoo:ppo",
-        TEACHER_HOLDS_GUARD,
-        "opponent=still",
-        "eval.every=0",
-    ),
-)
-
-#: A defence drill (Won et al. 2021's skills before bouts: keep the shield towards a moving
-#: blade). Taught by zoo:ppo alone, the champions struck and none defended: 4% of the blade
-#: contacts between them were blocks. A leg with a reward for blocks alone did not change that
-#: (blocks fell from 0.0041 to 0.0026 per step over 500k steps): their exploration (std about
-#: 0.05 around the zero action, whose shield arm hangs at the side) never reaches a guard. There
-#: is one: `benchmarks/guard_pose.py` found shield-arm poses that stop 58% of zoo:ppo's blade
-#: contacts (none without). So the leg teaches that guard: the teacher, zoo:ppo, holds the
-#: shield arm at it (`teacher_hold`), beside a reward for each blade its shield stops
-#: (``env.rewards.block``, 0 in the env's default), against zoo:ppo itself and `still` (PFSP)
-#: beside the learner's own snapshots.
-DEFENCE = Stage(
-    850_000,
-    (
-        'pool.league=["still", "zoo:ppo"]',
-        "env.rewards.block=1.0",
-        TEACHER_HOLDS_GUARD,
-    ),
+    ("online_steps=20000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
 )
 
 RECIPES: tuple[Recipe, ...] = (
@@ -203,6 +169,26 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=1_400_000,
         then=(REAL_START, LEAGUE),
+    ),
+    # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
+    # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
+    # zoo:ppo's greedy actions on its own states (`agent.teacher_coef`) beside PPO's objective.
+    # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
+    # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
+    # 800k steps (2-38-0 against `still` in the skill benchmark).
+    Recipe(
+        "i2a-ppo",
+        "i2a-ppo",
+        overrides=(
+            "teacher=zoo:ppo",
+            "agent.target_kl=0.02",
+            "curriculum.stand_steps=0",
+            'pool.league=["still"]',
+            "pool.pfsp=2",
+            "eval.every=100000",
+            "workers=2",
+        ),
+        steps=500_000,
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -279,28 +265,6 @@ RECIPES: tuple[Recipe, ...] = (
         ),
         steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
-    ),
-    # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
-    # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
-    # zoo:ppo's greedy actions on its own states (`agent.teacher_coef`) beside PPO's objective.
-    # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
-    # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
-    # 800k steps (2-38-0 against `still` in the skill benchmark). Then `DEFENCE`. Built after
-    # the champions its defence leg fights.
-    Recipe(
-        "i2a-ppo",
-        "i2a-ppo",
-        overrides=(
-            "teacher=zoo:ppo",
-            "agent.target_kl=0.02",
-            "curriculum.stand_steps=0",
-            'pool.league=["still"]',
-            "pool.pfsp=2",
-            "eval.every=100000",
-            "workers=2",
-        ),
-        steps=500_000,
-        then=(DEFENCE,),
     ),
 )
 

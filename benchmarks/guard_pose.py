@@ -12,16 +12,20 @@ A defender plays zoo:ppo's own greedy actions with its shield arm (actions 18-20
 shoulder's two joints and the elbow, servo targets in [-1, 1]) held at a fixed pose; the
 attacker is zoo:ppo. ``--poses`` poses drawn uniformly from [-1, 1]^3 (``--seed``) play
 ``--games`` greedy games each (colours alternate, game i on seed i; the env's defaults: the 2.5 m
-start, the full 1000 steps); the ``--top`` poses with the largest share of the contacts on the
+start, the full 1000 steps). A pose is steady where the defender fell in at most ``--max-falls``
+(0.1) of its games. The ``--top`` steady poses with the largest share of the contacts on the
 defender that its shield took (blocks / (blocks + hits taken)) play ``--confirm`` games more on
-fresh seeds, and the guard is the confirmed pose with the largest share among those whose
-defender fell in at most a quarter of its games (``--max-falls``; none: the largest share).
-zoo:ppo without a held arm is the reference row. Also reported: the defender's wins and falls
-(zoo:ppo's legs balance a body whose arm it does not move: a learner taught the pose learns its
-own balance, but a pose that fells its teacher half the time is a poor start).
+fresh seeds, and the guard is the steady confirmed pose with the largest share (none steady:
+the largest share). zoo:ppo without a held arm is the reference row. Also reported: the
+defender's wins and falls. zoo:ppo's legs balance a body whose arm it does not move, and the
+learners taught a pose fall more than it does: taught the best unsteady guard (58% blocked,
+4 falls in 20 games), I2A-PPO fell in 41-53% of its training episodes and SAC and DDPG in most.
 
-The build script's defence drill teaches the guard (`arena.training.config.TrainConfig`
-``teacher_hold``). Writes ``--out`` (default benchmarks/results/guard_pose.json).
+What it found (docs/benchmarks.md, "Defence"): poses that block most of zoo:ppo's contacts
+exist, with the shield arm across the front, and every one of them fells the body that holds it
+more often; no steady pose blocks more than 15%. A learner taught a guard
+(`arena.training.config.TrainConfig.teacher_hold`) inherits the falls. Writes ``--out`` (default
+benchmarks/results/guard_pose.json).
 """
 
 from __future__ import annotations
@@ -106,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--top", type=int, default=5, help="poses confirmed")
     p.add_argument("--confirm", type=int, default=20, help="games per confirmed pose")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--max-falls", type=float, default=0.25, help="share of confirmed games")
+    p.add_argument("--max-falls", type=float, default=0.1, help="share of games: steady")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "guard_pose.json"))
     args = p.parse_args(argv)
@@ -116,18 +120,20 @@ def main(argv: list[str] | None = None) -> None:
     def share(row: dict) -> float:
         return row["block_share"] or 0.0
 
+    def steady(rows: list[dict]) -> list[dict]:
+        return [r for r in rows if r["falls"] <= args.max_falls * r["games"]]
+
     with ProcessPoolExecutor(args.workers) as pool:
         search = list(
             pool.map(play, [[], *poses], [args.games] * (len(poses) + 1), [0] * (len(poses) + 1))
         )
         reference, search = search[0], search[1:]
-        top = sorted(search, key=share, reverse=True)[: args.top]
+        top = sorted(steady(search) or search, key=share, reverse=True)[: args.top]
         confirmed = list(
             pool.map(play, [r["pose"] for r in top], [args.confirm] * len(top), [fresh] * len(top))
         )
         ref_confirmed = pool.submit(play, [], args.confirm, fresh).result()
-    steady = [r for r in confirmed if r["falls"] <= args.max_falls * r["games"]]
-    guard = max(steady or confirmed, key=share)
+    guard = max(steady(confirmed) or confirmed, key=share)
     out = {
         "attacker": ATTACKER,
         "arm_actions": [ARM.start, ARM.stop],
