@@ -23,7 +23,8 @@ learners taught a pose fall more than it does: taught the best unsteady guard (5
 
 What it found (docs/benchmarks.md, "Defence"): poses that block most of zoo:ppo's contacts
 exist, with the shield arm across the front, and every one of them fells the body that holds it
-more often; no steady pose blocks more than 15%. A learner taught a guard
+more often: the steady poses confirmed blocked nothing, the least unsteady blocking one 15% of
+the contacts (3 falls in 20 games). A learner taught a guard
 (`arena.training.config.TrainConfig.teacher_hold`) inherits the falls. Writes ``--out`` (default
 benchmarks/results/guard_pose.json).
 """
