@@ -82,6 +82,7 @@ the knockdown rule (``knockdown_height=0.8``); ``start_distance`` 2.0 -> 1.5 m, 
 at 1.5 m and 2.0 m the blades reach without a step (fighters holding the zero action land 0.9
 and 1.1 hits per episode, 40 seeded 200-step episodes each), at 2.5 m 0.10
 (`benchmarks/reach.py`), so a fight starts out of reach and a fighter must close in to score.
+Added since, with no change to a default game: the ``block`` reward term (weight 0).
 """
 
 from __future__ import annotations

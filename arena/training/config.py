@@ -71,8 +71,8 @@ class TrainConfig:
     #: times a distillation term; ddpg, sac: ``agent.action_l2`` towards them on its own rows)
     teacher: str | None = None
     #: action dimensions the teacher's actions hold at a fixed value, ``{index: value}`` (TOML
-    #: ``{18 = 0.4}``): a posture taught beside the teacher's skill. The defence drill holds the
-    #: shield arm at the guard that `benchmarks/guard_pose.py` found against the teacher's strike.
+    #: ``{18 = 0.4}``): a posture taught beside the teacher's skill, such as a shield-arm guard
+    #: `benchmarks/guard_pose.py` found (docs/benchmarks.md, "Defence: blocks").
     teacher_hold: dict[str, float] = field(default_factory=dict)
     batch_size: int = 64  #: offline agents: dataset batch size
     slice_len: int | None = None  #: offline agents: context length (default: the agent's)
