@@ -1,6 +1,6 @@
 """Learning curves of every agent on Gymnasium Pendulum-v1, with Stable-Baselines3 as the peer.
 
-    python benchmarks/learn.py [--algos sac,sb3-sac,ddpg,dt,ppo,sb3-ppo,i2a-ppo]
+    python benchmarks/learn.py [--algos sac,sb3-sac,ddpg,sb3-ddpg,dt,ppo,sb3-ppo,i2a-ppo]
         [--steps 20000 | --steps sac=20000,ppo=100000] [--eval-every sac=2000,...]
         [--eval-episodes 10] [--seed 0] [--threads 1] [--out results.json] [--plot curves.png]
         [--dataset DIR]
@@ -12,11 +12,12 @@ seeded start states at every point and for every algorithm) and the training wal
 evaluation excluded. Targets (the issue's): SAC and DDPG >= -200 within 20k steps; PPO and
 I2A-PPO >= -300 within 200k; the Decision Transformer, trained offline on SAC's data, >= -250.
 
-- **Peers.** ``sb3-sac`` and ``sb3-ppo`` run Stable-Baselines3 with the hyper-parameters of ours
-  (`SAC_CONFIG`, `PPO_CONFIG`: network sizes, learning rates, batch/minibatch size, gamma, buffer,
-  rollout length, epochs, warm-up, number of envs, update schedule, observation normalisation via
-  `VecNormalize`), evaluated through the same `evaluate` on the same env. The table gives our wall
-  time per 10k env steps divided by theirs (target <= 1.0) and both returns at the same steps.
+- **Peers.** ``sb3-sac``, ``sb3-ddpg`` and ``sb3-ppo`` run Stable-Baselines3 with the
+  hyper-parameters of ours (`SAC_CONFIG`, `DDPG_CONFIG`, `PPO_CONFIG`: network sizes, learning
+  rates, batch/minibatch size, gamma, buffer, rollout length, epochs, warm-up, exploration
+  noise, number of envs, update schedule, observation normalisation via `VecNormalize`),
+  evaluated through the same `evaluate` on the same env. The table gives our wall time per 10k
+  env steps divided by theirs (target <= 1.0) and both returns at the same steps.
   Run ours and the peer back to back (``--algos sac,sb3-sac``) so both see the same machine load.
 - **Decision Transformer.** ``sac`` writes what it learned from into a `TrajectoryWriter` dataset
   (``--dataset``): every episode of its replay buffer (uniform warm-up, then its stochastic policy
@@ -104,6 +105,7 @@ TARGETS = {
     "sac": -200.0,
     "sb3-sac": -200.0,
     "ddpg": -200.0,
+    "sb3-ddpg": -200.0,
     "ppo": -300.0,
     "sb3-ppo": -300.0,
     "i2a-ppo": -300.0,
@@ -113,6 +115,7 @@ DEFAULT_STEPS = {
     "sac": 20_000,
     "sb3-sac": 20_000,
     "ddpg": 20_000,
+    "sb3-ddpg": 20_000,
     "ppo": 200_000,
     "sb3-ppo": 200_000,
     "i2a-ppo": 200_000,
@@ -122,13 +125,14 @@ DEFAULT_EVAL_EVERY = {
     "sac": 2_000,
     "sb3-sac": 2_000,
     "ddpg": 2_000,
+    "sb3-ddpg": 2_000,
     "ppo": 10_000,
     "sb3-ppo": 10_000,
     "i2a-ppo": 10_000,
     "dt": 250,
 }
 #: The peer each of ours is compared with.
-PEER = {"sac": "sb3-sac", "ppo": "sb3-ppo"}
+PEER = {"sac": "sb3-sac", "ddpg": "sb3-ddpg", "ppo": "sb3-ppo"}
 ALGOS = list(TARGETS)
 
 
@@ -278,15 +282,16 @@ class SB3Module(TensorDictModuleBase):
 
 
 def run_sb3(algo: str, steps: int, args) -> dict:
-    from stable_baselines3 import PPO, SAC
+    from stable_baselines3 import DDPG, PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
     n = num_envs(algo)
     batch = frames_per_batch(algo)
     steps = math.ceil(steps / batch) * batch
-    cfg = SAC_CONFIG if algo == "sb3-sac" else PPO_CONFIG
+    cfg = {"sb3-sac": SAC_CONFIG, "sb3-ddpg": DDPG_CONFIG}.get(algo, PPO_CONFIG)
     venv = make_vec_env(ENV_ID, n_envs=n, seed=args.seed)
     # Our encoders normalise observations with running statistics (clipped at 10 std) and
     # leave rewards alone; VecNormalize does the same for SB3 (for SAC it normalises replay
@@ -311,6 +316,27 @@ def run_sb3(algo: str, steps: int, args) -> dict:
             gradient_steps=int(OFF_POLICY_FRAMES * cfg.utd_ratio),
             ent_coef=f"auto_{cfg.alpha_init}",
             target_entropy="auto",  # -|A|, as ours
+            policy_kwargs={"net_arch": {"pi": hidden, "qf": hidden}},
+            seed=args.seed,
+            device="cpu",
+        )
+    elif algo == "sb3-ddpg":
+        if cfg.actor_lr != cfg.critic_lr:
+            raise ValueError("SB3's DDPG has one learning rate; make DDPG_CONFIG's lrs equal")
+        dims = venv.action_space.shape[0]
+        model = DDPG(
+            "MlpPolicy",
+            venv,
+            learning_rate=cfg.actor_lr,
+            buffer_size=cfg.buffer_size,
+            learning_starts=cfg.warmup_steps,  # uniform random actions until then, as ours
+            batch_size=cfg.batch_size,
+            tau=cfg.tau,
+            gamma=cfg.gamma,
+            train_freq=(OFF_POLICY_FRAMES, "step"),
+            gradient_steps=int(OFF_POLICY_FRAMES * cfg.utd_ratio),
+            # Gaussian noise of our std on the [-1, 1] actions (SB3 adds it before unscaling)
+            action_noise=NormalActionNoise(np.zeros(dims), np.full(dims, cfg.exploration_noise)),
             policy_kwargs={"net_arch": {"pi": hidden, "qf": hidden}},
             seed=args.seed,
             device="cpu",
@@ -377,7 +403,7 @@ def run_sb3(algo: str, steps: int, args) -> dict:
                     "train_freq": str(model.train_freq),
                     "gradient_steps": model.gradient_steps,
                 }
-                if algo == "sb3-sac"
+                if algo in ("sb3-sac", "sb3-ddpg")
                 else {
                     "n_steps": model.n_steps,
                     "n_epochs": model.n_epochs,
@@ -614,7 +640,7 @@ def plot(runs: dict[str, dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     groups = [
-        ("off-policy (env steps)", ["sac", "sb3-sac", "ddpg"]),
+        ("off-policy (env steps)", ["sac", "sb3-sac", "ddpg", "sb3-ddpg"]),
         ("on-policy (env steps)", ["ppo", "sb3-ppo", "i2a-ppo"]),
         ("DT on SAC's data (gradient steps)", ["dt"]),
     ]
@@ -662,7 +688,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algos", default="sac,sb3-sac,ddpg,dt,ppo,sb3-ppo,i2a-ppo")
+    parser.add_argument("--algos", default="sac,sb3-sac,ddpg,sb3-ddpg,dt,ppo,sb3-ppo,i2a-ppo")
     parser.add_argument("--steps", help="N for all, or algo=N,... (dt: gradient steps)")
     parser.add_argument("--eval-every", help="N for all, or algo=N,...")
     parser.add_argument("--eval-episodes", type=int, default=10)
