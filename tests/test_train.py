@@ -401,6 +401,7 @@ def test_a_teacher_that_cannot_teach_is_a_clear_error(tmp_path):
         ("sac", "random", [], "set action_l2 > 0"),
         ("ppo", "random", ["teacher_hold={21 = 0.5}"], "action index 21 is out of range"),
         ("ppo", "random", ["teacher_hold={18 = 2.0}"], "teacher_hold maps action indices"),
+        ("ppo", "random", ['teacher_hold={18 = "up"}'], "teacher_hold maps action indices"),
         ("ppo", "", ["teacher_hold={18 = 0.5}"], "teacher_hold needs a teacher"),
     ]:
         out = tmp_path / f"{teacher}-{len(extra)}-{message[:8]}"

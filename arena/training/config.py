@@ -96,7 +96,8 @@ class TrainConfig:
         if not self.online_utd > 0:
             raise ValueError(f"online_utd must be > 0, got {self.online_utd}")
         for key, value in self.teacher_hold.items():
-            if not str(key).isdigit() or not -1.0 <= float(value) <= 1.0:
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not str(key).isdigit() or not (number and -1.0 <= value <= 1.0):
                 raise ValueError(
                     f"teacher_hold maps action indices to values in [-1, 1], got {key!r} = "
                     f"{value!r}"
