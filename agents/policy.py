@@ -9,7 +9,7 @@ weights: a policy taken before training acts with the trained weights afterwards
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -55,10 +55,16 @@ class ModulePolicy(Policy):
         return action.clamp(-1.0, 1.0).cpu().numpy().astype(np.float32), state
 
 
-def policy_teacher(policy: Policy, name: str, hold: Mapping[int, float] | None = None) -> Teacher:
+def policy_teacher(
+    policy: Policy,
+    name: str,
+    hold: Mapping[int, float] | None = None,
+    where: Callable[[Observation], np.ndarray] | None = None,
+) -> Teacher:
     """`policy`'s greedy actions on a learner's observation batches (kickstarting): torch
     observations in, numpy to the policy, a float32 ``(B, A)`` tensor back on their device;
-    ``hold`` (action index -> value) overrides those dimensions with fixed values.
+    ``hold`` (action index -> value) overrides those dimensions with fixed values, on every row
+    or, given ``where`` (numpy observations -> a ``(B,)`` bool mask), on the rows it marks.
     The policy must act on each observation alone (no per-episode state): the learner's batches
     are shuffled states, not episodes."""
     if policy.initial_state(1) is not None:
@@ -78,7 +84,8 @@ def policy_teacher(policy: Policy, name: str, hold: Mapping[int, float] | None =
         action, _ = policy.act(x, None, explore=False)
         if held is not None:
             action = np.array(action, np.float32)
-            action[:, index] = held
+            rows = slice(None) if where is None else np.asarray(where(x), bool)
+            action[np.ix_(np.arange(len(action))[rows], index)] = held
         return torch.as_tensor(action, dtype=torch.float32, device=obs.device)
 
     return teacher

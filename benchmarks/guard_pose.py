@@ -1,6 +1,7 @@
 """Is there a guard? Shield-arm poses that stop zoo:ppo's strike, found by random search.
 
     python benchmarks/guard_pose.py [--poses 40] [--games 6] [--top 5] [--confirm 20]
+    python benchmarks/guard_pose.py --reflex 0.927,-0.699,-0.036 --within 0.4,0.5,0.6
 
 Every champion the zoo has taught strikes like zoo:ppo, and none of them blocks: 4% of the blade
 contacts between champions land on a shield (benchmarks/skill.py). The self-play learners
@@ -27,6 +28,12 @@ more often: the steady poses confirmed blocked nothing, the least unsteady block
 the contacts (3 falls in 20 games). A learner taught a guard
 (`arena.training.config.TrainConfig.teacher_hold`) inherits the falls. Writes ``--out`` (default
 benchmarks/results/guard_pose.json).
+
+``--reflex POSE`` asks instead whether a guard raised only as the blade comes stands: POSE held
+only on the steps where the opponent's sword tip is within each ``--within`` distance of the
+defender's torso (the rule `teacher_hold_within` teaches), by each of ``--bodies``, ``--confirm``
+games against zoo:ppo and against `still`, beside the same bodies holding nothing (default
+--out benchmarks/results/guard_reflex.json).
 """
 
 from __future__ import annotations
@@ -45,10 +52,17 @@ ATTACKER = "zoo:ppo"
 
 
 class HeldArm:
-    """`policy` with its shield-arm actions replaced by `pose` (an empty pose: unchanged)."""
+    """`policy` with its shield-arm actions replaced by `pose` (an empty pose: unchanged), on
+    every step or, given `within` (metres), where the opponent's sword tip is that near its
+    torso: the rule of `arena.training.trainer.blade_within`, which `teacher_hold_within`
+    teaches."""
 
-    def __init__(self, policy, pose):
+    def __init__(self, policy, pose, within: float | None = None):
+        from arena.env.core import SwordfightConfig
+        from arena.training.trainer import blade_within
+
         self.policy, self.pose = policy, np.asarray(pose, np.float32)
+        self.where = None if within is None else blade_within(SwordfightConfig(), within)
 
     def __getattr__(self, name):
         return getattr(self.policy, name)
@@ -57,12 +71,20 @@ class HeldArm:
         action, state = self.policy.act(obs, state, **kw)
         if self.pose.size:
             action = np.array(action, np.float32)
-            action[:, ARM] = self.pose
+            rows = slice(None) if self.where is None else self.where(obs)
+            action[np.ix_(np.arange(len(action))[rows], np.arange(ARM.start, ARM.stop))] = self.pose
         return action, state
 
 
-def play(pose: list[float], games: int, seed0: int) -> dict:
-    """`games` greedy games of zoo:ppo holding `pose` against zoo:ppo."""
+def play(
+    pose: list[float],
+    games: int,
+    seed0: int,
+    within: float | None = None,
+    body: str = ATTACKER,
+    opponent: str = ATTACKER,
+) -> dict:
+    """`games` greedy games of `body` holding `pose` (`HeldArm`) against `opponent`."""
     from arena import zoo
     from arena.env import ENTRY_POINT
     from matches.match import Entrant, EnvSpec, load_policy, play_match
@@ -72,20 +94,20 @@ def play(pose: list[float], games: int, seed0: int) -> dict:
     env = spec.make()
     spaces = env.observation_space("red"), env.action_space("red")
     env.close()
-    ref = zoo.entrant(ATTACKER).partition("=")[2]
 
-    def policy():
-        return load_policy(Entrant(ATTACKER, ref, "checkpoint"), *spaces, seed=0)
+    def policy(name: str):  # an agent name, a checkpoint or zoo:NAME
+        text = zoo.entrant(name) if name.startswith("zoo:") else name
+        return load_policy(Entrant.parse(text), *spaces, seed=0)
 
     blocks = hits = wins = falls = 0
     for i in range(games):
         r = play_match(
             spec,
-            HeldArm(policy(), pose),
-            policy(),
+            HeldArm(policy(body), pose, within),
+            policy(opponent),
             seed=seed0 + i,
             a_colour="red" if i % 2 == 0 else "blue",
-            names=("guard", ATTACKER),
+            names=("guard", "opponent"),
         )
         blocks += r.blocks[r.a_colour]
         hits += r.hits[r.b_colour]
@@ -94,6 +116,9 @@ def play(pose: list[float], games: int, seed0: int) -> dict:
     contacts = blocks + hits
     return {
         "pose": [round(float(x), 3) for x in pose],
+        "within": within,
+        "body": body,
+        "opponent": opponent,
         "games": games,
         "seed": seed0,
         "blocks": blocks,
@@ -113,8 +138,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--max-falls", type=float, default=0.1, help="share of games: steady")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "guard_pose.json"))
+    p.add_argument("--out", help="default: benchmarks/results/guard_pose.json (guard_reflex.json)")
+    p.add_argument(
+        "--reflex",
+        metavar="POSE",
+        help="instead of the search: hold POSE (three comma-separated values) only where the "
+        "opponent's sword tip is within each --within distance, against zoo:ppo and still",
+    )
+    p.add_argument("--within", default="0.4,0.5,0.6", help="--reflex: distances in metres")
+    p.add_argument("--bodies", default="zoo:ppo,zoo:i2a-ppo", help="--reflex: the defenders")
     args = p.parse_args(argv)
+    results = ROOT / "benchmarks" / "results"
+    if args.reflex:
+        return reflex(args, Path(args.out or results / "guard_reflex.json"))
+    args.out = args.out or str(results / "guard_pose.json")
     poses = np.random.default_rng(args.seed).uniform(-1, 1, (args.poses, 3)).round(3).tolist()
     fresh = 10_000  # the confirmation's seeds: none the search played
 
@@ -155,6 +192,37 @@ def main(argv: list[str] | None = None) -> None:
             f"{row['blocks'] + row['hits_taken']}) | {row['wins']} | {row['falls']} |"
         )
     print(f"guard: {guard['pose']}")
+
+
+def reflex(args: argparse.Namespace, out: Path) -> None:
+    """The guard raised as the blade comes: `--reflex` POSE held where the opponent's sword tip
+    is within each `--within` distance, by each of `--bodies`, `--confirm` games against zoo:ppo
+    and against `still` (seeds from 10,000), beside the same bodies without a held arm."""
+    pose = [float(x) for x in args.reflex.split(",")]
+    if len(pose) != 3 or not all(-1 <= x <= 1 for x in pose):
+        raise SystemExit(f"--reflex: three values in [-1, 1], got {args.reflex!r}")
+    distances = [None, *(float(x) for x in args.within.split(","))]
+    jobs = [
+        (pose if d is not None else [], args.confirm, 10_000, d, body, opponent)
+        for body in args.bodies.split(",")
+        for d in distances
+        for opponent in (ATTACKER, "still")
+    ]
+    with ProcessPoolExecutor(args.workers) as pool:
+        rows = list(pool.map(play, *zip(*jobs, strict=True)))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(
+        json.dumps({"pose": pose, "arm_actions": [ARM.start, ARM.stop], "rows": rows}, indent=1)
+    )
+    print("| body | held within | opponent | games | blocked | wins | falls |")
+    print("|---|---:|---|---:|---:|---:|---:|")
+    for r in rows:
+        share = r["block_share"] or 0.0
+        print(
+            f"| {r['body']} | {r['within'] or 'never'} | {r['opponent']} | {r['games']} | "
+            f"{share:.2f} ({r['blocks']} of {r['blocks'] + r['hits_taken']}) | {r['wins']} | "
+            f"{r['falls']} |"
+        )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from agents.policy import policy_teacher
 from agents.toy import ReachEnv
 from arena import zoo
 from arena.cli import app
-from arena.env.core import SwordfightConfig
+from arena.env.core import SwordfightConfig, proprio_names
 from arena.env.rewards import RewardConfig
 from arena.env.swordfight_v0 import observation_space
 from arena.training.config import TrainConfig, load_config, resume_config
@@ -37,7 +37,7 @@ from arena.training.selfplay import (
     SelfPlayEnv,
     batch_stats,
 )
-from arena.training.trainer import Trainer
+from arena.training.trainer import Trainer, blade_within
 
 runner = CliRunner()
 
@@ -403,6 +403,14 @@ def test_a_teacher_that_cannot_teach_is_a_clear_error(tmp_path):
         ("ppo", "random", ["teacher_hold={18 = 2.0}"], "teacher_hold maps action indices"),
         ("ppo", "random", ['teacher_hold={18 = "up"}'], "teacher_hold maps action indices"),
         ("ppo", "", ["teacher_hold={18 = 0.5}"], "teacher_hold needs a teacher"),
+        ("ppo", "random", ["teacher_hold_within=0.5"], "teacher_hold_within needs a teacher_hold"),
+        ("ppo", "random", ["teacher_hold={18 = 0.5}", "teacher_hold_within=0"], "must be > 0"),
+        (
+            "ppo",
+            "random",
+            ["teacher_hold={18 = 0.5}", "teacher_hold_within=0.5", "env.opponent_state=false"],
+            "reads the opponent's sword tip",
+        ),
     ]:
         out = tmp_path / f"{teacher}-{len(extra)}-{message[:8]}"
         result = _train(algo, out, extra=_sets(f"teacher={teacher}", *extra))
@@ -432,6 +440,9 @@ def test_a_teacher_can_hold_action_dimensions_at_a_pose():
     assert plain.shape == held.shape == (3, 21) and not plain.any()  # still: the zero action
     assert (held[:, 18] == 0.4).all() and (held[:, 19] == pytest.approx(-0.7))
     assert not held[:, :18].any() and not held[:, 20].any()
+    near = np.array([True, False, True])
+    guard = policy_teacher(still.policy(), "still", hold={18: 0.4}, where=lambda x: near)(obs)
+    assert (guard[near, 18] == 0.4).all() and not guard[~near].any()  # held where it says only
 
 
 def test_dt_trains_offline_from_a_tournament_archive(tmp_path):
@@ -816,3 +827,22 @@ def test_an_evaluation_cut_short_leaves_no_games_in_the_elo(tmp_path, monkeypatc
     with pytest.raises(KeyboardInterrupt):
         trainer.evaluate()
     assert trainer.elo.games == [] and trainer.elo.rating == trainer.elo.table.initial
+
+
+def test_the_guard_is_held_where_the_opponents_blade_is_near():
+    names = proprio_names()
+    proprio = np.zeros((3, len(names)), np.float32)
+    tip = names.index("opp_sword_tip/x")
+    proprio[:, tip : tip + 3] = [
+        [0.3, 0.0, 0.0],
+        [0.0, 0.4, 0.3],
+        [1.0, 0.2, 0.1],
+    ]  # 0.3, 0.5, 1.0 m
+    proprio[:, names.index("opp_pos/x")] = 0.1  # the opponent's body does not count
+    near = blade_within(SwordfightConfig(), 0.6)({"proprio": proprio})
+    assert near.tolist() == [True, True, False]
+    assert blade_within(SwordfightConfig(), 0.45)({"proprio": proprio}).tolist() == [
+        True,
+        False,
+        False,
+    ]

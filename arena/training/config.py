@@ -74,6 +74,9 @@ class TrainConfig:
     #: ``{18 = 0.4}``): a posture taught beside the teacher's skill, such as a shield-arm guard
     #: `benchmarks/guard_pose.py` found (docs/benchmarks.md, "Defence: blocks").
     teacher_hold: dict[str, float] = field(default_factory=dict)
+    #: swordfight: hold `teacher_hold` only on states where the opponent's sword tip is within
+    #: this many metres of the fighter's torso (a guard raised as the blade comes; None: always)
+    teacher_hold_within: float | None = None
     batch_size: int = 64  #: offline agents: dataset batch size
     slice_len: int | None = None  #: offline agents: context length (default: the agent's)
     #: offline agents: env steps of self-play fine-tuning after the offline updates (0: none);
@@ -104,6 +107,13 @@ class TrainConfig:
                 )
         if self.teacher_hold and not self.teacher:
             raise ValueError("teacher_hold needs a teacher")
+        if self.teacher_hold_within is not None:
+            if not self.teacher_hold:
+                raise ValueError("teacher_hold_within needs a teacher_hold")
+            if not self.teacher_hold_within > 0:
+                raise ValueError(
+                    f"teacher_hold_within must be > 0 metres, got {self.teacher_hold_within}"
+                )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:

@@ -22,6 +22,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 import agents
@@ -31,7 +32,7 @@ from agents.checkpoint import load, read, save
 from agents.errors import CheckpointError, ConfigError
 from agents.registry import factory
 from arena.env import ENTRY_POINT
-from arena.env.core import SwordfightConfig
+from arena.env.core import SwordfightConfig, proprio_names
 from arena.env.swordfight_v0 import observation_space as swordfight_observation_space
 from arena.training import loops
 from arena.training.config import TrainConfig
@@ -54,6 +55,19 @@ def _check_device(device: str) -> None:
         raise ConfigError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device: {device!r} asked for, but CUDA is not available here")
+
+
+def blade_within(env: SwordfightConfig, metres: float) -> Callable[[Any], np.ndarray]:
+    """A mask of the swordfight observation rows where the opponent's sword tip is within
+    `metres` of the fighter's torso (`TrainConfig.teacher_hold_within`)."""
+    names = proprio_names(env.opponent_state)
+    if "opp_sword_tip/x" not in names:
+        raise ConfigError(
+            "teacher_hold_within reads the opponent's sword tip from the swordfight observation "
+            "(env.opponent_state = true)"
+        )
+    tip = slice(names.index("opp_sword_tip/x"), names.index("opp_sword_tip/z") + 1)
+    return lambda obs: np.linalg.norm(obs["proprio"][:, tip], axis=1) < metres
 
 
 class Trainer:
@@ -222,7 +236,14 @@ class Trainer:
                 f"teacher_hold: action index {max(hold)} is out of range for the {dims} "
                 "action dimensions"
             )
-        self.agent.set_teacher(policy_teacher(self._entrant("teacher", ref), ref, hold=hold))
+        where = None
+        if self.config.teacher_hold_within is not None:
+            if self.config.gym_env:
+                raise ConfigError("teacher_hold_within is for the swordfight env")
+            where = blade_within(self.env_config, self.config.teacher_hold_within)
+        self.agent.set_teacher(
+            policy_teacher(self._entrant("teacher", ref), ref, hold=hold, where=where)
+        )
 
     def _make_selfplay_env(self):
         cfg = self.config
