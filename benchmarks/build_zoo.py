@@ -327,7 +327,7 @@ def _portable(value, where: Path):
     the manifest names the champions it was built from, not this machine's folders."""
     if isinstance(value, dict):
         return {k: _portable(v, where) for k, v in value.items()}
-    if isinstance(value, list):
+    if isinstance(value, list | tuple):  # a config's lists are tuples (`TrainConfig.to_dict`)
         return [_portable(v, where) for v in value]
     if isinstance(value, str) and value.endswith(".pt"):
         path = Path(value)

@@ -253,7 +253,7 @@ def test_build_zoo_names_the_champions_it_builds_by_path(tiny_zoo, monkeypatch):
     assert league == f'pool.league=["still", "{path}"]'
     assert paths("agent.lr=1e-4", tiny_zoo) == "agent.lr=1e-4"
     # ... and the manifest names them again
-    config = {"teacher": path, "pool": {"league": ["still", path]}, "dataset": "/x/a.pt"}
+    config = {"teacher": path, "pool": {"league": ("still", path)}, "dataset": "/x/a.pt"}
     named = {"teacher": "zoo:tiny", "pool": {"league": ["still", "zoo:tiny"]}, "dataset": "/x/a.pt"}
     assert build_zoo._portable(config, tiny_zoo) == named
 
