@@ -145,8 +145,8 @@ def main(argv: list[str] | None = None) -> None:
         help="instead of the search: hold POSE (three comma-separated values) only where the "
         "opponent's sword tip is within each --within distance, against zoo:ppo and still",
     )
-    p.add_argument("--within", default="0.4,0.5,0.6", help="--reflex: distances in metres")
-    p.add_argument("--bodies", default="zoo:ppo,zoo:i2a-ppo", help="--reflex: the defenders")
+    p.add_argument("--within", default="0.4,0.5,0.55,0.6", help="--reflex: distances in metres")
+    p.add_argument("--bodies", default="zoo:ppo", help="--reflex: the defenders (comma-separated)")
     args = p.parse_args(argv)
     results = ROOT / "benchmarks" / "results"
     if args.reflex:
