@@ -154,6 +154,21 @@ DAGGER = Stage(
     ("online_steps=20000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
 )
 
+#: A second leg for I2A-PPO: a guard raised as the blade comes. Its teacher, zoo:ppo, holds the
+#: shield arm across the front (a pose of `benchmarks/guard_pose.py`'s search) on the states where
+#: the opponent's sword tip is within 0.55 m of its torso (`teacher_hold_within`), and zoo:ppo
+#: joins the league: an opponent that strikes. Held always, the same guard felled its holder
+#: (7-0-13 against `still`); a reward for blocks beside it paid for pressing the shield into
+#: `still`'s blade (14-1-5). 350k env steps (docs/benchmarks.md, "Defence: blocks").
+GUARD = Stage(
+    850_000,
+    (
+        'pool.league=["still", "zoo:ppo"]',
+        "teacher_hold={18 = 0.927, 19 = -0.699, 20 = -0.036}",
+        "teacher_hold_within=0.55",
+    ),
+)
+
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
@@ -189,6 +204,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=2",
         ),
         steps=500_000,
+        then=(GUARD,),
     ),
     # The Decision Transformer learns from the league's match archive: zoo:ppo's games against
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
@@ -252,7 +268,9 @@ RECIPES: tuple[Recipe, ...] = (
     # Q doubled every 3k steps), every episode a fall. With the teacher too, Q still climbed
     # (5.5 at 25k) and the actor followed it down (64% falls); the Q term in the actor's loss
     # divided by mean |Q| (`q_normalize`, TD3+BC) keeps the behaviour term in charge: zoo:ddpg,
-    # 38-0-2 against `still` (docs/benchmarks.md "Kickstarting").
+    # 38-0-2 against `still` (docs/benchmarks.md "Kickstarting"). Taught by zoo:i2a-ppo instead
+    # (its guard too), it blocked but lost by falling to `still` in 7% of the skill benchmark's
+    # games, and SAC fell in all ("Defence: blocks"): both stay taught by zoo:ppo.
     Recipe(
         "ddpg",
         "ddpg",
