@@ -84,8 +84,8 @@ def policy_teacher(
         action, _ = policy.act(x, None, explore=False)
         if held is not None:
             action = np.array(action, np.float32)
-            rows = slice(None) if where is None else np.asarray(where(x), bool)
-            action[np.ix_(np.arange(len(action))[rows], index)] = held
+            rows = np.ones(len(action), bool) if where is None else np.asarray(where(x), bool)
+            action[np.ix_(rows, index)] = held
         return torch.as_tensor(action, dtype=torch.float32, device=obs.device)
 
     return teacher

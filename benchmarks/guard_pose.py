@@ -72,7 +72,7 @@ class HeldArm:
         if self.pose.size:
             action = np.array(action, np.float32)
             rows = slice(None) if self.where is None else self.where(obs)
-            action[np.ix_(np.arange(len(action))[rows], np.arange(ARM.start, ARM.stop))] = self.pose
+            action[rows, ARM] = self.pose
         return action, state
 
 
