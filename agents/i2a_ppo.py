@@ -191,7 +191,7 @@ def make_networks(
 
 
 # --------------------------------------------------------------------------------------------
-# Losses (PPO's own — `agents.ppo.make_loss` — plus these two)
+# Losses (PPO's own — `agents.ppo.ppo_loss` — plus these two)
 
 
 def env_model_loss(

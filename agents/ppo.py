@@ -14,8 +14,13 @@ Read top to bottom: config -> networks -> loss -> agent.
   final observation of a truncated episode in ``("next", "observation")`` (the reset observation
   goes to the next step's root), so ``V(s')`` is the value of the state where time ran out —
   "bootstrap on truncated, not on terminated".
-- Loss: torchrl's `ClipPPOLoss` (surrogate + value + entropy terms), minibatch epochs,
-  per-minibatch advantage normalisation, global gradient-norm clipping.
+- Loss: torchrl's `ClipPPOLoss` terms (surrogate + value + entropy), computed by `ppo_loss` on
+  plain tensors, minibatch epochs, per-minibatch advantage normalisation, global gradient-norm
+  clipping. The actor acts through `TanhGaussianPolicy`, the same tanh-Gaussian as torchrl's
+  `TanhNormal`, also on plain tensors. torchrl's modules and loss on TensorDicts made our PPO
+  take 3.6x Stable-Baselines3's time per step on Pendulum-v1; the math is torchrl's (a test
+  checks `ppo_loss` against `ClipPPOLoss`), and the actor is still a torchrl
+  `ProbabilisticActor`, so checkpoints keep their layout.
 - Kickstarting (`set_teacher`, Schmitt et al. 2018): the teacher's greedy actions on the
   rollout's observations, once per update; every minibatch adds ``teacher_coef`` times the
   distillation term (`distill_loss`) on the actor's mean, read from the loss's own actor call.
@@ -27,6 +32,7 @@ Read top to bottom: config -> networks -> loss -> agent.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -36,15 +42,15 @@ import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
+from torch.nn import functional as F
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from agents.base import Agent, Policy, Teacher
 from agents.errors import ConfigError
-from agents.nets import FixedExploration, ObsEncoder, mlp
+from agents.nets import ObsEncoder, mlp
 from agents.policy import ModulePolicy
 from agents.search import Choice, Float, Int
 
@@ -186,27 +192,137 @@ def make_networks(
 
 
 # --------------------------------------------------------------------------------------------
+# Acting
+
+
+#: Where the exploring policy writes the log-prob of its action (torchrl's key).
+LOG_PROB_KEY = "action_log_prob"
+
+
+def tanh_normal_log_prob(loc: torch.Tensor, scale: torch.Tensor, action: torch.Tensor):
+    """``log p(action)`` under ``tanh(Normal(loc, scale))`` on ``[-1, 1]``, summed over the last
+    dim: torchrl's ``TanhNormal(loc, scale).log_prob(action)`` (the same clamped atanh and the
+    same log-Jacobian ``2 (log 2 - u - softplus(-2u))``) without its distribution objects."""
+    return _log_prob_at(action.clamp(-_TANH_LIM, _TANH_LIM).atanh(), loc, scale)
+
+
+def _log_prob_at(u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """The same density scored at the pre-tanh value `u`."""
+    log_normal = -0.5 * ((u - loc) / scale).square() - scale.log() - _HALF_LOG_2PI
+    log_det = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    return (log_normal - log_det).sum(-1)
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+#: torchrl's safe tanh keeps actions this far inside (-1, 1) (float32 resolution), so that
+#: atanh stays finite. Its `safetanh_noeps`/`safeatanh_noeps` compute the same with autograd
+#: Functions whose argument binding costs ~0.1 ms a call.
+_TANH_LIM = 1.0 - float(torch.finfo(torch.float32).resolution)
+
+
+def safe_tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x)`` clamped to ``[-_TANH_LIM, _TANH_LIM]`` (torchrl's `SafeTanhTransform`)."""
+    return x.tanh().clamp(-_TANH_LIM, _TANH_LIM)
+
+
+class TanhGaussianPolicy(TensorDictModuleBase):
+    """A `GaussianActorNet` as a tensordict policy: reads ``"observation"``, writes ``"action"``,
+    ``tanh`` of a Gaussian sample (``explore``, with its log-prob under `LOG_PROB_KEY`) or of the
+    mean (greedy: the same action as torchrl's ``TanhNormal.deterministic_sample``).
+
+    The actions torchrl's `ProbabilisticActor` over a `TanhNormal` gives, without its per-call
+    tensordict plumbing, which took 80% of a 4-env Pendulum rollout's policy time. The sample's
+    log-prob is scored at the action itself (not its exact pre-tanh value), as the loss scores
+    it, so the first epoch's ratio is exactly 1 even where tanh saturates."""
+
+    def __init__(self, net: nn.Module, explore: bool):
+        super().__init__()
+        self.net, self.explore = net, explore
+        self.in_keys = ["observation"]
+        self.out_keys = ["action", LOG_PROB_KEY] if explore else ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loc, scale = self.net(tensordict.get("observation"))  # (*B, A) each
+        if self.explore:
+            action = safe_tanh(loc + scale * torch.randn_like(loc))
+            tensordict.set(LOG_PROB_KEY, tanh_normal_log_prob(loc, scale, action))
+        else:
+            action = safe_tanh(loc)
+        tensordict.set("action", action)
+        return tensordict
+
+
+# --------------------------------------------------------------------------------------------
 # Loss
 
 
-def make_loss(actor, critic, config: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
-    """The clipped PPO loss and the GAE estimator that fills ``"advantage"``/``"value_target"``."""
-    loss = ClipPPOLoss(
-        actor,
-        critic,
-        clip_epsilon=config.clip_epsilon,
-        entropy_bonus=config.entropy_coeff > 0,
-        entropy_coeff=config.entropy_coeff if config.entropy_coeff > 0 else None,
-        critic_coeff=config.critic_coeff,
-        loss_critic_type="l2",
-        normalize_advantage=config.normalize_advantage,
+def make_gae(critic: ValueOperator, config: PPOConfig) -> GAE:
+    """torchrl's GAE estimator: fills ``"advantage"``/``"value_target"`` of a rollout."""
+    return GAE(gamma=config.gamma, lmbda=config.gae_lambda, value_network=critic, average_gae=False)
+
+
+@dataclass
+class Minibatch:
+    """A minibatch of a rollout, as plain tensors (``obs`` a TensorDict for Dict spaces)."""
+
+    obs: torch.Tensor | TensorDictBase  # (B, ...)
+    action: torch.Tensor  # (B, A)
+    log_prob: torch.Tensor  # (B,), at collection
+    advantage: torch.Tensor  # (B,)
+    value_target: torch.Tensor  # (B,)
+
+    @classmethod
+    def of(cls, flat: TensorDictBase) -> Minibatch:
+        """The rows of a flat rollout after GAE (``"advantage"``, ``"value_target"``)."""
+        return cls(
+            obs=flat["observation"],
+            action=flat["action"],
+            log_prob=flat[LOG_PROB_KEY].reshape(-1).detach(),
+            advantage=flat["advantage"].reshape(-1),
+            value_target=flat["value_target"].reshape(-1),
+        )
+
+    def __getitem__(self, idx: torch.Tensor) -> Minibatch:
+        return Minibatch(*(getattr(self, f.name)[idx] for f in dataclasses.fields(self)))
+
+
+def ppo_loss(
+    actor_net: nn.Module, value_net: nn.Module, mb: Minibatch, config: PPOConfig
+) -> dict[str, torch.Tensor]:
+    """torchrl's `ClipPPOLoss` terms on plain tensors (tests/test_ppo.py checks them against it):
+    ``loss_objective`` (clipped surrogate on the per-minibatch standardised advantage),
+    ``loss_critic`` (``critic_coeff`` times the squared error), ``loss_entropy`` (with an
+    entropy bonus: minus its coefficient times a one-sample estimate), and the diagnostics
+    ``clip_fraction`` and ``kl_approx``; ``loc`` is the actor's mean (for a teacher's term)."""
+    loc, scale = actor_net(mb.obs)  # (B, A) each
+    log_prob = tanh_normal_log_prob(loc, scale, mb.action)  # (B,)
+    advantage = mb.advantage
+    if config.normalize_advantage and advantage.numel() > 1:
+        advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(_STD_EPS)
+    log_weight = log_prob - mb.log_prob
+    log_weight_clip = log_weight.clamp(
+        math.log1p(-config.clip_epsilon), math.log1p(config.clip_epsilon)
     )
-    gae = GAE(gamma=config.gamma, lmbda=config.gae_lambda, value_network=critic, average_gae=False)
-    return loss, gae
+    gain = torch.minimum(log_weight.exp() * advantage, log_weight_clip.exp() * advantage)
+    value = value_net(mb.obs).squeeze(-1)  # (B,)
+    terms = {
+        "loss_objective": -gain.mean(),
+        "loss_critic": config.critic_coeff * (value - mb.value_target).square().mean(),
+        "clip_fraction": (log_weight_clip != log_weight).float().mean().detach(),
+        "kl_approx": (-log_weight).mean().detach(),
+        "loc": loc,
+    }
+    if config.entropy_coeff > 0:
+        # One reparameterised sample, scored at its own pre-tanh value (torchrl's estimate).
+        entropy = -_log_prob_at(loc + scale * torch.randn_like(loc), loc, scale)
+        terms["loss_entropy"] = -config.entropy_coeff * entropy.mean()
+    return terms
 
 
-#: Where `PPOAgent.update` keeps the teacher's pre-tanh actions on the rollout's rows.
-TEACHER_KEY = "teacher_loc"
+#: torchrl's floor on the advantage's std when standardising it (float32 resolution).
+_STD_EPS = float(torch.finfo(torch.float32).resolution)
+
+
 #: The teacher's actions are clamped to this before atanh (a saturated action's pre-tanh value
 #: is unbounded).
 TEACHER_BOUND = 1.0 - 1e-3
@@ -217,28 +333,6 @@ def distill_loss(loc: torch.Tensor, teacher_loc: torch.Tensor, scale: torch.Tens
     (detached) and the teacher's mean `teacher_loc`: ``sum_i (loc_i - t_i)^2 / (2 s_i^2)``,
     averaged over the rows."""
     return ((loc - teacher_loc).square() / (2 * scale.detach().square())).sum(-1).mean()
-
-
-class _LocCapture:
-    """The ``loc`` output of `net`'s forward calls inside a ``with`` block (the one the PPO
-    loss makes for the minibatch's log-probs), so a term on the mean needs no second actor
-    forward, which for I2A would imagine every rollout again."""
-
-    def __init__(self, net: nn.Module):
-        self.net, self.locs = net, []
-
-    def __enter__(self) -> _LocCapture:
-        self.handle = self.net.register_forward_hook(lambda m, i, out: self.locs.append(out[0]))
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.handle.remove()
-
-    @property
-    def loc(self) -> torch.Tensor:
-        if len(self.locs) != 1:
-            raise RuntimeError(f"the PPO loss ran the actor {len(self.locs)} times, not once")
-        return self.locs[0]
 
 
 # --------------------------------------------------------------------------------------------
@@ -274,9 +368,9 @@ class PPOAgent(Agent):
             torch.manual_seed(seed)
             actor, critic = self._make_networks(observation_space, action_dim, config)
         self.actor, self.critic = actor.to(self.device), critic.to(self.device)
-        self.loss, self.gae = make_loss(self.actor, self.critic, config)
+        self.gae = make_gae(self.critic, config)
         self.params = self._ppo_parameters()
-        self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
+        self.optimizer = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5, fused=True)
         self.updates = 0
         self.teacher: Teacher | None = None
 
@@ -291,12 +385,11 @@ class PPOAgent(Agent):
     # -- acting ---------------------------------------------------------------------------------
 
     def policy(self) -> Policy:
-        greedy, sample = (FixedExploration(self.actor, explore=e) for e in (False, True))
+        greedy, sample = (TanhGaussianPolicy(self.actor_net, explore=e) for e in (False, True))
         return ModulePolicy(self.observation_space, self.action_space, greedy, sample, self.device)
 
-    def collector_policy(self, explore: bool = True):
-        # The actor itself when exploring: the collector sets ExplorationType.RANDOM around it.
-        return self.actor if explore else FixedExploration(self.actor, explore=False)
+    def collector_policy(self, explore: bool = True) -> TanhGaussianPolicy:
+        return TanhGaussianPolicy(self.actor_net, explore=explore)
 
     # -- learning -------------------------------------------------------------------------------
 
@@ -319,50 +412,46 @@ class PPOAgent(Agent):
         batch = batch.to(self.device)
         with torch.no_grad():
             self.gae(batch)  # writes "advantage", "value_target", "state_value"
-        flat = batch.reshape(-1)  # (N*T,)
+        rollout = Minibatch.of(batch.reshape(-1))  # (n,)
+        teacher_loc = None
         if self.teacher is not None:
-            action = self.teacher(flat["observation"]).clamp(-TEACHER_BOUND, TEACHER_BOUND)
-            flat.set(TEACHER_KEY, torch.atanh(action).reshape(flat["action"].shape))
-        n = flat.shape[0]
-        sums: dict[str, float] = {}
-        count = epochs = 0
+            action = self.teacher(rollout.obs).clamp(-TEACHER_BOUND, TEACHER_BOUND)
+            teacher_loc = torch.atanh(action).reshape(rollout.action.shape)
+        n = rollout.action.shape[0]
+        keys = ["loss/actor", "loss/critic", "ppo/clip_fraction", "ppo/kl_approx", "ppo/grad_norm"]
+        keys += ["loss/teacher"] if teacher_loc is not None else []
+        rows: list[torch.Tensor] = []  # one row of `keys` per minibatch, read once at the end
+        epochs = 0
         for _ in range(cfg.epochs):
-            epochs += 1
-            epoch_kl, epoch_steps = 0.0, 0
+            epochs, first = epochs + 1, len(rows)
             perm = torch.randperm(n, device=self.device)
             for start in range(0, n, cfg.minibatch_size):
-                mb = flat[perm[start : start + cfg.minibatch_size]]
-                with _LocCapture(self.actor_net) as actor_out:
-                    terms = self.loss(mb)
+                idx = perm[start : start + cfg.minibatch_size]
+                terms = ppo_loss(self.actor_net, self.critic.module, rollout[idx], cfg)
                 total = terms["loss_objective"] + terms["loss_critic"]
-                if "loss_entropy" in terms.keys():
+                if "loss_entropy" in terms:
                     total = total + terms["loss_entropy"]
-                if self.teacher is not None:
+                logged = [terms["loss_objective"], terms["loss_critic"]]
+                logged += [terms["clip_fraction"], terms["kl_approx"]]
+                if teacher_loc is not None:
                     scale = self.actor_net.log_std.clamp(-5.0, 2.0).exp()
-                    distill = distill_loss(actor_out.loc, mb[TEACHER_KEY], scale)
+                    distill = distill_loss(terms["loc"], teacher_loc[idx], scale)
                     total = total + cfg.teacher_coef * distill
-                    sums["loss/teacher"] = sums.get("loss/teacher", 0.0) + float(distill.detach())
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
-                grad_norm = nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
+                grad_norm = nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm, foreach=True)
                 self.optimizer.step()
-                for key, value in (
-                    ("loss/actor", terms["loss_objective"]),
-                    ("loss/critic", terms["loss_critic"]),
-                    ("ppo/clip_fraction", terms["clip_fraction"]),
-                    ("ppo/kl_approx", terms["kl_approx"]),
-                    ("ppo/grad_norm", grad_norm),
-                ):
-                    sums[key] = sums.get(key, 0.0) + float(value.detach())
-                count += 1
-                epoch_kl += float(terms["kl_approx"].detach())
-                epoch_steps += 1
-            if cfg.target_kl is not None and epoch_kl / epoch_steps > 1.5 * cfg.target_kl:
-                break
+                logged += [grad_norm] + ([distill] if teacher_loc is not None else [])
+                rows.append(torch.stack(logged).detach())
+            if cfg.target_kl is not None:
+                epoch_kl = float(torch.stack(rows[first:])[:, keys.index("ppo/kl_approx")].mean())
+                if epoch_kl > 1.5 * cfg.target_kl:
+                    break
+        means = torch.stack(rows).mean(0).tolist()
+        metrics = dict(zip(keys, means, strict=True))
         self.updates += 1
         for encoder in self._encoders():
             encoder.update_normalizer(batch["observation"])
-        metrics = {k: v / count for k, v in sums.items()}
         metrics["ppo/std"] = float(self.actor_net.log_std.detach().exp().mean())
         metrics["ppo/epochs"] = float(epochs)
         return metrics

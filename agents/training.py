@@ -31,8 +31,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector
-from torchrl.envs import EnvBase, GymEnv, SerialEnv, TransformedEnv
-from torchrl.envs.transforms import ActionScaling
+from torchrl.envs import EnvBase, GymWrapper
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from agents.base import Agent
@@ -247,17 +246,34 @@ def evaluate(
 def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> EnvBase:
     """A torchrl env over Gymnasium's `env_id` with actions rescaled to ``[-1, 1]``.
 
-    ``num_envs > 1`` gives a `SerialEnv` (one process; batch ``[num_envs]``). The returned env
-    carries ``observation_space`` / ``action_space`` of ONE env as gymnasium spaces (the action
-    space is the rescaled ``[-1, 1]`` box), which is what agents are built from.
-    Observations are under ``"observation"`` for Box observation spaces (e.g. Pendulum-v1).
+    ``num_envs > 1`` gives Gymnasium's own `SyncVectorEnv` behind one torchrl `GymWrapper` (one
+    process; batch ``[num_envs]``), which resets each finished env in the step that ended it
+    (``AutoresetMode.SAME_STEP``: the episode's real last observation is ``("next",
+    "observation")``, the reset one the next step's ``"observation"``). A torchrl `SerialEnv`
+    of `num_envs` `GymEnv` gives the same transitions at twice the cost per step: its per-env
+    tensordict work cost more than Pendulum's physics (`benchmarks/learn.py`). Actions are
+    rescaled inside each Gymnasium env (its `RescaleAction` wrapper), not by a torchrl transform.
+    The returned env carries ``observation_space`` / ``action_space`` of ONE env as gymnasium
+    spaces (the action space is the rescaled ``[-1, 1]`` box), which is what agents are built
+    from. Observations are under ``"observation"`` for Box observation spaces (Pendulum-v1).
     """
+    kwargs.setdefault("disable_env_checker", True)  # as torchrl's GymEnv does
 
-    def one() -> EnvBase:
-        return GymEnv(env_id, **kwargs)
+    def rescaled(env: gym.Env) -> gym.Env:
+        return gym.wrappers.RescaleAction(env, -1.0, 1.0)
 
-    base = one() if num_envs == 1 else SerialEnv(num_envs, one)
-    env = TransformedEnv(base, ActionScaling())
+    if num_envs == 1:
+        env = GymWrapper(rescaled(gym.make(env_id, **kwargs)))
+    else:
+        vector = gym.make_vec(
+            env_id,
+            num_envs=num_envs,
+            vectorization_mode="sync",
+            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+            wrappers=[rescaled],
+            **kwargs,
+        )
+        env = GymWrapper(vector)
     env.set_seed(seed)
     probe = gym.make(env_id)
     try:

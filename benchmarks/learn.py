@@ -4,6 +4,7 @@
         [--steps 20000 | --steps sac=20000,ppo=100000] [--eval-every sac=2000,...]
         [--eval-episodes 10] [--seed 0] [--threads 1] [--out results.json] [--plot curves.png]
         [--dataset DIR]
+    python benchmarks/learn.py --algos ppo,sac,ddpg --speed-rounds 5
 
 Each algorithm trains on Pendulum-v1 (200-step episodes that end by truncation only, so the
 "bootstrap on truncated" path is exercised). Every ``--eval-every`` env steps it prints the greedy
@@ -29,6 +30,10 @@ I2A-PPO >= -300 within 200k; the Decision Transformer, trained offline on SAC's 
 - ``--out`` merges this run's results into the JSON file (keyed by algorithm), with the load
   average before and after each algorithm; ``--plot`` draws every curve in that file.
   ``--algos ""`` runs nothing and prints the table (and plot) of what ``--out`` holds.
+- **Speed** (``--speed-rounds R``): no curves; ours and its peer train alternately, R rounds of
+  `SPEED_STEPS` env steps a side, and the median of the rounds' time ratios is the figure
+  (into ``OUT_speed.json``). A curve run's "ours / SB3 time" compares two runs minutes apart,
+  on a shared machine whose speed drifts by tens of percent in that time.
 
 Not part of CI.
 """
@@ -52,8 +57,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase
-from torchrl.envs.transforms import RewardSum, StepCounter
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.transforms import Compose, RewardSum, StepCounter
 
 from agents import checkpoint
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
@@ -281,18 +286,17 @@ class SB3Module(TensorDictModuleBase):
         return td
 
 
-def run_sb3(algo: str, steps: int, args) -> dict:
+def sb3_model(algo: str, seed: int):
+    """Stable-Baselines3's `algo` (``sb3-sac``, ``sb3-ddpg``, ``sb3-ppo``) with our settings, on
+    its own vectorised Pendulum-v1; returns ``(model, venv, hidden)``."""
     from stable_baselines3 import DDPG, PPO, SAC
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
     n = num_envs(algo)
-    batch = frames_per_batch(algo)
-    steps = math.ceil(steps / batch) * batch
     cfg = {"sb3-sac": SAC_CONFIG, "sb3-ddpg": DDPG_CONFIG}.get(algo, PPO_CONFIG)
-    venv = make_vec_env(ENV_ID, n_envs=n, seed=args.seed)
+    venv = make_vec_env(ENV_ID, n_envs=n, seed=seed)
     # Our encoders normalise observations with running statistics (clipped at 10 std) and
     # leave rewards alone; VecNormalize does the same for SB3 (for SAC it normalises replay
     # samples with the current statistics, as our encoders do).
@@ -317,7 +321,7 @@ def run_sb3(algo: str, steps: int, args) -> dict:
             ent_coef=f"auto_{cfg.alpha_init}",
             target_entropy="auto",  # -|A|, as ours
             policy_kwargs={"net_arch": {"pi": hidden, "qf": hidden}},
-            seed=args.seed,
+            seed=seed,
             device="cpu",
         )
     elif algo == "sb3-ddpg":
@@ -338,7 +342,7 @@ def run_sb3(algo: str, steps: int, args) -> dict:
             # Gaussian noise of our std on the [-1, 1] actions (SB3 adds it before unscaling)
             action_noise=NormalActionNoise(np.zeros(dims), np.full(dims, cfg.exploration_noise)),
             policy_kwargs={"net_arch": {"pi": hidden, "qf": hidden}},
-            seed=args.seed,
+            seed=seed,
             device="cpu",
         )
     else:
@@ -361,9 +365,19 @@ def run_sb3(algo: str, steps: int, args) -> dict:
                 "activation_fn": torch.nn.Tanh,
                 "log_std_init": cfg.init_log_std,
             },
-            seed=args.seed,
+            seed=seed,
             device="cpu",
         )
+    return model, venv, hidden
+
+
+def run_sb3(algo: str, steps: int, args) -> dict:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    n = num_envs(algo)
+    batch = frames_per_batch(algo)
+    steps = math.ceil(steps / batch) * batch
+    model, venv, hidden = sb3_model(algo, args.seed)
     ev = eval_env(args.eval_episodes, args.seed + 1000)
     module = SB3Module(model, venv, venv.action_space)
     curve = Curve(
@@ -524,8 +538,7 @@ def run_dt(steps: int, dataset_path: Path, args) -> dict:
     )
     agent.prepare(data)
     ev = eval_env(args.eval_episodes, args.seed + 1000)
-    ev.append_transform(StepCounter())
-    ev.append_transform(RewardSum())
+    ev = TransformedEnv(ev, Compose(StepCounter(), RewardSum()))
     curve = Curve(
         "dt",
         args.eval_every["dt"],
@@ -589,6 +602,68 @@ def summarise(algo: str, curve: Curve, steps: int) -> dict:
         "train_s": last["train_s"],
         "s_per_10k": last["train_s"] / last["steps"] * 10_000,
     }
+
+
+#: Env steps each side trains per timing round (`--speed-rounds`): five PPO rollouts; for the
+#: off-policy pairs their warm-up (uniform actions, no update) and then as many steps again with
+#: one gradient step each.
+SPEED_STEPS = {
+    "ppo": 5 * PPO_ENVS * PPO_STEPS_PER_ENV,
+    "sac": 2 * SAC_CONFIG.warmup_steps,
+    "ddpg": 2 * DDPG_CONFIG.warmup_steps,
+}
+
+
+def time_ours(algo: str, steps: int, seed: int) -> float:
+    """Wall seconds of our `algo` training `steps` env steps on Pendulum-v1 (no evaluation)."""
+    env = make_gym_env(ENV_ID, num_envs=num_envs(algo), seed=seed)
+    agent = build(algo, env, seed)
+    threads = torch.get_num_threads()
+    tic = time.perf_counter()
+    train(agent, env, total_frames=steps, frames_per_batch=frames_per_batch(algo), seed=seed)
+    elapsed = time.perf_counter() - tic
+    torch.set_num_threads(threads)
+    close(env)
+    return elapsed
+
+
+def time_sb3(algo: str, steps: int, seed: int) -> float:
+    """The same for Stable-Baselines3's `algo` (``sb3-...``)."""
+    model, venv, _ = sb3_model(algo, seed)
+    tic = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    elapsed = time.perf_counter() - tic
+    venv.close()
+    return elapsed
+
+
+def speed(algos: list[str], rounds: int, seed: int) -> dict[str, dict]:
+    """Ours against its SB3 peer, alternating within each round, so that both see the same
+    machine load (these machines are shared: a 4-minute run of either drifts by up to 40% from
+    one run to the next). The figure is the median of the rounds' ratios."""
+    out = {}
+    for algo in [a for a in algos if a in PEER]:
+        steps = SPEED_STEPS[algo]
+        print(f"\n== speed: {algo} against {PEER[algo]}, {steps} env steps a side, {rounds} rounds")
+        ratios, ours_s, peer_s = [], [], []
+        for r in range(rounds):
+            ours_s.append(time_ours(algo, steps, seed))
+            peer_s.append(time_sb3(PEER[algo], steps, seed))
+            ratios.append(ours_s[-1] / peer_s[-1])
+            print(
+                f"round {r}: ours {ours_s[-1]:.1f} s, {PEER[algo]} {peer_s[-1]:.1f} s, "
+                f"ratio {ratios[-1]:.2f}",
+                flush=True,
+            )
+        out[algo] = {
+            "steps": steps,
+            "ours_s": ours_s,
+            "peer_s": peer_s,
+            "ratios": ratios,
+            "median_ratio": float(np.median(ratios)),
+        }
+        print(f"{algo}: ours / {PEER[algo]} time, median of {rounds}: {np.median(ratios):.2f}")
+    return out
 
 
 def load_average() -> list[float]:
@@ -699,6 +774,12 @@ def main() -> None:
     parser.add_argument(
         "--dataset", type=Path, default=None, help="SAC's dataset for dt (written by sac)"
     )
+    parser.add_argument(
+        "--speed-rounds",
+        type=int,
+        default=0,
+        help="instead of curves: time ours and the SB3 peer alternately, R rounds (short runs)",
+    )
     args = parser.parse_args()
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     unknown = sorted(set(algos) - set(ALGOS))
@@ -711,6 +792,16 @@ def main() -> None:
         print(f"no SAC dataset at {dataset}: running sac first")
         algos.insert(algos.index("dt"), "sac")
     torch.set_num_threads(args.threads)
+    if args.speed_rounds:
+        out = args.out.with_name(args.out.stem + "_speed.json")
+        result = speed(algos, args.speed_rounds, args.seed)
+        done = json.loads(out.read_text()) if out.exists() else {}
+        done.update(
+            {k: {**v, "when": time.strftime("%Y-%m-%d %H:%M:%S")} for k, v in result.items()}
+        )
+        out.write_text(json.dumps(done, indent=1))
+        print(f"results in {out}")
+        return
 
     runs: dict[str, dict] = {}
     if args.out.exists():

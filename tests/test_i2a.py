@@ -10,6 +10,7 @@ import torch
 
 import agents
 from agents.i2a_ppo import I2AAgent, I2AConfig
+from agents.ppo import Minibatch, ppo_loss
 from agents.toy import COMPETENT_RETURN, ReachEnv
 from agents.training import evaluate, train
 
@@ -81,7 +82,9 @@ def test_losses_are_finite_and_the_actor_loss_reaches_the_rollout_encoder_only()
     with torch.no_grad():
         batch = env.rollout(16, agent.collector_policy(), break_when_any_done=False)
         agent.gae(batch)
-    terms = agent.loss(batch.reshape(-1))
+    terms = ppo_loss(
+        agent.actor_net, agent.critic.module, Minibatch.of(batch.reshape(-1)), agent.config
+    )
     for key in ("loss_objective", "loss_critic"):
         assert torch.isfinite(terms[key]).all(), key
     terms["loss_objective"].backward()

@@ -3,17 +3,29 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import TanhNormal
+from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 import agents
 from agents.i2a_ppo import I2AAgent
-from agents.ppo import PPOAgent, PPOConfig, distill_loss
+from agents.ppo import (
+    LOG_PROB_KEY,
+    Minibatch,
+    PPOAgent,
+    PPOConfig,
+    distill_loss,
+    ppo_loss,
+    tanh_normal_log_prob,
+)
 from agents.toy import COMPETENT_PROGRESS, COMPETENT_RETURN, SPEED, ReachEnv, blind_return
 from agents.training import evaluate, train
 
@@ -85,18 +97,83 @@ def test_agent_gae_bootstraps_from_next_observation_on_truncation_only():
     torch.testing.assert_close(advantage_last(a, True), advantage_last(b, True))
 
 
+def _rollout_after_gae(agent, env, steps=16):
+    with torch.no_grad():
+        batch = env.rollout(steps, agent.collector_policy(), break_when_any_done=False)
+        agent.gae(batch)
+    return batch.reshape(-1)
+
+
 def test_losses_are_finite_and_the_actor_loss_leaves_the_critic_alone():
     env = ReachEnv(num_envs=4)
     agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
-    with torch.no_grad():
-        batch = env.rollout(16, agent.collector_policy(), break_when_any_done=False)
-        agent.gae(batch)
-    terms = agent.loss(batch.reshape(-1))
+    mb = Minibatch.of(_rollout_after_gae(agent, env))
+    terms = ppo_loss(agent.actor_net, agent.critic.module, mb, agent.config)
     for key in ("loss_objective", "loss_critic"):
         assert torch.isfinite(terms[key]).all(), key
     terms["loss_objective"].backward()
     assert all(p.grad is None or not p.grad.any() for p in agent.critic.parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.actor.parameters())
+
+
+def test_tanh_normal_log_prob_is_torchrls():
+    gen = torch.Generator().manual_seed(0)
+    loc = torch.randn(64, 3, generator=gen) * 2
+    scale = torch.rand(64, 3, generator=gen) * 0.5 + 0.05
+    action = torch.rand(64, 3, generator=gen) * 2 - 1
+    action[0] = torch.tensor([1.0, -1.0, 0.999999])  # saturated: the clamped atanh
+    expected = TanhNormal(loc, scale, low=-1.0, high=1.0).log_prob(action)
+    torch.testing.assert_close(tanh_normal_log_prob(loc, scale, action), expected)
+
+
+def test_policy_acts_as_torchrls_probabilistic_actor():
+    # Greedy: the same actions as the actor in torchrl's deterministic mode (what checkpoints
+    # trained before `TanhGaussianPolicy` acted with), bit for bit.
+    env = ReachEnv(num_envs=8, image=True)
+    agent = PPOAgent(env.observation_space, env.action_space, SMALL, device="cpu")
+    td = env.reset()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        expected = agent.actor(td.clone())["action"]
+    greedy = agent.collector_policy(explore=False)(td.clone())
+    assert torch.equal(greedy["action"], expected)
+    # Exploring: the log-prob written is torchrl's density of the action written.
+    sample = agent.collector_policy(explore=True)(td.clone())
+    loc, scale = agent.actor_net(td["observation"])
+    expected_lp = TanhNormal(loc, scale, low=-1.0, high=1.0).log_prob(sample["action"])
+    torch.testing.assert_close(sample[LOG_PROB_KEY], expected_lp)
+    assert not torch.allclose(sample["action"], greedy["action"])
+
+
+@pytest.mark.parametrize("entropy_coeff", [0.0, 0.01])
+def test_ppo_loss_is_torchrls_clip_ppo_loss(entropy_coeff):
+    env = ReachEnv(num_envs=4)
+    cfg = replace(SMALL, entropy_coeff=entropy_coeff)
+    agent = PPOAgent(env.observation_space, env.action_space, cfg, device="cpu")
+    flat = _rollout_after_gae(agent, env)
+    with torch.no_grad():  # move the policy away from the one that collected
+        for p in agent.actor_net.head.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    reference = ClipPPOLoss(
+        agent.actor,
+        agent.critic,
+        clip_epsilon=cfg.clip_epsilon,
+        entropy_bonus=entropy_coeff > 0,
+        entropy_coeff=entropy_coeff or None,
+        critic_coeff=cfg.critic_coeff,
+        loss_critic_type="l2",
+        normalize_advantage=cfg.normalize_advantage,
+    )
+    reference.set_keys(sample_log_prob=LOG_PROB_KEY)
+    torch.manual_seed(1)
+    expected = reference(flat.clone())
+    torch.manual_seed(1)
+    terms = ppo_loss(agent.actor_net, agent.critic.module, Minibatch.of(flat), cfg)
+    assert 0 < float(terms["clip_fraction"]) < 1  # the clip is exercised
+    for key in ("loss_objective", "loss_critic", "clip_fraction", "kl_approx"):
+        torch.testing.assert_close(terms[key], expected[key], msg=key)
+    if entropy_coeff:
+        # One-sample estimates from different draws: equal in expectation, not per draw.
+        assert terms["loss_entropy"] < 0 and expected["loss_entropy"] < 0
 
 
 def test_collector_policy_and_numpy_policy_share_weights():
@@ -132,8 +209,11 @@ def test_policy_explores_on_request():
 
 def test_target_kl_stops_the_epochs_early():
     env = ReachEnv(num_envs=4, seed=0)
-    loose = PPOAgent(env.observation_space, env.action_space, PPOConfig(epochs=4))
-    tight = PPOAgent(env.observation_space, env.action_space, PPOConfig(epochs=4, target_kl=1e-12))
+    # Four minibatches an epoch: the first one's KL is exactly 0 (the collecting policy), the
+    # next three are taken after gradient steps.
+    cfg = PPOConfig(epochs=4, minibatch_size=64)
+    loose = PPOAgent(env.observation_space, env.action_space, cfg)
+    tight = PPOAgent(env.observation_space, env.action_space, replace(cfg, target_kl=1e-12))
     m_loose = train(loose, ReachEnv(num_envs=4, seed=0), total_frames=256, frames_per_batch=256)
     m_tight = train(tight, ReachEnv(num_envs=4, seed=0), total_frames=256, frames_per_batch=256)
     assert m_loose[-1]["ppo/epochs"] == 4
@@ -236,3 +316,23 @@ def test_ppo_runs_on_a_gymnasium_env():
     metrics = train(agent, env, total_frames=400, frames_per_batch=200)
     assert metrics[-1]["train/episode_return"] < 0  # one 200-step episode per env finished
     assert evaluate(agent, env, episodes=2) < 0
+
+
+def test_batched_gymnasium_env_bootstraps_from_the_real_last_observation():
+    from agents.training import make_gym_env
+
+    env = make_gym_env("Pendulum-v1", num_envs=2, seed=0)
+    batch = env.rollout(201, break_when_any_done=False)  # (2, 201): 200-step episodes
+    assert batch["next", "truncated"][:, 199].all() and not batch["next", "done"][:, :199].any()
+    assert not batch["next", "terminated"].any()
+    # The last step's s' continues the episode (Pendulum moves < 1 rad/step); the next root
+    # observation is a fresh reset state.
+    last, after = batch["next", "observation"][:, 199], batch["observation"][:, 200]
+    step = (batch["next", "observation"][:, :199] - batch["observation"][:, :199]).abs().amax()
+    assert (last - batch["observation"][:, 199]).abs().amax() <= step
+    assert not torch.allclose(last, after)
+    torch.testing.assert_close(
+        batch["observation"][:, 1:199], batch["next", "observation"][:, :198]
+    )
+    # Each env of the batch is seeded apart.
+    assert not torch.allclose(batch["observation"][0, 0], batch["observation"][1, 0])
