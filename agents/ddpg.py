@@ -15,9 +15,9 @@ encoder and into every target copy, so all networks see the same normalised inpu
 
 Bootstrapping. The critic target is ``r + gamma * (1 - terminated) * Q'(s', mu'(s'))``: a
 transition cut by a time limit (``("next", "truncated")``, hence ``("next", "done")``) still
-bootstraps; only a true termination does not. torchrl's TD(0) estimator reads
-``("next", "terminated")`` for this and falls back to ``("next", "done")`` when the key is
-missing, so the replay buffer always stores ``terminated`` (see `agents.off_policy.REPLAY_KEYS`).
+bootstraps; only a true termination does not: `DDPGAgent.critic_target` reads
+``("next", "terminated")``, which the replay buffer always stores (see
+`agents.off_policy.REPLAY_KEYS`).
 """
 
 from __future__ import annotations
@@ -102,7 +102,8 @@ class DeterministicActor(nn.Module):
 
 
 class DDPGAgent(OffPolicyAgent):
-    """DDPG on torchrl's `DDPGLoss` + `SoftUpdate`; replay and scheduling from `OffPolicyAgent`."""
+    """DDPG: torchrl's `DDPGLoss` holds the networks and their targets, the gradient step runs
+    on plain tensors; replay and scheduling from `OffPolicyAgent`."""
 
     name = "ddpg"
     description = "DDPG: deterministic actor-critic with target networks and replay (off-policy)."
@@ -146,11 +147,13 @@ class DDPGAgent(OffPolicyAgent):
         self.loss_module = DDPGLoss(self.actor, self.critic, delay_actor=True, delay_value=True)
         self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.loss_module, tau=cfg.tau)
+        # fused: one kernel per step for all parameters; per-parameter Adam was 13% of a
+        # Pendulum-v1 run (`benchmarks/learn.py --speed-rounds`).
         self.actor_optim = torch.optim.Adam(
-            trainable(self.loss_module.actor_network_params), lr=cfg.actor_lr
+            trainable(self.loss_module.actor_network_params), lr=cfg.actor_lr, fused=True
         )
         self.critic_optim = torch.optim.Adam(
-            trainable(self.loss_module.value_network_params), lr=cfg.critic_lr
+            trainable(self.loss_module.value_network_params), lr=cfg.critic_lr, fused=True
         )
         self.noise = AdditiveGaussianModule(
             Bounded(-1.0, 1.0, shape=(act_dim,), device=self.device),
@@ -170,9 +173,17 @@ class DDPGAgent(OffPolicyAgent):
 
     def critic_target(self, batch: TensorDictBase) -> torch.Tensor:
         """``r + gamma * (1 - terminated) * Q'(s', mu'(s'))`` for a batch of transitions."""
+        lm, actor_net, critic_net = self.loss_module, self.actor.module, self.critic.module
         with torch.no_grad():
-            _, meta = self.loss_module.loss_value(batch.clone(False))
-        return meta["target_value"]
+            next_obs = batch["next", "observation"]
+            # The target parameters are keyed from the tensordict modules (``module.…``).
+            with lm.target_actor_network_params.to_module(self.actor):
+                next_action = actor_net(next_obs)
+            with lm.target_value_network_params.to_module(self.critic):
+                q_next = critic_net(next_obs, next_action).reshape(-1)  # (B,)
+            reward = batch["next", "reward"].reshape(-1)
+            live = ~batch["next", "terminated"].reshape(-1)
+            return reward + self.config.gamma * live * q_next
 
     def _encoder_copies(self) -> tuple[TensorDictBase, ...]:
         lm = self.loss_module
@@ -183,32 +194,38 @@ class DDPGAgent(OffPolicyAgent):
         )
 
     def _gradient_step(self, sample: TensorDictBase) -> dict[str, float]:
+        """torchrl's `DDPGLoss` terms on plain tensors, then its `SoftUpdate`: the online
+        networks are the loss module's own (same parameters), the targets its target parameters
+        swapped in for the target's forward; the TensorDict plumbing around the terms took a
+        third of a Pendulum-v1 run's time (tests/test_offpolicy.py checks a step against
+        torchrl's)."""
         cfg = self.config
+        actor_net, critic_net = self.actor.module, self.critic.module
+        obs = sample["observation"]
+        target = self.critic_target(sample)  # (B,)
         # Critic first, then the actor against the updated critic (as in the paper).
-        loss_critic, meta = self.loss_module.loss_value(sample)
+        q = critic_net(obs, sample["action"]).reshape(-1)  # (B,)
+        loss_critic = (q - target).square().mean()
         self.critic_optim.zero_grad(set_to_none=True)
         loss_critic.backward()
         clip_and_step(self.critic_optim, cfg.max_grad_norm)
-        # The actor loss uses detached critic parameters: it moves mu only.
-        loss_actor, _ = self.loss_module.loss_actor(sample)
+        action = actor_net(obs)  # (B, A)
+        critic_net.requires_grad_(False)  # the actor loss moves mu only
+        try:
+            loss_actor = -critic_net(obs, action).mean()
+        finally:
+            critic_net.requires_grad_(True)
         if cfg.q_normalize:
-            loss_actor = loss_actor / meta["pred_value"].detach().abs().mean().clamp(min=1.0)
+            loss_actor = loss_actor / q.detach().abs().mean().clamp(min=1.0)
         if cfg.action_l2:
-            lm = self.loss_module
-            obs = sample.select("observation").detach()
-            with lm.actor_network_params.to_module(lm.actor_network):
-                action = lm.actor_network(obs)["action"]
             pull = behaviour_loss(action, sample, cfg.behaviour_on_own_rows)
             loss_actor = loss_actor + cfg.action_l2 * pull
         self.actor_optim.zero_grad(set_to_none=True)
         loss_actor.backward()
         clip_and_step(self.actor_optim, cfg.max_grad_norm)
         self.target_updater.step()
-        return {
-            "loss/critic": loss_critic.item(),
-            "loss/actor": loss_actor.item(),
-            "train/q_mean": meta["pred_value"].mean().item(),
-        }
+        stats = torch.stack([loss_critic.detach(), loss_actor.detach(), q.detach().mean()])
+        return dict(zip(("loss/critic", "loss/actor", "train/q_mean"), stats.tolist(), strict=True))
 
     # -- checkpoints ---------------------------------------------------------------------------
 

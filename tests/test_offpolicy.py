@@ -314,6 +314,39 @@ def test_ddpg_action_l2_pulls_the_actor_to_the_zero_action():
     assert sizes[0.0][1] > 0.5 * sizes[0.0][0]
 
 
+@pytest.mark.parametrize("image", [False, True], ids=["vector", "image"])
+def test_ddpg_gradient_step_is_torchrls_ddpg_loss_and_soft_update(image):
+    # The step runs on plain tensors; torchrl's DDPGLoss and SoftUpdate define it.
+    from agents.off_policy import clip_and_step
+
+    env = ReachEnv(num_envs=4, image=image)
+    kw = dict(q_normalize=True, action_l2=0.5, max_grad_norm=1.0, warmup_steps=10**6)
+    ours, ref = make_agent("ddpg", env, **kw), make_agent("ddpg", env, **kw)
+    batch = collect(ours, env)
+    for agent in (ours, ref):
+        agent.update(batch.clone())  # fills the replay and the normaliser; no gradient step
+    sample = ours.replay.sample()
+    for _ in range(3):  # targets move away from the online nets after the first step
+        ours._gradient_step(sample.clone())
+        lm, cfg = ref.loss_module, ref.config
+        loss_critic, meta = lm.loss_value(sample.clone())
+        ref.critic_optim.zero_grad(set_to_none=True)
+        loss_critic.backward()
+        clip_and_step(ref.critic_optim, cfg.max_grad_norm)
+        loss_actor, _ = lm.loss_actor(sample.clone())
+        loss_actor = loss_actor / meta["pred_value"].detach().abs().mean().clamp(min=1.0)
+        with lm.actor_network_params.to_module(lm.actor_network):
+            action = lm.actor_network(sample.select("observation").clone())["action"]
+        loss_actor = loss_actor + cfg.action_l2 * behaviour_loss(action, sample, True)
+        ref.actor_optim.zero_grad(set_to_none=True)
+        loss_actor.backward()
+        clip_and_step(ref.actor_optim, cfg.max_grad_norm)
+        ref.target_updater.step()  # torchrl's SoftUpdate
+    expected = ref.loss_module.state_dict()
+    for key, value in ours.loss_module.state_dict().items():
+        torch.testing.assert_close(value, expected[key], msg=key)
+
+
 def test_ddpg_q_normalize_keeps_the_actors_q_term_at_unit_scale():
     # TD3+BC's lambda: the Q term divided by the batch's mean |Q| (above 1), so a critic that
     # grows by 1000 leaves the actor's loss (and gradient) where it was.
