@@ -194,7 +194,7 @@ class DDPGAgent(OffPolicyAgent):
         )
 
     def _gradient_step(self, sample: TensorDictBase) -> dict[str, float]:
-        """torchrl's `DDPGLoss` terms on plain tensors, then its `SoftUpdate`: the online
+        """torchrl's `DDPGLoss` terms on plain tensors, then `SoftUpdate`'s step: the online
         networks are the loss module's own (same parameters), the targets its target parameters
         swapped in for the target's forward; the TensorDict plumbing around the terms took a
         third of a Pendulum-v1 run's time (tests/test_offpolicy.py checks a step against
@@ -223,9 +223,23 @@ class DDPGAgent(OffPolicyAgent):
         self.actor_optim.zero_grad(set_to_none=True)
         loss_actor.backward()
         clip_and_step(self.actor_optim, cfg.max_grad_norm)
-        self.target_updater.step()
+        self._soft_update(cfg.tau)
         stats = torch.stack([loss_critic.detach(), loss_actor.detach(), q.detach().mean()])
         return dict(zip(("loss/critic", "loss/actor", "train/q_mean"), stats.tolist(), strict=True))
+
+    @torch.no_grad()
+    def _soft_update(self, tau: float) -> None:
+        """`SoftUpdate.step` (``target <- target + tau * (online - target)`` on every entry,
+        buffers included), as one foreach call per network: its TensorDict plumbing was 6% of a
+        Pendulum-v1 run. The `SoftUpdate` built in ``__init__`` still initialises the targets
+        and tells the loss module that they are updated."""
+        lm = self.loss_module
+        for online, target in (
+            (lm.actor_network_params, lm.target_actor_network_params),
+            (lm.value_network_params, lm.target_value_network_params),
+        ):
+            keys = list(target.keys(True, True))
+            torch._foreach_lerp_([target[k] for k in keys], [online[k] for k in keys], tau)
 
     # -- checkpoints ---------------------------------------------------------------------------
 

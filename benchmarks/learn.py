@@ -4,7 +4,7 @@
         [--steps 20000 | --steps sac=20000,ppo=100000] [--eval-every sac=2000,...]
         [--eval-episodes 10] [--seed 0] [--threads 1] [--out results.json] [--plot curves.png]
         [--dataset DIR]
-    python benchmarks/learn.py --algos ppo,sac,ddpg --speed-rounds 5
+    python benchmarks/learn.py --algos ppo,sac,ddpg --speed-rounds 3 [--env Hopper-v5]
 
 Each algorithm trains on Pendulum-v1 (200-step episodes that end by truncation only, so the
 "bootstrap on truncated" path is exercised). Every ``--eval-every`` env steps it prints the greedy
@@ -32,8 +32,9 @@ I2A-PPO >= -300 within 200k; the Decision Transformer, trained offline on SAC's 
   ``--algos ""`` runs nothing and prints the table (and plot) of what ``--out`` holds.
 - **Speed** (``--speed-rounds R``): no curves; ours and its peer train alternately, R rounds of
   `SPEED_STEPS` env steps a side, and the median of the rounds' time ratios is the figure
-  (into ``OUT_speed.json``). A curve run's "ours / SB3 time" compares two runs minutes apart,
-  on a shared machine whose speed drifts by tens of percent in that time.
+  (into ``OUT_speed.json``, keyed by task: ``--env`` picks another Gymnasium task). A curve
+  run's "ours / SB3 time" compares two runs minutes apart, on a shared machine whose speed
+  drifts by tens of percent in that time.
 
 Not part of CI.
 """
@@ -286,9 +287,9 @@ class SB3Module(TensorDictModuleBase):
         return td
 
 
-def sb3_model(algo: str, seed: int):
+def sb3_model(algo: str, seed: int, env_id: str = ENV_ID):
     """Stable-Baselines3's `algo` (``sb3-sac``, ``sb3-ddpg``, ``sb3-ppo``) with our settings, on
-    its own vectorised Pendulum-v1; returns ``(model, venv, hidden)``."""
+    its own vectorised `env_id`; returns ``(model, venv, hidden)``."""
     from stable_baselines3 import DDPG, PPO, SAC
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise
@@ -296,7 +297,7 @@ def sb3_model(algo: str, seed: int):
 
     n = num_envs(algo)
     cfg = {"sb3-sac": SAC_CONFIG, "sb3-ddpg": DDPG_CONFIG}.get(algo, PPO_CONFIG)
-    venv = make_vec_env(ENV_ID, n_envs=n, seed=seed)
+    venv = make_vec_env(env_id, n_envs=n, seed=seed)
     # Our encoders normalise observations with running statistics (clipped at 10 std) and
     # leave rewards alone; VecNormalize does the same for SB3 (for SAC it normalises replay
     # samples with the current statistics, as our encoders do).
@@ -614,9 +615,9 @@ SPEED_STEPS = {
 }
 
 
-def time_ours(algo: str, steps: int, seed: int) -> float:
-    """Wall seconds of our `algo` training `steps` env steps on Pendulum-v1 (no evaluation)."""
-    env = make_gym_env(ENV_ID, num_envs=num_envs(algo), seed=seed)
+def time_ours(algo: str, steps: int, seed: int, env_id: str = ENV_ID) -> float:
+    """Wall seconds of our `algo` training `steps` env steps on `env_id` (no evaluation)."""
+    env = make_gym_env(env_id, num_envs=num_envs(algo), seed=seed)
     agent = build(algo, env, seed)
     threads = torch.get_num_threads()
     tic = time.perf_counter()
@@ -627,9 +628,9 @@ def time_ours(algo: str, steps: int, seed: int) -> float:
     return elapsed
 
 
-def time_sb3(algo: str, steps: int, seed: int) -> float:
+def time_sb3(algo: str, steps: int, seed: int, env_id: str = ENV_ID) -> float:
     """The same for Stable-Baselines3's `algo` (``sb3-...``)."""
-    model, venv, _ = sb3_model(algo, seed)
+    model, venv, _ = sb3_model(algo, seed, env_id)
     tic = time.perf_counter()
     model.learn(total_timesteps=steps)
     elapsed = time.perf_counter() - tic
@@ -637,18 +638,18 @@ def time_sb3(algo: str, steps: int, seed: int) -> float:
     return elapsed
 
 
-def speed(algos: list[str], rounds: int, seed: int) -> dict[str, dict]:
+def speed(algos: list[str], rounds: int, seed: int, env_id: str = ENV_ID) -> dict[str, dict]:
     """Ours against its SB3 peer, alternating within each round, so that both see the same
     machine load (these machines are shared: a 4-minute run of either drifts by up to 40% from
     one run to the next). The figure is the median of the rounds' ratios."""
     out = {}
     for algo in [a for a in algos if a in PEER]:
         steps = SPEED_STEPS[algo]
-        print(f"\n== speed: {algo} against {PEER[algo]}, {steps} env steps a side, {rounds} rounds")
+        print(f"\n== speed on {env_id}: {algo} against {PEER[algo]}, {steps} env steps a side")
         ratios, ours_s, peer_s = [], [], []
         for r in range(rounds):
-            ours_s.append(time_ours(algo, steps, seed))
-            peer_s.append(time_sb3(PEER[algo], steps, seed))
+            ours_s.append(time_ours(algo, steps, seed, env_id))
+            peer_s.append(time_sb3(PEER[algo], steps, seed, env_id))
             ratios.append(ours_s[-1] / peer_s[-1])
             print(
                 f"round {r}: ours {ours_s[-1]:.1f} s, {PEER[algo]} {peer_s[-1]:.1f} s, "
@@ -779,6 +780,11 @@ def main() -> None:
         type=int,
         default=0,
         help="instead of curves: time ours and the SB3 peer alternately, R rounds (short runs)",
+    )
+    parser.add_argument(
+        "--env",
+        default=ENV_ID,
+        help="the Gymnasium task of --speed-rounds (curves and their targets are Pendulum-v1's)",
     )
     args = parser.parse_args()
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
