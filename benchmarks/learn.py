@@ -798,13 +798,14 @@ def main() -> None:
         print(f"no SAC dataset at {dataset}: running sac first")
         algos.insert(algos.index("dt"), "sac")
     torch.set_num_threads(args.threads)
+    if args.env != ENV_ID and not args.speed_rounds:
+        raise SystemExit(f"--env {args.env}: only with --speed-rounds (the curves are {ENV_ID}'s)")
     if args.speed_rounds:
         out = args.out.with_name(args.out.stem + "_speed.json")
-        result = speed(algos, args.speed_rounds, args.seed)
+        result = speed(algos, args.speed_rounds, args.seed, args.env)
         done = json.loads(out.read_text()) if out.exists() else {}
-        done.update(
-            {k: {**v, "when": time.strftime("%Y-%m-%d %H:%M:%S")} for k, v in result.items()}
-        )
+        when = time.strftime("%Y-%m-%d %H:%M:%S")
+        done.setdefault(args.env, {}).update({k: {**v, "when": when} for k, v in result.items()})
         out.write_text(json.dumps(done, indent=1))
         print(f"results in {out}")
         return
