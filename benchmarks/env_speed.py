@@ -15,6 +15,9 @@ Rows (steps/s = env steps of one match, both fighters acting; "x bound" = ratio 
 - pettingzoo: ``swordfight_v0.parallel_env`` with dict actions, infos and all
 - batched N=8 / N=16: ``SwordfightTorchEnv`` (one process, one core), match-steps/s
 - torchrl ``PettingZooWrapper`` around our parallel env
+- self-play N=16: `arena.training.selfplay.SelfPlayEnv`, the env the trainer steps, with a fresh
+  PPO agent's policy as the opponent (its greedy actions on its own observations, not the
+  sequence: the physics then differs a little from the bound's), match-steps/s
 - camera images/s: ray-cast vs OpenGL (``mujoco.Renderer`` with cheap settings; needs MUJOCO_GL)
 """
 
@@ -130,6 +133,31 @@ def wrapper(acts: np.ndarray) -> Callable[[], int]:
     return run
 
 
+def selfplay(acts: np.ndarray, n: int) -> Callable[[], int]:
+    import tempfile
+
+    import agents
+    from arena.env.core import SwordfightConfig
+    from arena.training.selfplay import OpponentPool, SelfPlayEnv
+
+    pool = OpponentPool(tempfile.mkdtemp(), fixed=None)
+    config = SwordfightConfig(max_steps=10**9, hits_to_win=10**6, knockdown_height=0.0)
+    env = SelfPlayEnv(n, pool, latest=lambda: policy, config=config)
+    policy = agents.make("ppo", env.observation_space, env.action_space, device="cpu").policy()
+    learner = [torch.from_numpy(np.repeat(a[None, 0], n, 0)) for a in acts]
+
+    def run() -> int:
+        td = env.reset()
+        for i in range(n):  # the same start in every match
+            env.core.reset(i, SEED)
+        for a in learner:
+            td["action"] = a
+            td = env.step(td)["next"]
+        return len(acts) * n
+
+    return run
+
+
 def measure(paths: dict[str, Callable[[], int]], rounds: int) -> dict[str, float]:
     """Best steps/s (thread CPU time) of each path over interleaved rounds."""
     best: dict[str, float] = {}
@@ -190,6 +218,7 @@ def main() -> None:
         "batched torchrl face, N=8": batched(acts, 8),
         "batched torchrl face, N=16": batched(acts, 16),
         "torchrl PettingZooWrapper(parallel_env)": wrapper(acts),
+        "self-play N=16, PPO net opponent": selfplay(acts, 16),
     }
     rates = measure(paths, args.rounds)
     ref = rates["bound: mj_step x5 + 2 ray-cast cameras"]
