@@ -172,8 +172,23 @@ def test_ppo_loss_is_torchrls_clip_ppo_loss(entropy_coeff):
     for key in ("loss_objective", "loss_critic", "clip_fraction", "kl_approx"):
         torch.testing.assert_close(terms[key], expected[key], msg=key)
     if entropy_coeff:
-        # One-sample estimates from different draws: equal in expectation, not per draw.
-        assert terms["loss_entropy"] < 0 and expected["loss_entropy"] < 0
+        # One-sample estimates from different draws: equal in expectation, not per draw, so
+        # compare their means over many draws (each a mean over the batch's rows).
+        mb = Minibatch.of(flat)
+        torch.manual_seed(2)
+        with torch.no_grad():
+            ours = torch.stack(
+                [
+                    ppo_loss(agent.actor_net, agent.critic.module, mb, cfg)["loss_entropy"]
+                    for _ in range(400)
+                ]
+            ).mean()
+            theirs = torch.stack(
+                [reference(flat.clone())["loss_entropy"] for _ in range(400)]
+            ).mean()
+        assert ours < 0 and theirs < 0
+        # 400 draws leave ~2% of noise; a wrong sign, weight or Jacobian term is far off.
+        torch.testing.assert_close(ours, theirs, rtol=0.1, atol=0.0)
 
 
 def test_collector_policy_and_numpy_policy_share_weights():
