@@ -131,19 +131,20 @@ TAUGHT_OFF_POLICY = (
     "workers=0",
 )
 
-#: A second leg for the PPO recipes: against `still` alone, to 2.2M env steps. The drill's
-#: probes move the start out only slowly (zoo:ppo's first leg reached the env's 2.5 m at 1.38M
-#: steps), and a learner that gets there still finishes few games against `still`; 800k steps
-#: more train the approach and strike from the start the champions are judged on (the "wins"
-#: rule stays: zoo:ppo's start was 2.5 m already).
-REAL_START = Stage(2_200_000, ("opponent=still",))
+#: A second leg for the PPO recipes: against `still` alone, to 1.8M env steps. The drill's
+#: probes move the start out only slowly (zoo:ppo's first leg reached the env's 2.5 m at 0.9M
+#: steps; at 1.38M with two collector processes, whose rollouts lag the policy), and a learner
+#: that gets there still finishes few games against `still`; 700k steps more train the approach
+#: and strike from the start the champions are judged on (the "wins" rule stays: zoo:ppo's
+#: start was 2.5 m already).
+REAL_START = Stage(1_800_000, ("opponent=still",))
 
-#: A third leg for zoo:ppo: self-play again, from the real start, to 3M env steps. The second
+#: A third leg for zoo:ppo: self-play again, from the real start, to 2.5M env steps. The second
 #: leg's fighter never met an opponent that strikes back (a fresh PPO trained 200k steps against
 #: it won 21 of 40). Half the games against itself, half against a league of its last ten
 #: snapshots and `still`, drawn by PFSP (AlphaStar's (1 - score)^2), so it keeps the strike that
 #: beats `still` while it learns to fight back.
-LEAGUE = Stage(3_000_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
+LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (20k env
 #: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
@@ -171,8 +172,10 @@ GUARD = Stage(
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
-    # its trust region, and the drill. Two collector processes; 1.4M env steps (about 50 CPU
-    # minutes here), then `REAL_START` and `LEAGUE` (3M env steps, 121 CPU minutes in all).
+    # its trust region, and the drill. One process (the learner steps its own matches: 1.15
+    # CPU ms per env step against 1.69 with two collector processes), 1.1M env steps, then
+    # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
+    # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.)
     Recipe(
         "ppo",
         "ppo",
@@ -180,9 +183,9 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.target_kl=0.02",
             *DRILL,
             "eval.every=250000",
-            "workers=2",
+            "workers=0",
         ),
-        steps=1_400_000,
+        steps=1_100_000,
         then=(REAL_START, LEAGUE),
     ),
     # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
@@ -201,7 +204,7 @@ RECIPES: tuple[Recipe, ...] = (
             'pool.league=["still"]',
             "pool.pfsp=2",
             "eval.every=100000",
-            "workers=2",
+            "workers=0",
         ),
         steps=500_000,
         then=(GUARD,),
