@@ -193,7 +193,13 @@ RECIPES: tuple[Recipe, ...] = (
     # zoo:ppo's greedy actions on its own states (`agent.teacher_coef`) beside PPO's objective.
     # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
     # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
-    # 800k steps (2-38-0 against `still` in the skill benchmark).
+    # 800k steps (2-38-0 against `still` in the skill benchmark). The zoo:i2a-ppo that ships is
+    # this recipe's build with two collector processes and the zoo:ppo of before (3M steps, 121
+    # CPU minutes) as its teacher and league opponent: 54.1 CPU minutes, 36-2-2 against `still`.
+    # Built in one process on the zoo:ppo that ships now (25.8 CPU minutes), its `GUARD` leg
+    # doubled its falls in training (17% of the episodes that ended to 37-41%: the new zoo:ppo
+    # in its league beats the old one 31-9) and it went 28-0-12 against `still`, 12 lost by
+    # falling: not shipped (docs/benchmarks.md, "The zoo rebuilt within the budget").
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
@@ -273,7 +279,10 @@ RECIPES: tuple[Recipe, ...] = (
     # divided by mean |Q| (`q_normalize`, TD3+BC) keeps the behaviour term in charge: zoo:ddpg,
     # 38-0-2 against `still` (docs/benchmarks.md "Kickstarting"). Taught by zoo:i2a-ppo instead
     # (its guard too), it blocked but lost by falling to `still` in 7% of the skill benchmark's
-    # games, and SAC fell in all ("Defence: blocks"): both stay taught by zoo:ppo.
+    # games, and SAC fell in all ("Defence: blocks"): both stay taught by zoo:ppo. Taught by
+    # zoo:ppo holding the guard as the blade comes (`teacher_hold_within=0.55`, as `GUARD`), it
+    # went 37-0-3 against `still` with the zoo:ppo of before as its teacher, 18-0-22 with the
+    # one that ships now: not kept either.
     Recipe(
         "ddpg",
         "ddpg",
