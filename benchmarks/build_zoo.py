@@ -199,7 +199,8 @@ RECIPES: tuple[Recipe, ...] = (
     # Built in one process on the zoo:ppo that ships now (25.8 CPU minutes), its `GUARD` leg
     # doubled its falls in training (17% of the episodes that ended to 37-41%: the new zoo:ppo
     # in its league beats the old one 31-9) and it went 28-0-12 against `still`, 12 lost by
-    # falling: not shipped (docs/benchmarks.md, "The zoo rebuilt within the budget").
+    # falling; with `still` alone in that leg's league, 30-0-10: not shipped (docs/benchmarks.md,
+    # "The zoo rebuilt within the budget").
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
