@@ -172,7 +172,7 @@ GUARD = Stage(
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
-    # its trust region, and the drill. One process (the learner steps its own matches: 1.15
+    # its trust region, and the drill. One process (the learner steps its own matches: 1.2
     # CPU ms per env step against 1.69 with two collector processes), 1.1M env steps, then
     # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
     # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.)
@@ -197,10 +197,10 @@ RECIPES: tuple[Recipe, ...] = (
     # this recipe's build with two collector processes and the zoo:ppo of before (3M steps, 121
     # CPU minutes) as its teacher and league opponent: 54.1 CPU minutes, 36-2-2 against `still`.
     # Built in one process on the zoo:ppo that ships now (25.8 CPU minutes), its `GUARD` leg
-    # doubled its falls in training (17% of the episodes that ended to 37-41%: the new zoo:ppo
-    # in its league beats the old one 31-9) and it went 28-0-12 against `still`, 12 lost by
-    # falling; with `still` alone in that leg's league, 30-0-10: not shipped (docs/benchmarks.md,
-    # "The zoo rebuilt within the budget").
+    # doubled its falls in training (17% of the episodes that ended to 37-41%) and it went
+    # 28-0-12 against `still`, 12 lost by falling; with `still` alone in that leg's league,
+    # 30-0-10: the held pose, searched on the old zoo:ppo's body, fells the new one. Not shipped
+    # (docs/benchmarks.md, "The zoo rebuilt within the budget").
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
