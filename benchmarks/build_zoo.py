@@ -146,13 +146,15 @@ REAL_START = Stage(1_800_000, ("opponent=still",))
 #: beats `still` while it learns to fight back.
 LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
-#: A second leg for the Decision Transformer: online fine-tuning against `still` (20k env
+#: A second leg for the Decision Transformer: online fine-tuning against `still` (40k env
 #: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
 #: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
-#: approach and then falls or walks onto the blade where it drifts off zoo:ppo's states.
+#: approach and then falls or walks onto the blade where it drifts off zoo:ppo's states. With
+#: 20k steps it went 40-0-0 against `still` in its build but fell in 3 of the skill
+#: benchmark's 40 games (target: at most 2).
 DAGGER = Stage(
     4_000,
-    ("online_steps=20000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
+    ("online_steps=40000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
 )
 
 #: A second leg for I2A-PPO: a guard raised as the blade comes. Its teacher, zoo:ppo, holds the
