@@ -106,7 +106,10 @@ class ImageCNN(nn.Module):
             self.out_dim = int(self.net(torch.zeros(1, c, h, w)).shape[-1])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.permute(0, 3, 1, 2).to(torch.float32) / 255.0  # (N, C, H, W) in [0, 1]
+        # (N, C, H, W) in [0, 1], laid out as NCHW: the permuted HWC view is channels-last, and
+        # oneDNN's convolutions and their backward on it took 1.2-1.4x the CPU time (a PPO
+        # update on the swordfight env: 1.16x; the same outputs at every batch size but 1).
+        x = x.permute(0, 3, 1, 2).contiguous().to(torch.float32).div_(255.0)
         return self.net(x)  # (N, out_dim)
 
 
