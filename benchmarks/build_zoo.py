@@ -199,13 +199,12 @@ RECIPES: tuple[Recipe, ...] = (
     # No standing stage: the teacher stands. Alone, the drill recipe (1.4M env steps, 64 CPU
     # minutes) stalled at a 2.1 m start, and a leg from 2.5 m against `still` landed no hit in
     # 800k steps (2-38-0 against `still` in the skill benchmark). The zoo:i2a-ppo that ships is
-    # this recipe's build with two collector processes and the zoo:ppo of before (3M steps, 121
-    # CPU minutes) as its teacher and league opponent: 54.1 CPU minutes, 36-2-2 against `still`.
-    # Built in one process on the zoo:ppo that ships now (25.8 CPU minutes), its `GUARD` leg
+    # this recipe's build in one process on the zoo:ppo that ships (22.9 CPU minutes), 38-0-2
+    # against `still`. With the guard pose searched on the zoo:ppo of before, its `GUARD` leg
     # doubled its falls in training (17% of the episodes that ended to 37-41%) and it went
-    # 28-0-12 against `still`, 12 lost by falling; with `still` alone in that leg's league,
-    # 30-0-10: the held pose, searched on the old zoo:ppo's body, fells the new one. Not shipped
-    # (docs/benchmarks.md, "The zoo rebuilt within the budget").
+    # 28-0-12 against `still` (30-0-10 with `still` alone in that leg's league); with the pose
+    # searched on this zoo:ppo's body, 26-30% (docs/benchmarks.md, "The zoo rebuilt within the
+    # budget").
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
@@ -225,7 +224,7 @@ RECIPES: tuple[Recipe, ...] = (
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
     # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
-    # alone it went 4-0-36 against `still` (34 falls); after `DAGGER`, 38-0-2.
+    # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 38-0-2.
     Recipe(
         "dt",
         "dt",
