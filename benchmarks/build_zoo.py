@@ -161,11 +161,11 @@ DAGGER = Stage(
 #: shield arm across the front (the pose that `benchmarks/guard_pose.py`'s search found on the
 #: body of the zoo:ppo that ships now: held within 0.55 m it blocked 26% of zoo:ppo's contacts
 #: and went 19-0-1 against `still`; the pose found on the zoo:ppo of before felled this body,
-#: `benchmarks/results/guard_pose_new_ppo.json`) on the states where
-#: the opponent's sword tip is within 0.55 m of its torso (`teacher_hold_within`), and zoo:ppo
-#: joins the league: an opponent that strikes. Held always, the guard of before felled its holder
-#: (7-0-13 against `still`); a reward for blocks beside it paid for pressing the shield into
-#: `still`'s blade (14-1-5). 350k env steps (docs/benchmarks.md, "Defence: blocks").
+#: `benchmarks/results/guard_pose_new_ppo.json`) on the states where the opponent's sword tip
+#: is within 0.55 m of its torso (`teacher_hold_within`), and zoo:ppo joins the league: an
+#: opponent that strikes. Held always, the guard of before felled its holder (7-0-13 against
+#: `still`); a reward for blocks beside it paid for pressing the shield into `still`'s blade
+#: (14-1-5). 350k env steps (docs/benchmarks.md, "Defence: blocks").
 GUARD = Stage(
     850_000,
     (
@@ -203,8 +203,8 @@ RECIPES: tuple[Recipe, ...] = (
     # against `still`. With the guard pose searched on the zoo:ppo of before, its `GUARD` leg
     # doubled its falls in training (17% of the episodes that ended to 37-41%) and it went
     # 28-0-12 against `still` (30-0-10 with `still` alone in that leg's league); with the pose
-    # searched on this zoo:ppo's body, 26-30% (docs/benchmarks.md, "The zoo rebuilt within the
-    # budget").
+    # searched on this zoo:ppo's body it went down in 26-30% of them (docs/benchmarks.md, "The
+    # zoo rebuilt within the budget").
     Recipe(
         "i2a-ppo",
         "i2a-ppo",
