@@ -109,7 +109,7 @@ class ImageCNN(nn.Module):
         # (N, C, H, W) in [0, 1], laid out as NCHW: the permuted HWC view is channels-last, and
         # oneDNN's convolutions and their backward on it took 1.2-1.4x the CPU time (a PPO
         # update on the swordfight env: 1.16x; the same outputs at every batch size but 1).
-        x = x.permute(0, 3, 1, 2).contiguous().to(torch.float32).div_(255.0)
+        x = x.permute(0, 3, 1, 2).contiguous().to(torch.float32) / 255.0  # never in place
         return self.net(x)  # (N, out_dim)
 
 
