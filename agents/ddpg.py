@@ -31,18 +31,15 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.data import Bounded
-from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from agents.nets import ObsEncoder, mlp
+from agents.nets import DeterministicPolicy, ObsEncoder, mlp
 from agents.off_policy import (
     OFF_POLICY_SEARCH_SPACE,
     OffPolicyAgent,
     OffPolicyConfig,
     QNetwork,
     action_dim_of,
-    behaviour,
     behaviour_loss,
     clip_and_step,
     init_output_layer,
@@ -155,19 +152,15 @@ class DDPGAgent(OffPolicyAgent):
         self.critic_optim = torch.optim.Adam(
             trainable(self.loss_module.value_network_params), lr=cfg.critic_lr, fused=True
         )
-        self.noise = AdditiveGaussianModule(
-            Bounded(-1.0, 1.0, shape=(act_dim,), device=self.device),
-            sigma_init=float(cfg.exploration_noise),
-            sigma_end=float(cfg.exploration_noise),
-            device=self.device,
-        )
 
     # -- acting --------------------------------------------------------------------------------
 
     def behaviour(self, explore: bool) -> TensorDictModuleBase:
-        """Actor (+ Gaussian noise when exploring), reading "observation", writing "action"."""
-        modules = (self.actor, self.noise) if explore else (self.actor,)
-        return behaviour(*modules, explore=explore)
+        """Actor (+ Gaussian noise when exploring), reading "observation", writing "action": the
+        actions of `actor` and torchrl's `AdditiveGaussianModule` on plain tensors (their
+        tensordict plumbing was most of the collection time on Pendulum-v1)."""
+        noise = float(self.config.exploration_noise) if explore else None
+        return DeterministicPolicy(self.actor.module, noise)
 
     # -- learning ------------------------------------------------------------------------------
 

@@ -14,6 +14,7 @@ they are part of ``state_dict`` and travel with checkpoints.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import gymnasium as gym
@@ -22,7 +23,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from agents.base import resolve_device
 
@@ -205,20 +205,84 @@ def obs_to_torch(
     return conv(obs)
 
 
-class FixedExploration(TensorDictModuleBase):
-    """Runs a tensordict module under a fixed exploration type, whatever the caller's context.
+# ----------------------------------------------------------------------------------------------
+# Acting on plain tensors
+# ----------------------------------------------------------------------------------------------
 
-    torchrl's probabilistic actors and exploration modules read the global exploration type;
-    `Agent.collector_policy(explore=False)` wraps its actor in this so it acts greedily even
-    inside a collector (which sets ``RANDOM`` around its policy calls).
-    """
+#: Where an exploring tanh-Gaussian policy writes the log-prob of its action (torchrl's key).
+LOG_PROB_KEY = "action_log_prob"
 
-    def __init__(self, module: TensorDictModuleBase, explore: bool):
+
+def tanh_normal_log_prob(loc: torch.Tensor, scale: torch.Tensor, action: torch.Tensor):
+    """``log p(action)`` under ``tanh(Normal(loc, scale))`` on ``[-1, 1]``, summed over the last
+    dim: torchrl's ``TanhNormal(loc, scale).log_prob(action)`` (the same clamped atanh and the
+    same log-Jacobian ``2 (log 2 - u - softplus(-2u))``) without its distribution objects."""
+    return tanh_normal_log_prob_at(action.clamp(-TANH_LIM, TANH_LIM).atanh(), loc, scale)
+
+
+def tanh_normal_log_prob_at(u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor):
+    """The same density scored at the pre-tanh value `u`."""
+    log_normal = -0.5 * ((u - loc) / scale).square() - scale.log() - _HALF_LOG_2PI
+    log_det = 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))
+    return (log_normal - log_det).sum(-1)
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+#: torchrl's safe tanh keeps actions this far inside (-1, 1) (float32 resolution), so that
+#: atanh stays finite. Its `safetanh_noeps`/`safeatanh_noeps` compute the same with autograd
+#: Functions whose argument binding costs ~0.1 ms a call.
+TANH_LIM = 1.0 - float(torch.finfo(torch.float32).resolution)
+
+
+def safe_tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x)`` clamped to ``[-TANH_LIM, TANH_LIM]`` (torchrl's `SafeTanhTransform`)."""
+    return x.tanh().clamp(-TANH_LIM, TANH_LIM)
+
+
+class TanhGaussianPolicy(TensorDictModuleBase):
+    """A net ``obs -> (loc, scale)`` as a tensordict policy: reads ``"observation"``, writes
+    ``"action"``, ``tanh`` of a Gaussian sample (``explore``; with ``log_prob`` its log-prob
+    under `LOG_PROB_KEY`) or of the mean (greedy). PPO's and SAC's actors act through it.
+
+    The actions torchrl's `ProbabilisticActor` over a `TanhNormal` gives (greedy: its
+    ``deterministic_sample``; exploring: the same draw from torch's global generator), without
+    its per-call tensordict plumbing, which took 80% of a 4-env Pendulum rollout's policy time.
+    The sample's log-prob is scored at the action itself (not its exact pre-tanh value), as
+    PPO's loss scores it, so the first epoch's ratio is exactly 1 even where tanh saturates."""
+
+    def __init__(self, net: nn.Module, explore: bool, *, log_prob: bool = True):
         super().__init__()
-        self.module = module
-        self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
-        self.exploration = ExplorationType.RANDOM if explore else ExplorationType.DETERMINISTIC
+        self.net, self.explore = net, explore
+        self.log_prob = explore and log_prob
+        self.in_keys = ["observation"]
+        self.out_keys = ["action", LOG_PROB_KEY] if self.log_prob else ["action"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        with set_exploration_type(self.exploration):
-            return self.module(tensordict)
+        loc, scale = self.net(tensordict.get("observation"))  # (*B, A) each
+        if self.explore:
+            action = safe_tanh(loc + scale * torch.randn_like(loc))
+            if self.log_prob:
+                tensordict.set(LOG_PROB_KEY, tanh_normal_log_prob(loc, scale, action))
+        else:
+            action = safe_tanh(loc)
+        tensordict.set("action", action)
+        return tensordict
+
+
+class DeterministicPolicy(TensorDictModuleBase):
+    """A net ``obs -> a`` in ``[-1, 1]`` as a tensordict policy, with Gaussian noise of std
+    ``noise_std`` added and the sum clipped to ``[-1, 1]`` when exploring: the actions of a
+    torchrl `TensorDictModule` followed by `AdditiveGaussianModule` (the same draw from torch's
+    global generator), without their per-call tensordict plumbing. DDPG acts through it."""
+
+    def __init__(self, net: nn.Module, noise_std: float | None = None):
+        super().__init__()
+        self.net, self.noise_std = net, noise_std
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = self.net(tensordict.get("observation"))  # (*B, A)
+        if self.noise_std is not None:
+            action = (action + torch.randn_like(action) * self.noise_std).clamp(-1.0, 1.0)
+        tensordict.set("action", action)
+        return tensordict

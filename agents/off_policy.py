@@ -36,12 +36,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from agents.base import Agent, Policy, Teacher
 from agents.errors import ConfigError
-from agents.nets import FixedExploration, ObsEncoder, mlp
+from agents.nets import ObsEncoder, mlp
 from agents.policy import ModulePolicy
 from agents.search import Choice, Float
 
@@ -321,17 +321,20 @@ def action_dim_of(action_space: gym.Space) -> int:
 
 
 class Warmup(TensorDictModuleBase):
-    """Replaces ``"action"`` by uniform random actions for the first `frames` env steps it sees.
+    """`module`'s actions replaced by uniform random ones for the first `frames` env steps it
+    sees (`module` still acts, so torch's generator draws the same numbers either way).
 
     The countdown lives in the module, so a copy sent to a rollout worker counts its own steps.
     """
 
-    def __init__(self, frames: int):
+    def __init__(self, module: TensorDictModuleBase, frames: int):
         super().__init__()
-        self.in_keys, self.out_keys = ["action"], ["action"]
+        self.module = module
+        self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
         self.frames_left = int(frames)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
+        td = self.module(td)
         if self.frames_left > 0:
             action = td.get("action")
             td.set("action", torch.rand_like(action) * 2 - 1)
@@ -347,12 +350,6 @@ def init_output_layer(head: nn.Sequential, scale: float | None) -> None:
     with torch.no_grad():
         last.weight.mul_(scale)
         last.bias.zero_()
-
-
-def behaviour(*modules: TensorDictModuleBase, explore: bool) -> TensorDictModuleBase:
-    """`modules` in sequence under a fixed exploration type (sample/noise vs greedy), so
-    ``collector_policy(explore=...)`` means the same whatever context a collector sets."""
-    return FixedExploration(TensorDictSequential(*modules), explore=explore)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -506,8 +503,7 @@ class OffPolicyAgent(Agent):
         `warmup_uniform`; else the policy's own exploration from the start)."""
         if not explore or not self.config.warmup_uniform:
             return self.behaviour(explore)
-        warmup = Warmup(max(0, self.config.warmup_steps - self.frames_stored))
-        return behaviour(self.behaviour(True), warmup, explore=True)
+        return Warmup(self.behaviour(True), max(0, self.config.warmup_steps - self.frames_stored))
 
     def policy(self) -> Policy:
         return ModulePolicy(

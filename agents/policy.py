@@ -26,8 +26,8 @@ from agents.nets import obs_to_torch
 class ModulePolicy(Policy):
     """Acts with `greedy_module` (or `explore_module` when ``explore=True``) on numpy batches.
 
-    Both modules read ``"observation"`` and write ``"action"``; each should fix its own
-    exploration type (`agents.nets.FixedExploration`), so the caller's context does not matter.
+    Both modules read ``"observation"`` and write ``"action"``, each acting the same whatever
+    torchrl's exploration context (the agents' own act on plain tensors and read none).
     Actions are clamped to [-1, 1], the bounds the `Policy` contract promises (a no-op on
     actions a module already squashed or clipped).
     """

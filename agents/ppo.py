@@ -16,10 +16,10 @@ Read top to bottom: config -> networks -> loss -> agent.
   "bootstrap on truncated, not on terminated".
 - Loss: torchrl's `ClipPPOLoss` terms (surrogate + value + entropy), computed by `ppo_loss` on
   plain tensors, minibatch epochs, per-minibatch advantage normalisation, global gradient-norm
-  clipping. The actor acts through `TanhGaussianPolicy`, the same tanh-Gaussian as torchrl's
-  `TanhNormal`, also on plain tensors. torchrl's modules and loss on TensorDicts made our PPO
-  take 3.6x Stable-Baselines3's time per step on Pendulum-v1; the math is torchrl's (a test
-  checks `ppo_loss` against `ClipPPOLoss`), and the actor is still a torchrl
+  clipping. The actor acts through `agents.nets.TanhGaussianPolicy`, the same tanh-Gaussian as
+  torchrl's `TanhNormal`, also on plain tensors. torchrl's modules and loss on TensorDicts made
+  our PPO take 3.6x Stable-Baselines3's time per step on Pendulum-v1; the math is torchrl's (a
+  test checks `ppo_loss` against `ClipPPOLoss`), and the actor is still a torchrl
   `ProbabilisticActor`, so checkpoints keep their layout.
 - Kickstarting (`set_teacher`, Schmitt et al. 2018): the teacher's greedy actions on the
   rollout's observations, once per update; every minibatch adds ``teacher_coef`` times the
@@ -42,15 +42,21 @@ import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModule
 from torch import nn
-from torch.nn import functional as F
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives.value import GAE
 
 from agents.base import Agent, Policy, Teacher
 from agents.errors import ConfigError
-from agents.nets import ObsEncoder, mlp
+from agents.nets import (
+    LOG_PROB_KEY,
+    ObsEncoder,
+    TanhGaussianPolicy,
+    mlp,
+    tanh_normal_log_prob,
+    tanh_normal_log_prob_at,
+)
 from agents.policy import ModulePolicy
 from agents.search import Choice, Float, Int
 
@@ -192,67 +198,6 @@ def make_networks(
 
 
 # --------------------------------------------------------------------------------------------
-# Acting
-
-
-#: Where the exploring policy writes the log-prob of its action (torchrl's key).
-LOG_PROB_KEY = "action_log_prob"
-
-
-def tanh_normal_log_prob(loc: torch.Tensor, scale: torch.Tensor, action: torch.Tensor):
-    """``log p(action)`` under ``tanh(Normal(loc, scale))`` on ``[-1, 1]``, summed over the last
-    dim: torchrl's ``TanhNormal(loc, scale).log_prob(action)`` (the same clamped atanh and the
-    same log-Jacobian ``2 (log 2 - u - softplus(-2u))``) without its distribution objects."""
-    return _log_prob_at(action.clamp(-_TANH_LIM, _TANH_LIM).atanh(), loc, scale)
-
-
-def _log_prob_at(u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """The same density scored at the pre-tanh value `u`."""
-    log_normal = -0.5 * ((u - loc) / scale).square() - scale.log() - _HALF_LOG_2PI
-    log_det = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
-    return (log_normal - log_det).sum(-1)
-
-
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-#: torchrl's safe tanh keeps actions this far inside (-1, 1) (float32 resolution), so that
-#: atanh stays finite. Its `safetanh_noeps`/`safeatanh_noeps` compute the same with autograd
-#: Functions whose argument binding costs ~0.1 ms a call.
-_TANH_LIM = 1.0 - float(torch.finfo(torch.float32).resolution)
-
-
-def safe_tanh(x: torch.Tensor) -> torch.Tensor:
-    """``tanh(x)`` clamped to ``[-_TANH_LIM, _TANH_LIM]`` (torchrl's `SafeTanhTransform`)."""
-    return x.tanh().clamp(-_TANH_LIM, _TANH_LIM)
-
-
-class TanhGaussianPolicy(TensorDictModuleBase):
-    """A `GaussianActorNet` as a tensordict policy: reads ``"observation"``, writes ``"action"``,
-    ``tanh`` of a Gaussian sample (``explore``, with its log-prob under `LOG_PROB_KEY`) or of the
-    mean (greedy: the same action as torchrl's ``TanhNormal.deterministic_sample``).
-
-    The actions torchrl's `ProbabilisticActor` over a `TanhNormal` gives, without its per-call
-    tensordict plumbing, which took 80% of a 4-env Pendulum rollout's policy time. The sample's
-    log-prob is scored at the action itself (not its exact pre-tanh value), as the loss scores
-    it, so the first epoch's ratio is exactly 1 even where tanh saturates."""
-
-    def __init__(self, net: nn.Module, explore: bool):
-        super().__init__()
-        self.net, self.explore = net, explore
-        self.in_keys = ["observation"]
-        self.out_keys = ["action", LOG_PROB_KEY] if explore else ["action"]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        loc, scale = self.net(tensordict.get("observation"))  # (*B, A) each
-        if self.explore:
-            action = safe_tanh(loc + scale * torch.randn_like(loc))
-            tensordict.set(LOG_PROB_KEY, tanh_normal_log_prob(loc, scale, action))
-        else:
-            action = safe_tanh(loc)
-        tensordict.set("action", action)
-        return tensordict
-
-
-# --------------------------------------------------------------------------------------------
 # Loss
 
 
@@ -314,7 +259,7 @@ def ppo_loss(
     }
     if config.entropy_coeff > 0:
         # One reparameterised sample, scored at its own pre-tanh value (torchrl's estimate).
-        entropy = -_log_prob_at(loc + scale * torch.randn_like(loc), loc, scale)
+        entropy = -tanh_normal_log_prob_at(loc + scale * torch.randn_like(loc), loc, scale)
         terms["loss_entropy"] = -config.entropy_coeff * entropy.mean()
     return terms
 

@@ -49,14 +49,19 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from agents.errors import ConfigError
-from agents.nets import ObsEncoder, mlp
+from agents.nets import (
+    ObsEncoder,
+    TanhGaussianPolicy,
+    mlp,
+    safe_tanh,
+    tanh_normal_log_prob_at,
+)
 from agents.off_policy import (
     OFF_POLICY_SEARCH_SPACE,
     OffPolicyAgent,
     OffPolicyConfig,
     QNetwork,
     action_dim_of,
-    behaviour,
     behaviour_loss,
     clip_and_step,
     init_output_layer,
@@ -223,10 +228,15 @@ class SharedEncoderSACLoss(nn.Module):
 
     def sample_action(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``a ~ pi(.|s)`` and ``log pi(a|s)`` from features ``(B, F)``: ``(B, A)``, ``(B,)``.
-        One draw scored on its pre-tanh value (what torchrl's loss does; inverting tanh is not).
+        One draw scored on its pre-tanh value (what torchrl's loss does; inverting tanh is not):
+        torchrl's ``TanhNormal(loc, scale).rsample_and_log_prob()`` on plain tensors (the same
+        draw; building the distribution took a seventh of a Pendulum-v1 run). The one
+        difference: where tanh saturates (``|a| > 1 - 1e-6``) the clamp passes no gradient,
+        where torchrl's safe tanh passes ``1 - a^2``, about 2e-6.
         """
         loc, scale = self.actor.from_features(features)
-        return TanhNormal(loc, scale, low=-1.0, high=1.0).rsample_and_log_prob()
+        u = loc + scale * torch.randn_like(loc)
+        return safe_tanh(u), tanh_normal_log_prob_at(u, loc, scale)
 
     @torch.no_grad()
     def target(self, next_features: torch.Tensor, reward: torch.Tensor, terminated: torch.Tensor):
@@ -315,6 +325,7 @@ class SACAgent(OffPolicyAgent):
                 q_nets = [QNetwork(observation_space, act_dim, cfg) for _ in range(2)]
                 q_nets = [q.to(self.device) for q in q_nets]
         self.actor_encoder = actor_net.encoder  # owns the normaliser statistics
+        self.actor_net = actor_net
         self.actor = make_actor(actor_net)
         if cfg.shared_encoder:
             # A play-only file keeps the actor (the encoder is its) and alpha: the twin critic's
@@ -376,8 +387,10 @@ class SACAgent(OffPolicyAgent):
     # -- acting --------------------------------------------------------------------------------
 
     def behaviour(self, explore: bool) -> TensorDictModuleBase:
-        """The actor: samples ``tanh(u)`` when exploring, returns ``tanh(loc)`` otherwise."""
-        return behaviour(self.actor, explore=explore)
+        """The actor: samples ``tanh(u)`` when exploring, returns ``tanh(loc)`` otherwise (the
+        actions of `actor`, torchrl's `ProbabilisticActor`, on plain tensors: its tensordict
+        plumbing was 60% of the collection time on Pendulum-v1)."""
+        return TanhGaussianPolicy(self.actor_net, explore, log_prob=False)
 
     # -- learning ------------------------------------------------------------------------------
 

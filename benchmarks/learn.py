@@ -287,6 +287,15 @@ class SB3Module(TensorDictModuleBase):
         return td
 
 
+def sb3_learning_starts(cfg) -> int:
+    """SB3's ``learning_starts`` that takes the gradient steps ours takes. Ours learns from the
+    batch that brings the stored steps to ``warmup_steps``; SB3 trains after a rollout only
+    once ``num_timesteps > learning_starts``, so ``learning_starts=warmup_steps`` skips that
+    batch: 1,000 gradient steps against our 1,200 in SAC's 2,000-step speed round, 5,000 against
+    5,200 in DDPG's. One less lines the two up (SB3 then acts uniformly for one step less)."""
+    return cfg.warmup_steps - 1
+
+
 def sb3_model(algo: str, seed: int, env_id: str = ENV_ID):
     """Stable-Baselines3's `algo` (``sb3-sac``, ``sb3-ddpg``, ``sb3-ppo``) with our settings, on
     its own vectorised `env_id`; returns ``(model, venv, hidden)``."""
@@ -312,7 +321,7 @@ def sb3_model(algo: str, seed: int, env_id: str = ENV_ID):
             venv,
             learning_rate=cfg.actor_lr,
             buffer_size=cfg.buffer_size,
-            learning_starts=cfg.warmup_steps,
+            learning_starts=sb3_learning_starts(cfg),
             batch_size=cfg.batch_size,
             tau=cfg.tau,
             gamma=cfg.gamma,
@@ -334,7 +343,7 @@ def sb3_model(algo: str, seed: int, env_id: str = ENV_ID):
             venv,
             learning_rate=cfg.actor_lr,
             buffer_size=cfg.buffer_size,
-            learning_starts=cfg.warmup_steps,  # uniform random actions until then, as ours
+            learning_starts=sb3_learning_starts(cfg),  # uniform random actions until then
             batch_size=cfg.batch_size,
             tau=cfg.tau,
             gamma=cfg.gamma,

@@ -106,17 +106,71 @@ def test_warmup_acts_uniformly_then_hands_over(algo):
     env = ReachEnv(num_envs=4)
     agent = make_agent(algo, env, warmup_steps=8)
     td = env.reset()
-    behaviour = agent.collector_policy(explore=True)
-    warmup = behaviour.module.module[-1]
+    behaviour = warmup = agent.collector_policy(explore=True)
     warm = [behaviour(td.clone())["action"] for _ in range(2)]  # 2 calls x 4 envs = 8 frames
     assert warmup.frames_left <= 0
     greedy = agent.collector_policy(explore=False)(td.clone())["action"]
     assert all((a - greedy).abs().mean() > 0.25 for a in warm)  # uniform, not the actor
     assert agent.update(collect(agent, env, steps=2)) != {}  # 8 frames stored: learning starts
-    assert agent.collector_policy(explore=True).module.module[-1].frames_left == 0
+    assert agent.collector_policy(explore=True).frames_left == 0
     if algo == "ddpg":  # after warm-up: actor + N(0, 0.1^2) noise
         greedy = agent.collector_policy(explore=False)(td.clone())["action"]
         assert (behaviour(td.clone())["action"] - greedy).abs().mean() < 0.25
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_behaviour_acts_as_torchrls_modules(layout):
+    # The plain-tensor policies give the actions of the torchrl modules they replace, bit for
+    # bit, greedy and exploring (the same draws from torch's global generator): SAC's
+    # ProbabilisticActor over a TanhNormal, DDPG's actor followed by AdditiveGaussianModule.
+    from tensordict.nn import TensorDictSequential
+    from torchrl.data import Bounded
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from torchrl.modules import AdditiveGaussianModule
+
+    env = ReachEnv(num_envs=64, image=True)
+    agent = make_agent(layout, env, seed=1, actor_init=None)
+    td = env.reset()
+    if layout == "ddpg":
+        noise = AdditiveGaussianModule(
+            Bounded(-1.0, 1.0, shape=env.action_space.shape),
+            sigma_init=agent.config.exploration_noise,
+            sigma_end=agent.config.exploration_noise,
+        )
+        reference = {False: agent.actor, True: TensorDictSequential(agent.actor, noise)}
+    else:
+        reference = {False: agent.actor, True: agent.actor}
+    for explore in (False, True):
+        kind = ExplorationType.RANDOM if explore else ExplorationType.DETERMINISTIC
+        torch.manual_seed(7)
+        with torch.no_grad(), set_exploration_type(kind):
+            expected = reference[explore](td.clone())["action"]
+        torch.manual_seed(7)
+        with torch.no_grad():
+            got = agent.behaviour(explore)(td.clone())["action"]
+        assert torch.equal(got, expected), (layout, explore)
+    assert not torch.equal(got, agent.behaviour(False)(td.clone())["action"])
+
+
+def test_sac_sample_action_is_torchrls_tanh_normal():
+    # The loss's draw and log-prob: torchrl's TanhNormal.rsample_and_log_prob, on plain tensors.
+    from torchrl.modules import TanhNormal
+
+    env = ReachEnv(num_envs=64)
+    agent = make_agent("sac", env, seed=2, actor_init=None)
+    lm = agent.loss_module
+    features = lm.encoder(env.reset()["observation"])
+    torch.manual_seed(5)
+    action, log_pi = lm.sample_action(features)
+    torch.manual_seed(5)
+    loc, scale = agent.actor_net.from_features(features)
+    expected = TanhNormal(loc, scale, low=-1.0, high=1.0).rsample_and_log_prob()
+    assert torch.equal(action, expected[0])
+    torch.testing.assert_close(log_pi, expected[1])
+    grads = torch.autograd.grad(log_pi.sum(), list(agent.actor_net.head.parameters()))
+    want = torch.autograd.grad(expected[1].sum(), list(agent.actor_net.head.parameters()))
+    for g, w in zip(grads, want, strict=True):
+        torch.testing.assert_close(g, w)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
