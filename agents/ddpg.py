@@ -22,6 +22,7 @@ bootstraps; only a true termination does not: `DDPGAgent.critic_target` reads
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -144,6 +145,20 @@ class DDPGAgent(OffPolicyAgent):
         self.loss_module = DDPGLoss(self.actor, self.critic, delay_actor=True, delay_value=True)
         self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.loss_module, tau=cfg.tau)
+        lm = self.loss_module
+        # The targets mu' and Q' as networks of their own, bound once to the loss module's
+        # target parameters: the same tensors, which the Polyak step, the normaliser sync and a
+        # checkpoint's load all write in place. Swapping them in with `to_module` for every
+        # target and looking up the step's tensors by key were 6% of a gradient step.
+        self._target_actor = _bound_copy(actor_net, lm.target_actor_network_params)
+        self._target_critic = _bound_copy(critic_net, lm.target_value_network_params)
+        self._polyak_pairs = [
+            (list(target.values(True, True)), [online[k] for k in target.keys(True, True)])
+            for online, target in (
+                (lm.actor_network_params, lm.target_actor_network_params),
+                (lm.value_network_params, lm.target_value_network_params),
+            )
+        ]
         # fused: one kernel per step for all parameters; per-parameter Adam was 13% of a
         # Pendulum-v1 run (`benchmarks/learn.py --speed-rounds`).
         self.actor_optim = torch.optim.Adam(
@@ -166,14 +181,10 @@ class DDPGAgent(OffPolicyAgent):
 
     def critic_target(self, batch: TensorDictBase) -> torch.Tensor:
         """``r + gamma * (1 - terminated) * Q'(s', mu'(s'))`` for a batch of transitions."""
-        lm, actor_net, critic_net = self.loss_module, self.actor.module, self.critic.module
         with torch.no_grad():
             next_obs = batch["next", "observation"]
-            # The target parameters are keyed from the tensordict modules (``module.…``).
-            with lm.target_actor_network_params.to_module(self.actor):
-                next_action = actor_net(next_obs)
-            with lm.target_value_network_params.to_module(self.critic):
-                q_next = critic_net(next_obs, next_action).reshape(-1)  # (B,)
+            next_action = self._target_actor(next_obs)
+            q_next = self._target_critic(next_obs, next_action).reshape(-1)  # (B,)
             reward = batch["next", "reward"].reshape(-1)
             live = ~batch["next", "terminated"].reshape(-1)
             return reward + self.config.gamma * live * q_next
@@ -226,13 +237,8 @@ class DDPGAgent(OffPolicyAgent):
         buffers included), as one foreach call per network: its TensorDict plumbing was 6% of a
         Pendulum-v1 run. The `SoftUpdate` built in ``__init__`` still initialises the targets
         and tells the loss module that they are updated."""
-        lm = self.loss_module
-        for online, target in (
-            (lm.actor_network_params, lm.target_actor_network_params),
-            (lm.value_network_params, lm.target_value_network_params),
-        ):
-            keys = list(target.keys(True, True))
-            torch._foreach_lerp_([target[k] for k in keys], [online[k] for k in keys], tau)
+        for target, online in self._polyak_pairs:
+            torch._foreach_lerp_(target, online, tau)
 
     # -- checkpoints ---------------------------------------------------------------------------
 
@@ -243,3 +249,11 @@ class DDPGAgent(OffPolicyAgent):
             "actor_optim": self.actor_optim,
             "critic_optim": self.critic_optim,
         }
+
+
+def _bound_copy(net: nn.Module, params: TensorDictBase) -> nn.Module:
+    """A copy of `net` whose parameters and buffers are the tensors of `params` (a loss
+    module's target entry, keyed from the tensordict module as ``module.…``), not copies."""
+    target = copy.deepcopy(net)
+    params.get("module").to_module(target)
+    return target
