@@ -247,9 +247,12 @@ def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> Env
     """A torchrl env over Gymnasium's `env_id` with actions rescaled to ``[-1, 1]``.
 
     ``num_envs > 1`` gives Gymnasium's own `SyncVectorEnv` behind one torchrl `GymWrapper` (one
-    process; batch ``[num_envs]``), which resets each finished env in the step that ended it
-    (``AutoresetMode.SAME_STEP``: the episode's real last observation is ``("next",
-    "observation")``, the reset one the next step's ``"observation"``). A torchrl `SerialEnv`
+    process; batch ``[num_envs]``) without autoreset (``AutoresetMode.DISABLED``): torchrl resets
+    each finished env itself, through the vector env's ``reset_mask``, so the episode's real
+    last observation is ``("next", "observation")`` and the reset one the next step's
+    ``"observation"``. With Gymnasium's own autoreset, torchrl wraps the env in a
+    `VecGymEnvTransform` that reads the final observation out of every step's info dict and
+    swaps it in, which made collection with 4 Pendulum envs 1.6x slower. A torchrl `SerialEnv`
     of `num_envs` `GymEnv` gives the same transitions at twice the cost per step: its per-env
     tensordict work cost more than Pendulum's physics (`benchmarks/learn.py`). Actions are
     rescaled inside each Gymnasium env (its `RescaleAction` wrapper), not by a torchrl transform.
@@ -269,7 +272,7 @@ def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> Env
             env_id,
             num_envs=num_envs,
             vectorization_mode="sync",
-            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.DISABLED},
             wrappers=[rescaled],
             **kwargs,
         )
