@@ -252,10 +252,12 @@ def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> Env
     last observation is ``("next", "observation")`` and the reset one the next step's
     ``"observation"``. With Gymnasium's own autoreset, torchrl wraps the env in a
     `VecGymEnvTransform` that reads the final observation out of every step's info dict and
-    swaps it in, which made collection with 4 Pendulum envs 1.6x slower. A torchrl `SerialEnv`
-    of `num_envs` `GymEnv` gives the same transitions at twice the cost per step: its per-env
-    tensordict work cost more than Pendulum's physics (`benchmarks/learn.py`). Actions are
-    rescaled inside each Gymnasium env (its `RescaleAction` wrapper), not by a torchrl transform.
+    swaps it in: collecting 12,288 steps on 4 Hopper-v5 envs took 1.5x as long that way (6.6-7.7
+    s against 4.1-5.0; on Pendulum-v1, whose episodes end by the time limit alone, 2.7-3.5 s
+    against 2.3-3.3). A torchrl `SerialEnv` of `num_envs` `GymEnv` gives the same transitions
+    at twice the cost per step: its per-env tensordict work cost more than Pendulum's physics
+    (`benchmarks/learn.py`). Actions are rescaled inside each Gymnasium env (its
+    `RescaleAction` wrapper), not by a torchrl transform.
     The returned env carries ``observation_space`` / ``action_space`` of ONE env as gymnasium
     spaces (the action space is the rescaled ``[-1, 1]`` box), which is what agents are built
     from. Observations are under ``"observation"`` for Box observation spaces (Pendulum-v1).
