@@ -73,10 +73,17 @@ class Archive:
     target_opponent: str = "still"
 
 
+#: In a `Stage`'s overrides: the learner as the legs before this one left it, a play-only copy
+#: of the run's checkpoint written when the leg starts (``RUN_DIR/legs/LEG.pt``, kept for a
+#: resume of the leg), as a teacher or an opponent.
+LEG_START = "@leg_start"
+
+
 @dataclass(frozen=True)
 class Stage:
     """A further leg of a recipe's run: ``arena train --resume RUN_DIR --steps STEPS --set
-    OVERRIDE ...`` once the legs before it are done (`steps` counts the whole run's env steps)."""
+    OVERRIDE ...`` once the legs before it are done (`steps` counts the whole run's env steps;
+    `LEG_START` in an override: the learner as this leg found it)."""
 
     steps: int
     overrides: tuple[str, ...] = ()
@@ -356,18 +363,21 @@ def _champion_paths(override: str, where: Path) -> str:
     return f"{key}={_ZOO_REF.sub(lambda m: _entrant(m[0], where).partition('=')[2], value)}"
 
 
-def _portable(value, where: Path):
+def _portable(value, where: Path, run_dir: Path | None = None):
     """`value` (a config: dicts, lists, strings) with each champion checkpoint path that
-    `_champion_paths` wrote, in the zoo at `where` or the package's, named ``zoo:NAME`` again:
-    the manifest names the champions it was built from, not this machine's folders."""
+    `_champion_paths` wrote, in the zoo at `where` or the package's, named ``zoo:NAME`` again,
+    and each file of the run at `run_dir` (a `LEG_START` copy) as ``RUN_DIR/...``: the manifest
+    names the champions it was built from, not this machine's folders."""
     if isinstance(value, dict):
-        return {k: _portable(v, where) for k, v in value.items()}
+        return {k: _portable(v, where, run_dir) for k, v in value.items()}
     if isinstance(value, list | tuple):  # a config's lists are tuples (`TrainConfig.to_dict`)
-        return [_portable(v, where) for v in value]
+        return [_portable(v, where, run_dir) for v in value]
     if isinstance(value, str) and value.endswith(".pt"):
         path = Path(value)
         if path.parent in (where.resolve(), zoo.PACKAGE_DIR.resolve()):
             return zoo.PREFIX + path.stem
+        if run_dir is not None and path.is_relative_to(run_dir.resolve()):
+            return f"RUN_DIR/{path.relative_to(run_dir.resolve()).as_posix()}"
     return value
 
 
@@ -507,12 +517,17 @@ def train(
         if unfinished(trainer) and budget > 0:
             with sigterm_as_ctrl_c():  # `kill PID` stops it as Ctrl-C does: checkpoint saved
                 trainer.fit(progress)
-        for stage in recipe.then:
+        for number, stage in enumerate(recipe.then, start=2):
             if unfinished(trainer) or time.perf_counter() - start >= budget:
                 break  # the leg before it did not finish
             steps = stage.steps  # config.toml keeps the legs' overrides before this one
             where = zoo_dir or zoo.folder()
             overrides = [_champion_paths(o, where) for o in (*stage.overrides, *extra)]
+            if any(LEG_START in o for o in overrides):
+                start_copy = (run_dir / "legs" / f"{number}.pt").resolve()
+                if not start_copy.exists():  # (a resumed leg keeps the copy it started with)
+                    export_play_only(trainer.run.latest, start_copy)
+                overrides = [o.replace(LEG_START, str(start_copy)) for o in overrides]
             leg = resume_config(run_dir, [f"steps={steps}", *overrides])
             trainer = Trainer(leg, run_dir, resume=True)
             if unfinished(trainer):
@@ -569,7 +584,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         name=recipe.name,
         algorithm=cfg.algo,
         file=file,
-        config=_portable(cfg.to_dict(), where),
+        config=_portable(cfg.to_dict(), where, run_dir),
         seed=cfg.seed,
         env_config=dict(cfg.env),
         env_steps=int(trainer.agent.steps),

@@ -276,6 +276,27 @@ def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypat
     assert c2.env_steps == 128 and c2.config == c.config
 
 
+def test_a_leg_can_be_taught_by_the_learner_as_the_leg_found_it(tmp_path, monkeypatch):
+    build_zoo = _build_zoo_module(monkeypatch)
+    sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0"]
+    sets += ["agent.epochs=1", "agent.minibatch_size=32", "env.max_steps=40"]
+    start = build_zoo.LEG_START
+    leg = build_zoo.Stage(128, (f"teacher={start}", f'pool.league=["still", "{start}"]'))
+    recipe = build_zoo.Recipe("ppo", "ppo", overrides=tuple(sets), steps=64, then=(leg,))
+    monkeypatch.setattr(build_zoo, "RECIPES", (recipe,))
+    args = ["--games", "2", "--max-steps", "20"]
+    args += ["--runs", str(tmp_path / "runs"), "--zoo", str(tmp_path / "zoo")]
+    build_zoo.main(args)
+    copy = tmp_path / "runs" / "ppo" / "legs" / "2.pt"
+    assert read(copy)["play_only"] and read(copy)["steps"] == 64  # the first leg's learner
+    toml = (tmp_path / "runs" / "ppo" / "config.toml").read_text()
+    assert f'teacher = "{copy}"' in toml and f'league = ["still", "{copy}"]' in toml
+    [c] = zoo.champions(tmp_path / "zoo")
+    assert c.env_steps == 128
+    assert c.config["teacher"] == "RUN_DIR/legs/2.pt"  # the manifest names no folder here
+    assert c.config["pool"]["league"] == ["still", "RUN_DIR/legs/2.pt"]
+
+
 def test_an_interrupted_build_keeps_its_checkpoint_and_budget(tmp_path, monkeypatch):
     build_zoo = _build_zoo_module(monkeypatch)
     sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0", "checkpoint_every=64"]
