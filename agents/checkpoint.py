@@ -317,6 +317,39 @@ def _load_weights(path: Path, agent: Agent, state: Any, left_out: list[str]) -> 
         raise CheckpointError(f"{what} ({problem})")
 
 
+def _optimisers(agent: Agent) -> dict[str, Any]:
+    """The agent's optimisers and learning-rate schedulers, by attribute name."""
+    kinds = (torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler)
+    return {k: v for k, v in vars(agent).items() if isinstance(v, kinds)}
+
+
+def _learning_rates(agent: Agent) -> dict[str, list[float]]:
+    """Each optimiser's param groups' base learning rates (``initial_lr`` where a scheduler
+    set one, else ``lr``), as a freshly built agent has them."""
+    return {
+        k: [float(g.get("initial_lr", g["lr"])) for g in v.param_groups]
+        for k, v in _optimisers(agent).items()
+        if isinstance(v, torch.optim.Optimizer)
+    }
+
+
+def _restore_learning_rates(agent: Agent, rates: dict[str, list[float]]) -> None:
+    """Put the base rates `rates` back after an optimiser state's load restored the saved ones:
+    a scheduled group's current rate is rescaled by the new base over the saved one, and each
+    scheduler's ``base_lrs`` follow."""
+    objects = _optimisers(agent)
+    for key, bases in rates.items():
+        for group, base in zip(objects[key].param_groups, bases, strict=True):
+            if "initial_lr" in group:
+                group["lr"] = group["lr"] * base / group["initial_lr"]
+                group["initial_lr"] = base
+            else:
+                group["lr"] = base
+    for obj in objects.values():
+        if isinstance(obj, torch.optim.lr_scheduler.LRScheduler):
+            obj.base_lrs = [g["initial_lr"] for g in obj.optimizer.param_groups]
+
+
 def _tensor_shapes(state: Mapping[str, Any], prefix: str = "") -> dict[str, torch.Size]:
     """Every tensor in `state`'s nested mappings by its dotted path, with its shape (lazy
     parameters, whose shape is not known yet, left out)."""
@@ -362,12 +395,18 @@ def load(
     action_space: gym.Space | None = None,
     device: str = "auto",
     resume: bool = False,
+    config: Mapping[str, Any] | None = None,
 ) -> Agent:
     """Rebuild the agent saved at `path`.
 
     If `observation_space` / `action_space` are given they must equal the stored ones; a mismatch
     raises `CheckpointError` naming both. ``resume``: the caller goes on training the agent, so a
-    play-only export (no optimiser states) is a `CheckpointError` saying so.
+    play-only export (no optimiser states) is a `CheckpointError` saying so. ``config``: agent
+    options over the stored ones (a resumed run's ``agent`` table, where a later leg may change
+    them); where they change any, the optimisers' learning rates follow the new config rather
+    than the saved optimiser states (a scheduled rate keeps its schedule, rescaled to the new
+    base rate). An option that changes the network's shape cannot take the stored weights: a
+    `CheckpointError` naming the file.
     """
     payload = read(path)
     if resume and payload.get("play_only", False):
@@ -398,6 +437,7 @@ def load(
             f"{path} holds agent {name!r}, which is not registered: {exc}"
         ) from None
     kwargs: dict[str, Any] = {"device": device}
+    changed = False  # the options given change the stored config
     if payload["config"] is not None:
         if cls.config_class is None:
             raise CheckpointError(f"{path}: agent {name!r} has a config but no config_class")
@@ -408,6 +448,14 @@ def load(
             kwargs["config"] = codec.from_dict(cls.config_class, stored)
         except ConfigError as exc:
             raise CheckpointError(f"{path}: its {name} config does not fit: {exc}") from None
+        if config:
+            try:
+                given = codec.from_dict(cls.config_class, {**stored, **config}, where="agent.")
+            except ConfigError as exc:
+                raise CheckpointError(f"{path}: {exc}") from None
+            changed, kwargs["config"] = given != kwargs["config"], given
+    elif config:
+        raise CheckpointError(f"{path}: agent {name!r} takes no options, got {dict(config)}")
     stored_versions, here = payload.get("versions", {}), _versions()
     if stored_versions.get("torchrl") != here["torchrl"]:
         log.warning("%s was saved with torchrl %s, running %s", path, stored_versions, here)
@@ -415,7 +463,10 @@ def load(
         agent = make(name, obs_space, act_space, **kwargs)
     except (ArenaError, RuntimeError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: cannot build its {name} agent ({_one_line(exc)})") from None
+    rates = _learning_rates(agent) if changed else None  # the new config's, before the load
     _load_weights(path, agent, payload["state_dict"], list(payload.get("left_out", [])))
+    if rates is not None:
+        _restore_learning_rates(agent, rates)
     try:
         agent.steps = int(payload.get("steps", 0))
     except (TypeError, ValueError):

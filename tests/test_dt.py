@@ -9,12 +9,14 @@ import pytest
 import torch
 
 import agents
+from agents.checkpoint import load, save
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.decision_transformer import (
     DecisionTransformerAgent,
     DecisionTransformerNet,
     DTConfig,
 )
+from agents.errors import CheckpointError
 from agents.toy import COMPETENT_PROGRESS, RANDOM_RETURN, SPEED, ReachEnv
 from matches.archive import Episode
 
@@ -100,6 +102,28 @@ def test_registered_as_offline():
     agent = agents.make("dt", env.observation_space, env.action_space, config=SMALL, device="cpu")
     assert isinstance(agent, DecisionTransformerAgent) and agent.kind == "offline"
     assert isinstance(agent, agents.FineTunable) and agent.context_len == SMALL.context_len
+
+
+def test_a_changed_learning_rate_rescales_the_schedule_it_resumes(tmp_path):
+    env = ReachEnv(2)
+    agent = agents.make("dt", env.observation_space, env.action_space, config=SMALL, device="cpu")
+    for _ in range(3):  # into the warm-up: the rate is a fraction of the base rate
+        agent.optimizer.step()
+        agent.scheduler.step()
+    now = agent.optimizer.param_groups[0]["lr"]
+    assert 0 < now < SMALL.lr
+    save(agent, tmp_path / "dt.pt")
+    same = load(tmp_path / "dt.pt", config={"context_len": SMALL.context_len})
+    assert same.optimizer.param_groups[0]["lr"] == now  # no option changed: the saved state
+    again = load(tmp_path / "dt.pt", config={"lr": 2 * SMALL.lr})
+    assert again.config.lr == 2 * SMALL.lr and again.scheduler.base_lrs == [2 * SMALL.lr]
+    assert again.optimizer.param_groups[0]["lr"] == pytest.approx(2 * now)
+    again.scheduler.step()  # the schedule goes on from the new base rate
+    agent.scheduler.step()
+    lr = again.optimizer.param_groups[0]["lr"]
+    assert lr == pytest.approx(2 * agent.optimizer.param_groups[0]["lr"])
+    with pytest.raises(CheckpointError, match="agent.lr"):
+        load(tmp_path / "dt.pt", config={"lr": "fast"})
 
 
 def test_causality():

@@ -157,6 +157,24 @@ def test_resume_continues_counters_pool_and_elo(tmp_path):
     assert again.exit_code != 0 and "--resume" in _text(again)
 
 
+def test_a_resume_trains_with_the_agent_options_its_overrides_change(tmp_path):
+    out = tmp_path / "run"
+    assert _train("ppo", out, steps=128).exit_code == 0
+    sets = _sets("agent.lr=1e-3", "agent.teacher_coef=3", "agent.epochs=2")
+    result = runner.invoke(app, ["train", "--resume", str(out), "--steps", "192", *sets])
+    assert result.exit_code == 0, result.output
+    agent, saved = load(out / "checkpoints" / "latest.pt"), read(out / "checkpoints" / "latest.pt")
+    assert agent.steps == 192 and (agent.config.teacher_coef, agent.config.epochs) == (3.0, 2)
+    # the learning rate too, which the saved optimiser state would have put back
+    assert [g["lr"] for g in saved["state_dict"]["optimizer"]["param_groups"]] == [1e-3]
+    # an option that changes the network cannot take the saved weights: one line saying why
+    bad = runner.invoke(
+        app, ["train", "--resume", str(out), "--steps", "256"] + _sets("agent.hidden=[16]")
+    )
+    assert bad.exit_code != 0 and "Traceback" not in bad.output
+    assert "cannot resume" in _text(bad) and "latest.pt" in _text(bad)
+
+
 def test_a_short_run_ends_with_one_evaluation_and_a_recording(tmp_path):
     out = tmp_path / "run"
     result = _train("ppo", out, steps=128, extra=["--set", "eval.every=1000000"])

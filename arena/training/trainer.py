@@ -314,6 +314,7 @@ class Trainer:
                     action_space=act_space,
                     device=self.config.device,
                     resume=True,  # a play-only export has no optimiser states to go on with
+                    config=self.config.agent,  # a later leg's `--set agent.KEY=...` applies
                 )
             except CheckpointError as exc:
                 raise TrainError(f"cannot resume: {exc}") from None
