@@ -193,8 +193,9 @@ RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. One process (the learner steps its own matches: 1.2
     # CPU ms per env step against 1.69 with two collector processes), 1.1M env steps, then
-    # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
-    # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.)
+    # `REAL_START`, `LEAGUE` and `SELF_GUARD`: 2.8M env steps, 57.6 CPU minutes, within the 1
+    # CPU-hour budget. (A zoo:ppo of before, two collectors and legs to 1.4M, 2.2M and 3M steps,
+    # took 121 CPU minutes.)
     Recipe(
         "ppo",
         "ppo",
