@@ -153,23 +153,6 @@ REAL_START = Stage(1_800_000, ("opponent=still",))
 #: beats `still` while it learns to fight back.
 LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
-#: The guard that zoo:ppo's fourth leg and I2A-PPO's second leg teach: the shield arm (actions
-#: 18-20) held at the pose `benchmarks/guard_pose.py` found on the body of zoo:ppo's third leg, on
-#: the states where the opponent's sword tip is within 0.45 m of the fighter's torso
-#: (`teacher_hold_within`). Held that way by the third leg's fighter it blocked 60% of its own
-#: strike's contacts (36% without) and went 18-0-2 against `still` (17-0-3 without); within 0.55 m,
-#: 43% and 15-0-5 (docs/benchmarks.md, "Defence: blocks").
-GUARD_HOLD = ("teacher_hold={18 = 0.032, 19 = -0.768, 20 = 0.247}", "teacher_hold_within=0.45")
-
-#: A fourth leg for zoo:ppo: that guard, taught by the learner itself as the third leg left it
-#: (`LEG_START`), whose own actions play everywhere else; that copy of itself, which strikes,
-#: joins `still` in the league. 300k env steps, to keep the recipe within its CPU-hour. The
-#: third leg's fighter went 30-0-10 against `still` in this build's games, the fourth's 36-0-4.
-SELF_GUARD = Stage(
-    2_800_000,
-    (f"teacher={LEG_START}", f'pool.league=["still", "{LEG_START}"]', *GUARD_HOLD),
-)
-
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (40k env
 #: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
 #: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
@@ -181,21 +164,32 @@ DAGGER = Stage(
     ("online_steps=40000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
 )
 
-#: A second leg for I2A-PPO: `GUARD_HOLD` on its teacher, zoo:ppo (which has learned that guard
-#: itself in `SELF_GUARD`), and zoo:ppo in the league: an opponent that strikes. Held always, a
-#: guard of before felled its holder (7-0-13 against `still`); a reward for blocks beside it paid
-#: for pressing the shield into `still`'s blade (14-1-5). 350k env steps (docs/benchmarks.md,
-#: "Defence: blocks"). With the pose found on the zoo:ppo of before (`[0.019, 0.022, 0.506]`
-#: within 0.55 m) it went 38-0-2 against `still` in its build's games.
-GUARD = Stage(850_000, ('pool.league=["still", "zoo:ppo"]', *GUARD_HOLD))
+#: A second leg for I2A-PPO: a guard raised as the blade comes. Its teacher, zoo:ppo, holds the
+#: shield arm across the front (the pose that `benchmarks/guard_pose.py`'s search found on the
+#: body of the zoo:ppo that ships now: held within 0.55 m it blocked 26% of zoo:ppo's contacts
+#: and went 19-0-1 against `still`; the pose found on the zoo:ppo of before felled this body,
+#: `benchmarks/results/guard_pose_new_ppo.json`) on the states where the opponent's sword tip
+#: is within 0.55 m of its torso (`teacher_hold_within`), and zoo:ppo joins the league: an
+#: opponent that strikes. Held always, the guard of before felled its holder (7-0-13 against
+#: `still`); a reward for blocks beside it paid for pressing the shield into `still`'s blade
+#: (14-1-5). 350k env steps (docs/benchmarks.md, "Defence: blocks").
+GUARD = Stage(
+    850_000,
+    (
+        'pool.league=["still", "zoo:ppo"]',
+        "teacher_hold={18 = 0.019, 19 = 0.022, 20 = 0.506}",
+        "teacher_hold_within=0.55",
+    ),
+)
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. One process (the learner steps its own matches: 1.2
     # CPU ms per env step against 1.69 with two collector processes), 1.1M env steps, then
-    # `REAL_START`, `LEAGUE` and `SELF_GUARD`: 2.8M env steps, 57.6 CPU minutes, within the 1
-    # CPU-hour budget. (A zoo:ppo of before, two collectors and legs to 1.4M, 2.2M and 3M steps,
-    # took 121 CPU minutes.)
+    # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
+    # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.) A
+    # fourth leg that taught it a guard with itself as the teacher (`LEG_START`) blocked more and
+    # lost its bouts: not kept (docs/benchmarks.md, "Defence: a guard of its own").
     Recipe(
         "ppo",
         "ppo",
@@ -206,7 +200,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=0",
         ),
         steps=1_100_000,
-        then=(REAL_START, LEAGUE, SELF_GUARD),
+        then=(REAL_START, LEAGUE),
     ),
     # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
     # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
