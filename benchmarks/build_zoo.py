@@ -189,7 +189,7 @@ RECIPES: tuple[Recipe, ...] = (
     # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
     # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.) A
     # fourth leg that taught it a guard with itself as the teacher (`LEG_START`) blocked more and
-    # lost its bouts: not kept (docs/benchmarks.md, "Defence: a guard of its own").
+    # lost its bouts: not kept (docs/benchmarks.md, "zoo:ppo rebuilt at a clean commit").
     Recipe(
         "ppo",
         "ppo",
