@@ -217,10 +217,15 @@ def test_a_tiny_study_beats_a_bad_default_and_reevaluates(tmp_path):
 
 
 def _tune_argv(out: Path, space: str, trials: int) -> list[str]:
+    # Trials of 2,000 steps (TINY_PPO's 800 with its --steps replaced): the killed trial has
+    # nine batches left after its first evaluation, so it cannot finish between the poll that
+    # sees that evaluation and the kill (with 800 steps it did once, in a loaded full run).
+    tiny = [*TINY_PPO]
+    tiny[tiny.index("--steps") + 1] = "2000"
     return [
         "tune", "ppo", "--env", TOY, "--trials", str(trials), "--study", "resume",
         "--space", space, "--out", str(out), "--heartbeat", "1", "--pruner", "none",
-    ] + TINY_PPO  # fmt: skip
+    ] + tiny  # fmt: skip
 
 
 def test_a_killed_study_continues_where_it_stopped_in_two_workers(tmp_path):
