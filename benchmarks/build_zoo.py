@@ -153,22 +153,6 @@ REAL_START = Stage(1_800_000, ("opponent=still",))
 #: beats `still` while it learns to fight back.
 LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
-#: A fourth leg for zoo:ppo: a guard raised as the blade comes, taught by the learner itself as
-#: the third leg left it (`LEG_START`), whose shield arm holds the pose of `GUARD` (searched on
-#: this body) on the states where the opponent's sword tip is within 0.55 m of its torso; that
-#: copy of itself, which strikes, joins `still` in the league. Held so by the third leg's
-#: fighter the pose blocked 26% of its own strike's contacts (14% without) and went 19-0-1
-#: against `still`. 300k env steps, to keep the recipe within its CPU-hour.
-SELF_GUARD = Stage(
-    2_800_000,
-    (
-        f"teacher={LEG_START}",
-        f'pool.league=["still", "{LEG_START}"]',
-        "teacher_hold={18 = 0.019, 19 = 0.022, 20 = 0.506}",
-        "teacher_hold_within=0.55",
-    ),
-)
-
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (40k env
 #: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
 #: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
@@ -205,7 +189,8 @@ RECIPES: tuple[Recipe, ...] = (
     # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
     # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.) A
     # fourth leg that taught it a guard with itself as the teacher (`LEG_START`) blocked more and
-    # lost its bouts: not kept (docs/benchmarks.md, "zoo:ppo rebuilt at a clean commit").
+    # lost its bouts: not kept (docs/benchmarks.md, "zoo:ppo rebuilt at a clean commit"); on
+    # this zoo:ppo's own run it kept them but blocked little and fell more: not kept either.
     Recipe(
         "ppo",
         "ppo",
@@ -216,7 +201,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=0",
         ),
         steps=1_100_000,
-        then=(REAL_START, LEAGUE, SELF_GUARD),
+        then=(REAL_START, LEAGUE),
     ),
     # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
     # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
