@@ -153,6 +153,13 @@ REAL_START = Stage(1_800_000, ("opponent=still",))
 #: beats `still` while it learns to fight back.
 LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 
+#: A fourth leg for zoo:ppo: `LEAGUE` 300k env steps more, with the penalty for going down
+#: (``env.rewards.knockdown``, zero-sum: the opponent's reward for it too) doubled to 6 in the
+#: training env (the champions are judged in the env's defaults). Its third leg's fighter lost
+#: 4-5% of its games against `still` by falling (8 of 200 on seed 100); after this leg, none of
+#: 200 (docs/benchmarks.md, "A steadier zoo:ppo").
+STEADY = Stage(2_800_000, ("env.rewards.knockdown=6",))
+
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (40k env
 #: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
 #: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
@@ -201,7 +208,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=0",
         ),
         steps=1_100_000,
-        then=(REAL_START, LEAGUE),
+        then=(REAL_START, LEAGUE, STEADY),
     ),
     # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
     # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
