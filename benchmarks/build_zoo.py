@@ -156,8 +156,9 @@ LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 #: A fourth leg for zoo:ppo: `LEAGUE` 300k env steps more, with the penalty for going down
 #: (``env.rewards.knockdown``, zero-sum: the opponent's reward for it too) doubled to 6 in the
 #: training env (the champions are judged in the env's defaults). Its third leg's fighter lost
-#: 4-5% of its games against `still` by falling (8 of 200 on seed 100); after this leg, none of
-#: 200 (docs/benchmarks.md, "A steadier zoo:ppo").
+#: 8 of 200 games against `still` (seed 100), each by a knockdown; after this leg, none, and it
+#: beat that fighter 10-4-6. The same 300k steps with the penalty at 3 lost 14 of 200
+#: (docs/benchmarks.md, "A steadier zoo:ppo").
 STEADY = Stage(2_800_000, ("env.rewards.knockdown=6",))
 
 #: A second leg for the Decision Transformer: online fine-tuning against `still` (40k env
