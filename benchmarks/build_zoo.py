@@ -173,20 +173,22 @@ DAGGER = Stage(
 )
 
 #: A second leg for I2A-PPO: a guard raised as the blade comes. Its teacher, zoo:ppo, holds the
-#: shield arm across the front (the pose that `benchmarks/guard_pose.py`'s search found on the
-#: body of the zoo:ppo that ships now: held within 0.55 m it blocked 26% of zoo:ppo's contacts
-#: and went 19-0-1 against `still`; the pose found on the zoo:ppo of before felled this body,
-#: `benchmarks/results/guard_pose_new_ppo.json`) on the states where the opponent's sword tip
-#: is within 0.55 m of its torso (`teacher_hold_within`), and zoo:ppo joins the league: an
-#: opponent that strikes. Held always, the guard of before felled its holder (7-0-13 against
-#: `still`); a reward for blocks beside it paid for pressing the shield into `still`'s blade
-#: (14-1-5). 350k env steps (docs/benchmarks.md, "Defence: blocks").
+#: shield arm across the front on the states where the opponent's sword tip is within 0.4 m of
+#: its torso (`teacher_hold_within`), and zoo:ppo joins the league: an opponent that strikes.
+#: The pose is the one `benchmarks/guard_pose.py` found on the body of the zoo:ppo that ships
+#: (after `STEADY`): held so it blocked 29% of zoo:ppo's contacts with no fall in 20 games and
+#: went 20-0-0 against `still`. A pose must be searched on its teacher's body: the one found on
+#: the zoo:ppo before `STEADY` (held within 0.55 m) fell in 8 of 20 games against `still` on
+#: this body, and the I2A-PPO it taught lost 16 of 40 to `still` by falling. Held always, an
+#: older guard felled its holder (7-0-13 against `still`); a reward for blocks beside it paid
+#: for pressing the shield into `still`'s blade (14-1-5). 350k env steps (docs/benchmarks.md,
+#: "Defence: blocks", "A steadier zoo:ppo").
 GUARD = Stage(
     850_000,
     (
         'pool.league=["still", "zoo:ppo"]',
-        "teacher_hold={18 = 0.019, 19 = 0.022, 20 = 0.506}",
-        "teacher_hold_within=0.55",
+        "teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}",
+        "teacher_hold_within=0.4",
     ),
 )
 
