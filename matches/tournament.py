@@ -219,11 +219,18 @@ class MatchRunner:
         games are lost (none of them was stored) rather than waited for."""
         if self._own and self.executor is not None:
             workers = list((getattr(self.executor, "_processes", None) or {}).values())
+            manager = getattr(self.executor, "_executor_manager_thread", None)
             self.executor.shutdown(wait=False, cancel_futures=True)
             for p in workers:
                 p.terminate()
             for p in workers:
                 p.join(timeout=10)
+            # The pool's manager thread closes its wake-up pipe once it sees the workers gone.
+            # Wait for that here: at interpreter exit, concurrent.futures' own exit hook writes
+            # to that pipe, and if the thread closed it in between, Python 3.11 prints an
+            # `OSError: Bad file descriptor` traceback after our "interrupted" line.
+            if manager is not None:
+                manager.join(timeout=10)
             self.executor = None
 
     def __enter__(self) -> MatchRunner:
