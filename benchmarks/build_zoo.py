@@ -196,11 +196,12 @@ RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. One process (the learner steps its own matches: 1.2
     # CPU ms per env step against 1.69 with two collector processes), 1.1M env steps, then
-    # `REAL_START` and `LEAGUE`: 2.5M env steps within the 1 CPU-hour budget. (The zoo:ppo of
-    # before, two collectors and legs to 1.4M, 2.2M and 3M steps, took 121 CPU minutes.) A
-    # fourth leg that taught it a guard with itself as the teacher (`LEG_START`) blocked more and
-    # lost its bouts: not kept (docs/benchmarks.md, "zoo:ppo rebuilt at a clean commit"); on
-    # this zoo:ppo's own run it kept them but blocked little and fell more: not kept either.
+    # `REAL_START`, `LEAGUE` and `STEADY`: 2.8M env steps, 56.7 CPU minutes, within the 1
+    # CPU-hour budget. (The zoo:ppo of before, two collectors and legs to 1.4M, 2.2M and 3M
+    # steps, took 121 CPU minutes.) A fourth leg that taught it a guard with itself as the
+    # teacher (`LEG_START`) blocked more and lost its bouts: not kept (docs/benchmarks.md,
+    # "zoo:ppo rebuilt at a clean commit"); on the strong three-leg zoo:ppo's own run it kept
+    # them but blocked little and fell more: not kept either.
     Recipe(
         "ppo",
         "ppo",
@@ -306,8 +307,8 @@ RECIPES: tuple[Recipe, ...] = (
     # (its guard too), it blocked but lost by falling to `still` in 7% of the skill benchmark's
     # games, and SAC fell in all ("Defence: blocks"): both stay taught by zoo:ppo. Taught by
     # zoo:ppo holding the guard as the blade comes (`teacher_hold_within=0.55`, as `GUARD`), it
-    # went 37-0-3 against `still` with the zoo:ppo of before as its teacher, 18-0-22 with the
-    # one that ships now: not kept either.
+    # went 37-0-3 against `still` with the zoo:ppo of two builds ago as its teacher, 18-0-22 with
+    # the three-leg zoo:ppo: not kept either.
     Recipe(
         "ddpg",
         "ddpg",
