@@ -306,7 +306,7 @@ RECIPES: tuple[Recipe, ...] = (
     # 38-0-2 against `still` (docs/benchmarks.md "Kickstarting"). Taught by zoo:i2a-ppo instead
     # (its guard too), it blocked but lost by falling to `still` in 7% of the skill benchmark's
     # games, and SAC fell in all ("Defence: blocks"): both stay taught by zoo:ppo. Taught by
-    # zoo:ppo holding the guard as the blade comes (`teacher_hold_within=0.55`, as `GUARD`), it
+    # zoo:ppo holding the guard as the blade comes (`teacher_hold_within=0.55`, `GUARD` then), it
     # went 37-0-3 against `still` with the zoo:ppo of two builds ago as its teacher, 18-0-22 with
     # the three-leg zoo:ppo: not kept either.
     Recipe(

@@ -218,7 +218,7 @@ def test_a_tiny_study_beats_a_bad_default_and_reevaluates(tmp_path):
 
 def _tune_argv(out: Path, space: str, trials: int) -> list[str]:
     # Trials of 2,000 steps (TINY_PPO's 800 with its --steps replaced): the killed trial has
-    # nine batches left after its first evaluation, so it cannot finish between the poll that
+    # nine batches left after its first evaluation, so it does not finish between the poll that
     # sees that evaluation and the kill (with 800 steps it did once, in a loaded full run).
     tiny = [*TINY_PPO]
     tiny[tiny.index("--steps") + 1] = "2000"
