@@ -29,9 +29,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector
-from torchrl.envs import EnvBase, GymWrapper
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data.utils import numpy_to_torch_dtype_dict
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from agents.base import Agent
@@ -243,48 +245,137 @@ def evaluate(
     return float(np.mean([r for rs in returns for r in rs[:per_env]]))
 
 
-def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> EnvBase:
-    """A torchrl env over Gymnasium's `env_id` with actions rescaled to ``[-1, 1]``.
+class GymEnvs(EnvBase):
+    """Gymnasium envs stepped one after another in this process, behind one torchrl env of batch
+    ``[N]`` (``[]`` for one env with ``batched=False``).
 
-    ``num_envs > 1`` gives Gymnasium's own `SyncVectorEnv` behind one torchrl `GymWrapper` (one
-    process; batch ``[num_envs]``) without autoreset (``AutoresetMode.DISABLED``): torchrl resets
-    each finished env itself, through the vector env's ``reset_mask``, so the episode's real
-    last observation is ``("next", "observation")`` and the reset one the next step's
-    ``"observation"``. With Gymnasium's own autoreset, torchrl wraps the env in a
-    `VecGymEnvTransform` that reads the final observation out of every step's info dict and
-    swaps it in: collecting 12,288 steps on 4 Hopper-v5 envs took 1.5x as long that way (6.6-7.7
-    s against 4.1-5.0; on Pendulum-v1, whose episodes end by the time limit alone, 2.7-3.5 s
-    against 2.3-3.3). A torchrl `SerialEnv` of `num_envs` `GymEnv` gives the same transitions
-    at twice the cost per step: its per-env tensordict work cost more than Pendulum's physics
-    (`benchmarks/learn.py`). Actions are rescaled inside each Gymnasium env (its
-    `RescaleAction` wrapper), not by a torchrl transform.
+    What torchrl's `GymWrapper` over Gymnasium's `SyncVectorEnv` does for `Box` and
+    `Dict`-of-`Box` observations (the spaces agents take; a `Box` under ``"observation"``, a
+    `Dict`'s entries under their own keys), with less between the policy and the physics: the
+    vector env gathers every sub-env's info dict on every step and the wrapper converts its
+    outputs through their specs. Without them a PPO speed round on Hopper-v5 takes 0.90-0.96x
+    the time (four rounds alternating with the wrapper; docs/benchmarks.md "Speed against
+    Stable-Baselines3"). The transitions are the same (tests/test_checkers.py): seeds
+    ``seed + i`` for env ``i`` as the vector env gives them, and finished envs are reset by
+    torchrl (``"_reset"`` masks), so the episode's real last observation is
+    ``("next", "observation")`` and the reset one the next step's.
+    """
+
+    def __init__(self, envs: Sequence[gym.Env], *, batched: bool = True):
+        if not envs or (not batched and len(envs) != 1):
+            raise ValueError(f"GymEnvs: {len(envs)} env(s); batched=False takes exactly one")
+        self.num_envs = len(envs)
+        lead = (self.num_envs,) if batched else ()
+        super().__init__(batch_size=torch.Size(lead))
+        self.envs = list(envs)
+        space, act = envs[0].observation_space, envs[0].action_space
+        self._spaces = (
+            dict(space.spaces) if isinstance(space, gym.spaces.Dict) else {"observation": space}
+        )
+        self._dict_obs = isinstance(space, gym.spaces.Dict)
+        for key, sub in self._spaces.items():
+            if not isinstance(sub, gym.spaces.Box):
+                raise TypeError(f"GymEnvs: observation {key!r} is {sub}; only Box is supported")
+        if not isinstance(act, gym.spaces.Box):
+            raise TypeError(f"GymEnvs: the action space is {act}; only Box is supported")
+        self._lead = lead
+        self.observation_spec = Composite(
+            {k: _box_spec(sub, lead) for k, sub in self._spaces.items()}, shape=lead
+        )
+        self.action_spec = _box_spec(act, lead, dtype=torch.float32)
+        self.reward_spec = Unbounded(lead + (1,), dtype=torch.float32)
+        flag = lambda: Categorical(2, lead + (1,), dtype=torch.bool)  # noqa: E731
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=lead)
+        n = self.num_envs
+        self._obs = {k: np.zeros((n, *sub.shape), sub.dtype) for k, sub in self._spaces.items()}
+
+    def _set_seed(self, seed: int | None) -> None:
+        for i, env in enumerate(self.envs):
+            self._store(i, env.reset(seed=None if seed is None else seed + i)[0])
+
+    def _store(self, i: int, obs: Any) -> None:
+        if self._dict_obs:
+            for k, buf in self._obs.items():
+                buf[i] = obs[k]
+        else:
+            self._obs["observation"][i] = obs
+
+    def _out(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
+        shape = self._lead + (1,)
+        term = torch.from_numpy(terminated).reshape(shape)
+        trunc = torch.from_numpy(truncated).reshape(shape)
+        out = {
+            k: torch.from_numpy(buf.copy()).reshape(self._lead + buf.shape[1:])
+            for k, buf in self._obs.items()
+        }
+        out.update(done=term | trunc, terminated=term, truncated=trunc)
+        return out
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self.num_envs).cpu().numpy()
+        for i, env in enumerate(self.envs):
+            if mask is None or mask[i]:
+                self._store(i, env.reset()[0])
+        none = np.zeros(self.num_envs, dtype=bool)
+        return TensorDict(self._out(none, none.copy()), batch_size=self.batch_size)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, -1)
+        reward = np.empty(self.num_envs, dtype=np.float32)
+        terminated = np.empty(self.num_envs, dtype=bool)
+        truncated = np.empty(self.num_envs, dtype=bool)
+        for i, env in enumerate(self.envs):
+            obs, reward[i], terminated[i], truncated[i], _ = env.step(actions[i])
+            self._store(i, obs)
+        out = self._out(terminated, truncated)
+        out["reward"] = torch.from_numpy(reward).reshape(self._lead + (1,))
+        return TensorDict(out, batch_size=self.batch_size)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        for env in self.envs:
+            env.close()
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def _box_spec(space: gym.spaces.Box, lead: tuple[int, ...], dtype: torch.dtype | None = None):
+    """A torchrl spec of `space` with the batch dimensions `lead` in front: `Bounded` where every
+    bound is finite, `Unbounded` otherwise."""
+    dtype = dtype or numpy_to_torch_dtype_dict[np.dtype(space.dtype)]
+    shape = lead + space.shape
+    low, high = np.asarray(space.low), np.asarray(space.high)
+    if np.isfinite(low).all() and np.isfinite(high).all():
+        return Bounded(
+            torch.as_tensor(low, dtype=dtype).expand(shape),
+            torch.as_tensor(high, dtype=dtype).expand(shape),
+            shape,
+            dtype=dtype,
+        )
+    return Unbounded(shape, dtype=dtype)
+
+
+def make_gym_env(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs) -> EnvBase:
+    """A torchrl env over `num_envs` of Gymnasium's `env_id`, actions rescaled to ``[-1, 1]``.
+
+    One process: a `GymEnvs` of batch ``[num_envs]`` (``[]`` for one env), stepped without
+    Gymnasium's autoreset: torchrl resets each finished env itself. With Gymnasium's own
+    autoreset, torchrl wraps the env in a `VecGymEnvTransform` that reads the final observation
+    out of every step's info dict and swaps it in: collecting 12,288 steps on 4 Hopper-v5 envs
+    took 1.5x as long that way (6.6-7.7 s against 4.1-5.0). A torchrl `SerialEnv` of `num_envs`
+    `GymEnv` gives the same transitions at twice the cost per step: its per-env tensordict work
+    cost more than Pendulum's physics (`benchmarks/learn.py`). Actions are rescaled inside each
+    Gymnasium env (its `RescaleAction` wrapper), not by a torchrl transform.
     The returned env carries ``observation_space`` / ``action_space`` of ONE env as gymnasium
     spaces (the action space is the rescaled ``[-1, 1]`` box), which is what agents are built
-    from. Observations are under ``"observation"`` for Box observation spaces (Pendulum-v1).
+    from.
     """
     kwargs.setdefault("disable_env_checker", True)  # as torchrl's GymEnv does
-
-    def rescaled(env: gym.Env) -> gym.Env:
-        return gym.wrappers.RescaleAction(env, -1.0, 1.0)
-
-    if num_envs == 1:
-        env = GymWrapper(rescaled(gym.make(env_id, **kwargs)))
-    else:
-        vector = gym.make_vec(
-            env_id,
-            num_envs=num_envs,
-            vectorization_mode="sync",
-            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.DISABLED},
-            wrappers=[rescaled],
-            **kwargs,
-        )
-        env = GymWrapper(vector)
+    envs = [
+        gym.wrappers.RescaleAction(gym.make(env_id, **kwargs), -1.0, 1.0) for _ in range(num_envs)
+    ]
+    env = GymEnvs(envs, batched=num_envs > 1)
     env.set_seed(seed)
-    probe = gym.make(env_id)
-    try:
-        env.observation_space = probe.observation_space
-        shape = probe.action_space.shape
-        env.action_space = gym.spaces.Box(-1.0, 1.0, shape, np.float32)
-    finally:
-        probe.close()
+    env.observation_space = envs[0].observation_space
+    env.action_space = gym.spaces.Box(-1.0, 1.0, envs[0].action_space.shape, np.float32)
     return env

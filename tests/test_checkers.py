@@ -15,6 +15,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import (
     api_test,
@@ -28,6 +29,7 @@ from rerun.chunk import RrdReader
 from torchrl.envs import GymWrapper, PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
+from agents.training import GymEnvs, make_gym_env
 from arena import swordfight_v0
 from arena.env import viewer
 from arena.env.core import NU, TERMS
@@ -171,6 +173,10 @@ FACES = {
     "batched": lambda: SwordfightTorchEnv(2, max_steps=10),
     "selfplay": lambda: SelfPlayEnv(2, OpponentPool(None, fixed="random"), latest=lambda: None),
     "selfplay_gymnasium": lambda: GymWrapper(SelfPlayGymEnv("random", max_steps=10)),
+    "selfplay_gymnasium_in_gym_envs": lambda: GymEnvs(
+        [SelfPlayGymEnv("random", max_steps=10) for _ in range(2)]
+    ),
+    "hopper_in_gym_envs": lambda: make_gym_env("Hopper-v5", num_envs=2),
 }
 
 
@@ -208,6 +214,63 @@ def test_selfplay_gymnasium_face_plays_both_colours_against_its_opponent():
         env.step(np.zeros(3, np.float32))
     with pytest.raises(ValueError, match="latest"):
         SelfPlayGymEnv("latest")
+
+
+def _vector_env_in_gym_wrapper(make, n: int, seed: int) -> GymWrapper:
+    """What `make_gym_env` was before `GymEnvs`: torchrl's wrapper over Gymnasium's vector env."""
+    if n == 1:
+        env = GymWrapper(make())
+    else:
+        mode = {"autoreset_mode": gym.vector.AutoresetMode.DISABLED}
+        env = GymWrapper(gym.vector.SyncVectorEnv([make] * n, **mode))
+    env.set_seed(seed)
+    return env
+
+
+@pytest.mark.parametrize(
+    "task",
+    [
+        ("Pendulum-v1", 1),
+        ("Hopper-v5", 1),
+        ("Hopper-v5", 3),
+        ("selfplay", 2),  # Dict observations (vision, proprio), an episode every 6 steps
+    ],
+)
+def test_gym_envs_step_as_torchrl_gym_wrapper_over_the_vector_env(task):
+    """The same keys, dtypes and values, episode ends and resets included, under seeded random
+    actions."""
+    env_id, n = task
+    if env_id == "selfplay":
+
+        def make():
+            return SelfPlayGymEnv("still", max_steps=6)
+    else:
+
+        def make():
+            return gym.wrappers.RescaleAction(gym.make(env_id, disable_env_checker=True), -1.0, 1.0)
+
+    ours = GymEnvs([make() for _ in range(n)], batched=n > 1)
+    ours.set_seed(7)
+    rollouts = []
+    for env in (ours, _vector_env_in_gym_wrapper(make, n, 7)):
+        torch.manual_seed(0)
+        rollouts.append(env.rollout(450, break_when_any_done=False))
+        env.close()
+    a, b = rollouts
+    keys = sorted(a.keys(True, True), key=str)
+    assert keys == sorted(b.keys(True, True), key=str)
+    assert a["next", "done"].sum() >= 2 * n  # resets were exercised
+    for key in keys:
+        assert a[key].dtype == b[key].dtype, key
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_gym_envs_name_what_they_cannot_wrap():
+    discrete = gym.make("CartPole-v1")
+    with pytest.raises(TypeError, match="action space is Discrete"):
+        GymEnvs([discrete])
+    with pytest.raises(ValueError, match="exactly one"):
+        GymEnvs([gym.make("Pendulum-v1"), gym.make("Pendulum-v1")], batched=False)
 
 
 def test_gymnasium_mujoco_tasks_build():
