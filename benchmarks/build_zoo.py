@@ -172,6 +172,12 @@ DAGGER = Stage(
     ("online_steps=40000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
 )
 
+#: The teacher's guard: zoo:ppo's shield arm (actions 18-20) held across the front on the
+#: states where the opponent's sword tip is within 0.4 m of its torso (`teacher_hold_within`);
+#: elsewhere zoo:ppo's own arm plays. The pose is `benchmarks/guard_pose.py`'s on the body of
+#: the zoo:ppo that ships (below).
+GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_hold_within=0.4")
+
 #: A second leg for I2A-PPO: a guard raised as the blade comes. Its teacher, zoo:ppo, holds the
 #: shield arm across the front on the states where the opponent's sword tip is within 0.4 m of
 #: its torso (`teacher_hold_within`), and zoo:ppo joins the league: an opponent that strikes.
@@ -183,14 +189,7 @@ DAGGER = Stage(
 #: older guard felled its holder (7-0-13 against `still`); a reward for blocks beside it paid
 #: for pressing the shield into `still`'s blade (14-1-5). 350k env steps (docs/benchmarks.md,
 #: "Defence: blocks", "A steadier zoo:ppo").
-GUARD = Stage(
-    850_000,
-    (
-        'pool.league=["still", "zoo:ppo"]',
-        "teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}",
-        "teacher_hold_within=0.4",
-    ),
-)
+GUARD = Stage(850_000, ('pool.league=["still", "zoo:ppo"]', *GUARD_HOLD))
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
@@ -282,7 +281,10 @@ RECIPES: tuple[Recipe, ...] = (
     # and trains against `still` from the real start, with the actor's learning rate at 1e-4:
     # 0-40-0 against `still` (no fall, still no hit), 40-0 against `random`. So zoo:ppo now
     # also teaches it (`teacher`: the behaviour term pulls towards zoo:ppo's action on its own
-    # rows too, not the zero action), in 60k env steps: zoo:sac, 38-0-2 against `still`.
+    # rows too, not the zero action), in 60k env steps: 38-0-2 against `still`. Its teacher
+    # also raises the guard as the blade comes (`GUARD_HOLD`): zoo:sac, 40-0-0 against `still`
+    # with no fall, and more of the contacts in its pairs blocked (docs/benchmarks.md,
+    # "Defence: blocks"). The same teacher felled DDPG more (36-0-4, 4 falls).
     Recipe(
         "sac",
         "sac",
@@ -294,6 +296,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
             *TAUGHT_OFF_POLICY,
+            *GUARD_HOLD,
         ),
         steps=60_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
