@@ -318,8 +318,8 @@ class GymEnvs(EnvBase):
         for i, env in enumerate(self.envs):
             if mask is None or mask[i]:
                 self._store(i, env.reset()[0])
-        none = np.zeros(self.num_envs, dtype=bool)
-        return TensorDict(self._out(none, none.copy()), batch_size=self.batch_size)
+        unset = np.zeros(self.num_envs, dtype=bool)
+        return TensorDict(self._out(unset, unset.copy()), batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, -1)
