@@ -127,11 +127,9 @@ OFF_POLICY_START = (
 )
 
 #: What the SAC and DDPG recipes share after their own options: the actor's learning rate
-#: raised for the imitation, the behaviour term at 30, zoo:ppo as the teacher, `still` from the
-#: real start, one process.
+#: raised for the imitation, zoo:ppo as the teacher, `still` from the real start, one process.
 TAUGHT_OFF_POLICY = (
     "agent.actor_lr=1e-4",
-    "agent.action_l2=30",
     "teacher=zoo:ppo",
     "opponent=still",
     "eval.every=20000",
@@ -284,7 +282,7 @@ RECIPES: tuple[Recipe, ...] = (
     # rows too, not the zero action), in 60k env steps: 38-0-2 against `still`. Its teacher
     # also raises the guard as the blade comes (`GUARD_HOLD`): zoo:sac, 40-0-0 against `still`
     # with no fall, and more of the contacts in its pairs blocked (docs/benchmarks.md,
-    # "Defence: blocks"). The same teacher felled DDPG more (36-0-4, 4 falls).
+    # "Defence: blocks").
     Recipe(
         "sac",
         "sac",
@@ -295,6 +293,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.init_std=0.012",
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
+            "agent.action_l2=30",
             *TAUGHT_OFF_POLICY,
             *GUARD_HOLD,
         ),
@@ -311,7 +310,11 @@ RECIPES: tuple[Recipe, ...] = (
     # games, and SAC fell in all ("Defence: blocks"): both stay taught by zoo:ppo. Taught by
     # zoo:ppo holding the guard as the blade comes (`teacher_hold_within=0.55`, `GUARD` then), it
     # went 37-0-3 against `still` with the zoo:ppo of two builds ago as its teacher, 18-0-22 with
-    # the three-leg zoo:ppo: not kept either.
+    # the three-leg zoo:ppo: not kept either. With the guard searched on the zoo:ppo that
+    # ships (`GUARD_HOLD`) it went 36-0-4, 4 falls; with the behaviour term doubled to 60 too,
+    # it imitates the guard closely enough to stand: zoo:ddpg, 40-0-0 against `still`, 15-35%
+    # of the contacts in its pairs blocked (1-13% before), though it wins fewer of its bouts
+    # (docs/benchmarks.md, "Defence: blocks").
     Recipe(
         "ddpg",
         "ddpg",
@@ -320,7 +323,9 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.utd_ratio=0.5",
             "agent.exploration_noise=0.012",
             "agent.q_normalize=true",
+            "agent.action_l2=60",
             *TAUGHT_OFF_POLICY,
+            *GUARD_HOLD,
         ),
         steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
