@@ -185,9 +185,11 @@ GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_h
 #: the zoo:ppo before `STEADY` (held within 0.55 m) fell in 8 of 20 games against `still` on
 #: this body, and the I2A-PPO it taught lost 16 of 40 to `still` by falling. Held always, an
 #: older guard felled its holder (7-0-13 against `still`); a reward for blocks beside it paid
-#: for pressing the shield into `still`'s blade (14-1-5). 350k env steps (docs/benchmarks.md,
-#: "Defence: blocks", "A steadier zoo:ppo").
-GUARD = Stage(850_000, ('pool.league=["still", "zoo:ppo"]', *GUARD_HOLD))
+#: for pressing the shield into `still`'s blade (14-1-5). The teacher's term weighs 3 (1 in the
+#: first leg): at 1 its guard blocked 1-15% of the contacts in its pairs, at 3 2-42%, and it
+#: went 40-0-0 against `still` either way. 350k env steps (docs/benchmarks.md, "Defence:
+#: blocks", "A steadier zoo:ppo").
+GUARD = Stage(850_000, ('pool.league=["still", "zoo:ppo"]', *GUARD_HOLD, "agent.teacher_coef=3"))
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
