@@ -127,14 +127,21 @@ OFF_POLICY_START = (
 )
 
 #: What the SAC and DDPG recipes share after their own options: the actor's learning rate
-#: raised for the imitation, zoo:ppo as the teacher, `still` from the real start, one process.
+#: raised for the imitation, zoo:ppo as the teacher, the real start, one process. (Each
+#: recipe names its opponents.)
 TAUGHT_OFF_POLICY = (
     "agent.actor_lr=1e-4",
     "teacher=zoo:ppo",
-    "opponent=still",
     "eval.every=20000",
     "workers=0",
 )
+
+#: Opponents that strike back, for the learners that zoo:ppo teaches: the learner's own
+#: snapshots and a league of `still` and zoo:ppo (drawn uniformly unless a recipe sets
+#: ``pool.pfsp``). Against `still` alone a learner only ever meets a blade held still; with
+#: zoo:ppo in the league it meets its teacher's strike too (docs/benchmarks.md, "Defence:
+#: blocks").
+STRIKING_LEAGUE = ('pool.league=["still", "zoo:ppo"]',)
 
 #: A second leg for the PPO recipes: against `still` alone, to 1.8M env steps. The drill's
 #: probes move the start out only slowly (zoo:ppo's first leg reached the env's 2.5 m at 0.9M
@@ -159,22 +166,31 @@ LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 #: (docs/benchmarks.md, "A steadier zoo:ppo").
 STEADY = Stage(2_800_000, ("env.rewards.knockdown=6",))
 
-#: A second leg for the Decision Transformer: online fine-tuning against `still` (40k env
-#: steps, 0.1 updates per step) with zoo:ppo as its teacher, whose actions on the states the DT
-#: visits replace its own in the online episodes (DAgger): offline, the DT copies zoo:ppo's
-#: approach and then falls or walks onto the blade where it drifts off zoo:ppo's states. With
-#: 20k steps it went 40-0-0 against `still` in its build but fell in 3 of the skill
-#: benchmark's 40 games (target: at most 2).
-DAGGER = Stage(
-    4_000,
-    ("online_steps=40000", "online_utd=0.1", "teacher=zoo:ppo", "opponent=still", "eval.every=0"),
-)
-
 #: The teacher's guard: zoo:ppo's shield arm (actions 18-20) held across the front on the
 #: states where the opponent's sword tip is within 0.4 m of its torso (`teacher_hold_within`);
 #: elsewhere zoo:ppo's own arm plays. The pose is `benchmarks/guard_pose.py`'s on the body of
 #: the zoo:ppo that ships (below).
 GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_hold_within=0.4")
+
+#: A second leg for the Decision Transformer: online fine-tuning (40k env steps, 0.1 updates
+#: per step) with zoo:ppo as its teacher, whose actions on the states the DT visits replace its
+#: own in the online episodes (DAgger): offline, the DT copies zoo:ppo's approach and then falls
+#: or walks onto the blade where it drifts off zoo:ppo's states. With 20k steps against `still`
+#: it went 40-0-0 against `still` in its build but fell in 3 of the skill benchmark's 40 games
+#: (target: at most 2); 40k steps against `still` gave 38-0-2. Against `STRIKING_LEAGUE`, the
+#: teacher raising `GUARD_HOLD`'s guard, it went 40-0-0 against `still` with no fall and won
+#: more of its bouts (20-2-18 against zoo:ppo, 12-4-24 before), though it blocks no more.
+DAGGER = Stage(
+    4_000,
+    (
+        "online_steps=40000",
+        "online_utd=0.1",
+        "teacher=zoo:ppo",
+        *STRIKING_LEAGUE,
+        *GUARD_HOLD,
+        "eval.every=0",
+    ),
+)
 
 #: A second leg for I2A-PPO: a guard raised as the blade comes. Its teacher, zoo:ppo, holds the
 #: shield arm across the front on the states where the opponent's sword tip is within 0.4 m of
@@ -189,7 +205,7 @@ GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_h
 #: first leg): at 1 its guard blocked 1-15% of the contacts in its pairs, at 3 2-42%, and it
 #: went 40-0-0 against `still` either way. 350k env steps (docs/benchmarks.md, "Defence:
 #: blocks", "A steadier zoo:ppo").
-GUARD = Stage(850_000, ('pool.league=["still", "zoo:ppo"]', *GUARD_HOLD, "agent.teacher_coef=3"))
+GUARD = Stage(850_000, (*STRIKING_LEAGUE, *GUARD_HOLD, "agent.teacher_coef=3"))
 
 RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
@@ -244,7 +260,7 @@ RECIPES: tuple[Recipe, ...] = (
     # `still` and `random` (both fighters' sides: winning, drawn and losing trajectories), then
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
     # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
-    # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 38-0-2.
+    # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 40-0-0.
     Recipe(
         "dt",
         "dt",
@@ -282,9 +298,13 @@ RECIPES: tuple[Recipe, ...] = (
     # 0-40-0 against `still` (no fall, still no hit), 40-0 against `random`. So zoo:ppo now
     # also teaches it (`teacher`: the behaviour term pulls towards zoo:ppo's action on its own
     # rows too, not the zero action), in 60k env steps: 38-0-2 against `still`. Its teacher
-    # also raises the guard as the blade comes (`GUARD_HOLD`): zoo:sac, 40-0-0 against `still`
-    # with no fall, and more of the contacts in its pairs blocked (docs/benchmarks.md,
-    # "Defence: blocks").
+    # also raises the guard as the blade comes (`GUARD_HOLD`): 40-0-0 against `still` with no
+    # fall, and more of the contacts in its pairs blocked. Trained against `STRIKING_LEAGUE`
+    # rather than `still` alone: zoo:sac, 40-0-0 against `still` in its build (38-0-2, 2 falls,
+    # on the skill benchmark's seeds, where the one taught against `still` went 39-0-1), and it
+    # wins far more of its bouts (18-1-21 against zoo:ppo, 11-4-25 before; docs/benchmarks.md,
+    # "Defence: blocks"). With its behaviour term at 60 (DDPG's) it blocked more of zoo:ppo's
+    # blade (21% against 7%) and fell in 3 of 40 against `still`: not kept.
     Recipe(
         "sac",
         "sac",
@@ -297,6 +317,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.alpha_init=0.001",
             "agent.action_l2=30",
             *TAUGHT_OFF_POLICY,
+            *STRIKING_LEAGUE,
             *GUARD_HOLD,
         ),
         steps=60_000,
@@ -327,6 +348,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.q_normalize=true",
             "agent.action_l2=60",
             *TAUGHT_OFF_POLICY,
+            "opponent=still",
             *GUARD_HOLD,
         ),
         steps=50_000,
