@@ -179,7 +179,7 @@ GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_h
 #: it went 40-0-0 against `still` in its build but fell in 3 of the skill benchmark's 40 games
 #: (target: at most 2); 40k steps against `still` gave 38-0-2. Against `STRIKING_LEAGUE`, the
 #: teacher raising `GUARD_HOLD`'s guard, it went 40-0-0 against `still` with no fall and won
-#: more of its bouts (20-2-18 against zoo:ppo, 12-4-24 before), though it blocks no more.
+#: more of its bouts (18-2-20 against zoo:ppo, 12-4-24 before), though it blocks no more.
 DAGGER = Stage(
     4_000,
     (
@@ -337,7 +337,10 @@ RECIPES: tuple[Recipe, ...] = (
     # ships (`GUARD_HOLD`) it went 36-0-4, 4 falls; with the behaviour term doubled to 60 too,
     # it imitates the guard closely enough to stand: zoo:ddpg, 40-0-0 against `still`, 15-35%
     # of the contacts in its pairs blocked (1-13% before), though it wins fewer of its bouts
-    # (docs/benchmarks.md, "Defence: blocks").
+    # (docs/benchmarks.md, "Defence: blocks"). It stays against `still` alone: against
+    # `STRIKING_LEAGUE`, as SAC and the DT now train, it fought far better (17-3-20 against
+    # zoo:ppo, 1-0-39 as shipped) but guarded less, 6-28% of its pairs' contacts blocked
+    # (22-42%), and the zoo's pooled blocks fell from 17% to 10%.
     Recipe(
         "ddpg",
         "ddpg",
