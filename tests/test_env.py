@@ -14,7 +14,7 @@ from torchrl.envs.utils import check_env_specs
 from arena import swordfight_v0
 from arena.env.core import NU, SwordfightConfig, SwordfightCore, proprio_names
 from arena.env.physics import JOINTS
-from arena.env.rewards import TERMS
+from arena.env.rewards import GUARD_REACH, GUARD_WIDTH, TERMS, guard_cover
 from arena.env.torchrl_env import SwordfightTorchEnv
 from matches.drawing import Drawable, Scenery
 
@@ -146,7 +146,7 @@ def test_reward_is_exactly_sum_of_terms():
 
 
 def test_shaping_scales_non_outcome_terms():
-    rewards = {"block": 0.5}  # off by default
+    rewards = {"block": 0.5, "guard": 0.2}  # off by default
     w1 = SwordfightConfig.from_kwargs(rewards=rewards, shaping=1.0).rewards.weights()
     w0 = SwordfightConfig.from_kwargs(rewards=rewards, shaping=0.0).rewards.weights()
     assert (w0[:2] == w1[:2]).all() and (w1[:2] != 0).all()  # hit, knockdown: outcome terms
@@ -214,6 +214,41 @@ def test_a_block_reward_pays_the_shield_once_per_contact():
     _place_blue_on_red_blade(env, "shield", from_tip=0.0)
     _, _, _, _, infos = env.step(zero_actions())  # still on the shield: the same block
     assert infos["blue"]["reward_terms"]["block"] == 0.0
+
+
+def test_guard_cover_measures_the_shield_against_the_line_to_the_blade():
+    torso, tip = np.zeros(3), np.array([0.6, 0.0, 0.0])
+    on_line = guard_cover(torso, tip, np.array([0.3, 0.0, 0.0]))
+    half_off = guard_cover(torso, tip, np.array([0.3, GUARD_WIDTH / 2, 0.0]))
+    far_off = guard_cover(torso, tip, np.array([0.3, 0.0, GUARD_WIDTH + 0.01]))
+    behind = guard_cover(torso, tip, np.array([-GUARD_WIDTH / 2, 0.0, 0.0]))  # nearest: the torso
+    assert on_line == 1.0 and half_off == pytest.approx(0.5) and far_off == 0.0
+    assert behind == pytest.approx(0.5)
+    out_of_reach = np.array([GUARD_REACH + 0.01, 0.0, 0.0])
+    assert guard_cover(torso, out_of_reach, np.array([0.3, 0.0, 0.0])) == 0.0
+    # batched over leading axes
+    both = guard_cover(np.zeros((2, 3)), np.stack([tip, out_of_reach]), np.full((2, 3), 0.1))
+    assert both.shape == (2,) and both[0] > 0.0 and both[1] == 0.0
+
+
+def test_a_guard_reward_pays_a_shield_in_the_blades_way_each_step():
+    env = swordfight_v0.parallel_env(hits_to_win=3)
+    env.reset(seed=0)
+    _place_blue_on_red_blade(env, "shield", from_tip=0.0)
+    _, _, _, _, infos = env.step(zero_actions())
+    assert infos["blue"]["reward_terms"]["guard"] == 0.0  # off by default
+
+    env = swordfight_v0.parallel_env(hits_to_win=3, rewards={"guard": 0.5})
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step(zero_actions())  # 2.5 m apart: no blade within reach
+    assert infos["blue"]["reward_terms"]["guard"] == 0.0 == infos["red"]["reward_terms"]["guard"]
+    _place_blue_on_red_blade(env, "shield", from_tip=0.0)
+    _, rewards, _, _, infos = env.step(zero_actions())
+    d, L = env.data, env.core.layout
+    cover = guard_cover(d.xpos[L.torso[1]], d.site_xpos[L.sword_tip[0]], d.geom_xpos[L.shield[1]])
+    assert 0.5 < cover <= 1.0  # the shield sits on red's blade tip, in front of blue's torso
+    assert infos["blue"]["reward_terms"]["guard"] == pytest.approx(0.5 * cover)
+    assert rewards["blue"] == sum(infos["blue"]["reward_terms"].values())
 
 
 def test_contact_counts_once_until_blade_leaves():

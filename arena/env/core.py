@@ -30,7 +30,7 @@ from arena.env.physics import (
     Layout,
     build_spec,
 )
-from arena.env.rewards import TERMS, RewardConfig, reward_terms
+from arena.env.rewards import TERMS, RewardConfig, guard_cover, reward_terms
 
 NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
@@ -283,7 +283,7 @@ class SwordfightCore:
         """Advance every running match by one env step (``frame_skip`` physics steps).
 
         Returns a dict of fresh arrays: ``obs`` ({"vision": (N,2,H,W,3), "proprio": (N,2,D)}),
-        ``reward`` (N,2), ``terms`` (N,2,6) in `TERMS` order, ``terminated``/``truncated``
+        ``reward`` (N,2), ``terms`` (N,2,7) in `TERMS` order, ``terminated``/``truncated``
         (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``down`` (N,2: knocked down this
         step), ``events`` (a list per match of {"type", "attacker", "target", "part", "pos"}
         dicts, "pos" the world contact point in metres), ``winner`` (N,) -1 draw/none, 0, 1.
@@ -342,6 +342,7 @@ class SwordfightCore:
             self.dist,
             _sum(actions * actions, axis=2) / NU,
             new_blocks,
+            self._guard_cover() if self.reward_weights[6] else 0.0,
         )
         if not all_live:
             frozen = ~live
@@ -419,6 +420,17 @@ class SwordfightCore:
                     "pos": tuple(float(x) for x in d.contact.pos[first_contact[f][code]]),
                 }
             )
+
+    def _guard_cover(self) -> np.ndarray:
+        """``(N, 2)`` each fighter's `guard_cover` in the state just reached (the guard term's
+        feature, computed only where that term has a weight)."""
+        L = self.layout
+        out = np.zeros((self.num_matches, 2))
+        for i, d in enumerate(self.datas):
+            out[i] = guard_cover(
+                d.xpos[L.torso], d.site_xpos[L.sword_tip[::-1]], d.geom_xpos[L.shield]
+            )
+        return out
 
     # ------------------------------------------------------------------ observations
     def observe(self) -> dict[str, np.ndarray]:

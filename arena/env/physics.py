@@ -194,6 +194,7 @@ class Layout:
     pelvis: np.ndarray  # (2,)
     camera: np.ndarray  # (2,) camera ids
     sword_tip: np.ndarray  # (2,) site ids
+    shield: np.ndarray  # (2,) geom ids
     geom_owner: np.ndarray  # (ngeom,) -1 world, 0 red, 1 blue
     geom_kind: np.ndarray  # (ngeom,) KIND_*
     fighter_bodies: np.ndarray  # (2, nbody_per_fighter) body ids
@@ -263,6 +264,7 @@ class Layout:
             sword_tip=np.array(
                 [_id(model, mujoco.mjtObj.mjOBJ_SITE, f"{c}/sword_tip") for c in FIGHTERS]
             ),
+            shield=np.array([_id(model, G, f"{c}/shield") for c in FIGHTERS]),
             geom_owner=owner,
             geom_kind=kind,
             fighter_bodies=np.array(bodies),

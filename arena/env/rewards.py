@@ -10,6 +10,12 @@
 - ``block``: +``block`` to a fighter whose shield stopped a new blade contact (a block; it counts
   once, as a hit does). Off (0) by default: the game does not score blocks, so this is a training
   lever, a defence drill's reward, not a rule.
+- ``guard``: +``guard`` x `guard_cover` per step: how near the fighter's shield is to the line
+  from its torso to the opponent's sword tip while that tip is within `GUARD_REACH` of the torso
+  (1 on the line, falling linearly to 0 at `GUARD_WIDTH` from it). Off (0) by default: a dense
+  drill's reward for keeping the shield towards a coming blade, which the sparse ``block`` term
+  does not teach (a learner exploring near the zero action never holds a shield in a blade's
+  way, so it is never paid for one).
 
 The non-outcome terms are multiplied by ``shaping`` in [0, 1], so a trainer can anneal from dense
 to sparse rewards.
@@ -21,7 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TERMS = ("hit", "knockdown", "upright", "approach", "control", "block")
+TERMS = ("hit", "knockdown", "upright", "approach", "control", "block", "guard")
+GUARD_REACH = 0.9  #: metres from the torso within which an opponent's sword tip calls for a guard
+GUARD_WIDTH = 0.5  #: metres from the torso-to-tip line at which the guard term reaches 0
 
 
 @dataclass(frozen=True)
@@ -34,14 +42,15 @@ class RewardConfig:
     approach: float = 0.5  #: per metre the distance to the opponent shrank this step
     control: float = 0.001  #: per unit of mean squared action, per step
     block: float = 0.0  #: per blade stopped by this fighter's shield (off by default)
-    shaping: float = 1.0  #: scale in [0, 1] on upright, approach, control and block
+    guard: float = 0.0  #: per step, times `guard_cover` (off by default)
+    shaping: float = 1.0  #: scale in [0, 1] on upright, approach, control, block and guard
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.shaping <= 1.0:
             raise ValueError(f"RewardConfig.shaping must be in [0, 1], got {self.shaping}")
 
     def weights(self) -> np.ndarray:
-        """``(6,)`` effective weight of each term in `TERMS` order."""
+        """``(7,)`` effective weight of each term in `TERMS` order."""
         s = self.shaping
         return np.array(
             [
@@ -51,6 +60,7 @@ class RewardConfig:
                 s * self.approach,
                 -s * self.control,
                 s * self.block,
+                s * self.guard,
             ]
         )
 
@@ -64,11 +74,12 @@ def reward_terms(
     dist_now: np.ndarray,
     action_sq: np.ndarray,
     new_blocks: np.ndarray,
+    guard: np.ndarray | float = 0.0,
 ) -> np.ndarray:
-    """``(..., 2, 6)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
+    """``(..., 2, 7)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
     ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step, ``new_blocks[..., f]``
     blades fighter f's shield stopped; ``down[..., f]`` is 1 where fighter f was knocked down
-    this step."""
+    this step; ``guard[..., f]`` is fighter f's `guard_cover`."""
     raw = np.empty((*head_above_pelvis.shape, len(TERMS)))
     # Each term computed straight into its column (the env steps this every step: no temporaries).
     np.subtract(new_hits, new_hits[..., ::-1], out=raw[..., 0])
@@ -77,5 +88,22 @@ def reward_terms(
     np.subtract(dist_prev[..., None], dist_now[..., None], out=raw[..., 3])
     raw[..., 4] = action_sq
     raw[..., 5] = new_blocks
+    raw[..., 6] = guard
     raw *= weights
     return raw
+
+
+def guard_cover(torso: np.ndarray, opp_tip: np.ndarray, shield: np.ndarray) -> np.ndarray:
+    """``(...)`` in [0, 1]: how well a shield (centre ``shield``) covers a torso (``torso``) from
+    the opponent's sword tip (``opp_tip``); world positions ``(..., 3)``. 0 where the tip is
+    `GUARD_REACH` or more from the torso; else ``1 - d / GUARD_WIDTH`` clipped at 0, ``d`` the
+    distance from the shield's centre to the segment torso -> tip. In zoo:ppo's games against
+    zoo:ddpg the shield's centre was a median 0.25 m from that segment at the blocks and 0.46 m
+    at the hits."""
+    seg = opp_tip - torso
+    length_sq = np.einsum("...i,...i->...", seg, seg)
+    along = np.einsum("...i,...i->...", shield - torso, seg) / np.maximum(length_sq, 1e-12)
+    nearest = torso + np.clip(along, 0.0, 1.0)[..., None] * seg
+    d = np.linalg.norm(shield - nearest, axis=-1)
+    cover = np.clip(1.0 - d / GUARD_WIDTH, 0.0, 1.0)
+    return np.where(length_sq < GUARD_REACH**2, cover, 0.0)

@@ -51,8 +51,10 @@ humanoid lies there for the rest of the episode and "standing" is hardly learnab
 (+3 to the fighter left standing, -3 to the one down: a bout's worth), ``upright``
 (head above pelvis), ``approach`` (distance closed this step), ``control`` (action cost) and
 ``block`` (+w to the fighter whose shield stopped a blade; w = 0 by default, so blocks earn
-nothing unless a trainer asks, as a defence drill does). The last four are scaled by ``shaping``
-in [0, 1]. A blade on the shield is a block: reported in info, not a hit.
+nothing unless a trainer asks, as a defence drill does) and ``guard`` (+w per step times how near
+the shield is to the line from the torso to the opponent's sword tip while that tip is within
+0.9 m: `arena.env.rewards.guard_cover`; w = 0 by default). The last five are scaled by
+``shaping`` in [0, 1]. A blade on the shield is a block: reported in info, not a hit.
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
 ``blocks``, ``down`` (this fighter was knocked down this step), ``events`` (this step's hits and
@@ -82,7 +84,7 @@ the knockdown rule (``knockdown_height=0.8``); ``start_distance`` 2.0 -> 1.5 m, 
 at 1.5 m and 2.0 m the blades reach without a step (fighters holding the zero action land 0.9
 and 1.1 hits per episode, 40 seeded 200-step episodes each), at 2.5 m 0.10
 (`benchmarks/reach.py`), so a fight starts out of reach and a fighter must close in to score.
-Added since, with no change to a default game: the ``block`` reward term (weight 0).
+Added since, with no change to a default game: the ``block`` and ``guard`` reward terms (weight 0).
 """
 
 from __future__ import annotations
