@@ -160,10 +160,12 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
 
 
 def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    """Recursive dict merge (`over` wins)."""
+    """Recursive dict merge (`over` wins). An empty table in `over` replaces the one in `base`
+    (``--set 'teacher_hold={}'`` clears a table-valued field; dotted keys never make one)."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), dict) else v
+        nested = isinstance(v, Mapping) and v and isinstance(out.get(k), dict)
+        out[k] = merge(out[k], v) if nested else v
     return out
 
 

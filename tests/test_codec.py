@@ -72,6 +72,14 @@ def test_overrides_and_merge():
     assert from_dict(Outer, merged) == Outer(
         name="abc", steps=2, flag=True, inner=Inner(0.1, (1, 2))
     )
+    # an empty table replaces: the one way to clear a table-valued field on --resume
+    assert merge({"extra": {"k": 1.5}, "steps": 2}, parse_overrides(["extra={}"])) == {
+        "extra": {},
+        "steps": 2,
+    }
+    assert merge({"extra": {"k": 1.5}}, parse_overrides(["extra={j = 2}"])) == {
+        "extra": {"k": 1.5, "j": 2}
+    }
     with pytest.raises(ConfigError, match="key=value"):
         parse_overrides(["steps"])
     with pytest.raises(ConfigError, match="a value and a table"):
