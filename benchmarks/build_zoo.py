@@ -166,6 +166,16 @@ LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 #: (docs/benchmarks.md, "A steadier zoo:ppo").
 STEADY = Stage(2_800_000, ("env.rewards.knockdown=6",))
 
+#: A fifth leg for zoo:ppo: `STEADY` 150k env steps more with the guard term
+#: (``env.rewards.guard``: paid each step for the shield's nearness to the line from the torso
+#: to a coming blade tip; 2, i.e. 0.2 at the shaping scale of 0.1 the run has annealed to). Its
+#: shield's mean cover rose from 0.08 to 0.13 over the leg, and its falls in training stayed at
+#: 4-5% of the episodes; at 5 the cover went to 0.16 and the falls to 29% (docs/benchmarks.md,
+#: "Defence: blocks", "A reward for keeping the shield towards the blade"). A zoo:ppo that
+#: guards teaches its guard to every learner that has it as teacher. The leg spends the last 3
+#: of the recipe's 60 CPU minutes.
+GUARD_TERM = Stage(2_950_000, ("env.rewards.guard=2",))
+
 #: The teacher's guard: zoo:ppo's shield arm (actions 18-20) held across the front on the
 #: states where the opponent's sword tip is within 0.4 m of its torso (`teacher_hold_within`);
 #: elsewhere zoo:ppo's own arm plays. The pose is `benchmarks/guard_pose.py`'s on the body of
@@ -227,7 +237,7 @@ RECIPES: tuple[Recipe, ...] = (
             "workers=0",
         ),
         steps=1_100_000,
-        then=(REAL_START, LEAGUE, STEADY),
+        then=(REAL_START, LEAGUE, STEADY, GUARD_TERM),
     ),
     # I2A-PPO, kickstarted by zoo:ppo (`teacher`): from the real start, against itself, its
     # snapshots and a league of `still` by PFSP (zoo:ppo's third leg), its policy pulled towards
