@@ -172,8 +172,9 @@ STEADY = Stage(2_800_000, ("env.rewards.knockdown=6",))
 #: shield's mean cover rose from 0.08 to 0.13 over the leg, and its falls in training stayed at
 #: 4-5% of the episodes; at 5 the cover went to 0.16 and the falls to 29% (docs/benchmarks.md,
 #: "Defence: blocks", "A reward for keeping the shield towards the blade"). A zoo:ppo that
-#: guards teaches its guard to every learner that has it as teacher. The leg spends the last 3
-#: of the recipe's 60 CPU minutes.
+#: guards teaches its guard to every learner that has it as teacher: with the zoo rebuilt on
+#: it, 28% of the blade contacts between champions were blocks (17% before). The leg spends
+#: the last 3 of the recipe's 60 CPU minutes.
 GUARD_TERM = Stage(2_950_000, ("env.rewards.guard=2",))
 
 #: The teacher's guard: zoo:ppo's shield arm (actions 18-20) held across the front on the
@@ -221,10 +222,10 @@ RECIPES: tuple[Recipe, ...] = (
     # `arena train ppo` (pool, standing stage, shaping anneal, evaluation) with PPO kept inside
     # its trust region, and the drill. One process (the learner steps its own matches: 1.2
     # CPU ms per env step against 1.69 with two collector processes), 1.1M env steps, then
-    # `REAL_START`, `LEAGUE` and `STEADY`: 2.8M env steps, 56.7 CPU minutes, within the 1
-    # CPU-hour budget. (The zoo:ppo of before, two collectors and legs to 1.4M, 2.2M and 3M
-    # steps, took 121 CPU minutes.) A fourth leg that taught it a guard with itself as the
-    # teacher (`LEG_START`) blocked more and lost its bouts: not kept (docs/benchmarks.md,
+    # `REAL_START`, `LEAGUE`, `STEADY` and `GUARD_TERM`: 2.95M env steps, 59.6 CPU minutes,
+    # within the 1 CPU-hour budget. (The zoo:ppo of before, two collectors and legs to 1.4M,
+    # 2.2M and 3M steps, took 121 CPU minutes.) A fourth leg that taught it a guard with itself
+    # as the teacher (`LEG_START`) blocked more and lost its bouts: not kept (docs/benchmarks.md,
     # "zoo:ppo rebuilt at a clean commit"); on the strong three-leg zoo:ppo's own run it kept
     # them but blocked little and fell more: not kept either.
     Recipe(
