@@ -32,6 +32,8 @@ from arena.env.physics import (
 )
 from arena.env.rewards import TERMS, RewardConfig, guard_cover, reward_terms
 
+_GUARD = TERMS.index("guard")  #: the guard term's column, computed only where it has a weight
+
 NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
 HEAD_HEIGHT = 1.48  #: head height at reset, metres
@@ -342,7 +344,7 @@ class SwordfightCore:
             self.dist,
             _sum(actions * actions, axis=2) / NU,
             new_blocks,
-            self._guard_cover() if self.reward_weights[6] else 0.0,
+            self._guard_cover() if self.reward_weights[_GUARD] else 0.0,
         )
         if not all_live:
             frozen = ~live
