@@ -348,10 +348,13 @@ RECIPES: tuple[Recipe, ...] = (
     # ships (`GUARD_HOLD`) it went 36-0-4, 4 falls; with the behaviour term doubled to 60 too,
     # it imitates the guard closely enough to stand: zoo:ddpg, 40-0-0 against `still`, 15-35%
     # of the contacts in its pairs blocked (1-13% before), though it wins fewer of its bouts
-    # (docs/benchmarks.md, "Defence: blocks"). It stays against `still` alone: against
-    # `STRIKING_LEAGUE`, as SAC and the DT now train, it fought far better (17-3-20 against
-    # zoo:ppo, 1-0-39 as shipped) but guarded less, 6-28% of its pairs' contacts blocked
-    # (22-42%), and the zoo's pooled blocks fell from 17% to 10%.
+    # (docs/benchmarks.md, "Defence: blocks"). Against `still` alone it landed few hits on
+    # the zoo built on `GUARD_TERM` (0-0-40 against zoo:ppo; hits both ways in 20-23% of the
+    # games in three of its pairs), so it trains against `STRIKING_LEAGUE` as SAC and the DT
+    # do: 15-2-23 against that zoo:ppo, hits both ways in 75-95% of the games in each of its
+    # pairs, and 22-37% of its pairs' contacts blocked (26-39% before; docs/benchmarks.md,
+    # "zoo:ddpg against a striking league"). Against the zoo:ppo before `GUARD_TERM`, which
+    # guarded little, the same change had cut its pairs' blocks to 6-28% and the zoo's to 10%.
     Recipe(
         "ddpg",
         "ddpg",
@@ -362,7 +365,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.q_normalize=true",
             "agent.action_l2=60",
             *TAUGHT_OFF_POLICY,
-            "opponent=still",
+            *STRIKING_LEAGUE,
             *GUARD_HOLD,
         ),
         steps=50_000,
