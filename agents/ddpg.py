@@ -60,11 +60,6 @@ class DDPGConfig(OffPolicyConfig):
 
     exploration_noise: float = 0.1
     """Std of the Gaussian noise added to actions in [-1, 1] when exploring."""
-    q_normalize: bool = False
-    """Divide the actor's Q term by the batch's mean ``|Q(s, a)|`` (detached) where that is
-    above 1: TD3+BC's ``lambda = alpha / mean |Q|`` with alpha 1 (Fujimoto and Gu 2021), never
-    amplifying the small Q of the first updates. A growing Q then does not swamp `action_l2`'s
-    pull on the actor."""
 
 
 #: What `arena tune ddpg` searches (after rl-zoo's TD3/DDPG sampler).

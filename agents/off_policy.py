@@ -429,6 +429,12 @@ class OffPolicyConfig:
     full step size, swings the actor to the action bounds within a few hundred updates (SAC:
     shared-encoder layout only). On a demonstration's rows the behaviour is the demonstrated
     action (TD3+BC proper)."""
+    q_normalize: bool = False
+    """Divide the actor's Q term by the batch's mean ``|Q|`` (detached) where that is above 1:
+    TD3+BC's ``lambda = alpha / mean |Q|`` with alpha 1 (Fujimoto and Gu 2021), never
+    amplifying the small Q of the first updates. A growing Q then does not swamp `action_l2`'s
+    pull on the actor. DDPG reads ``Q(s, a)`` on the batch's actions; SAC ``min_i Q_i(s, a)``
+    on its actor's draws (shared-encoder layout only)."""
     behaviour_on_own_rows: bool = True
     """With demonstrations: `action_l2` also pulls the actor towards the zero action (or the
     teacher's action, with a teacher) on the agent's own rows (False: on the demonstrations'

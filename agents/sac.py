@@ -195,8 +195,9 @@ class SharedEncoderSACLoss(nn.Module):
     Holds the actor (whose `encoder` is the one every network reads), the twin critics, their
     Polyak target heads and ``log_alpha``. ``forward(sample)`` returns the same named terms as
     torchrl's `SACLoss`: ``loss_qvalue`` (``sum_i mean_b (Q_i(s, a) - y)^2``), ``loss_actor``
-    (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``, plus ``action_l2`` times
-    `behaviour_loss`), ``loss_alpha``
+    (``mean_b alpha * log pi(a|s) - min_i Q_i(s, a)``, ``a ~ pi(s)``, the Q term divided by
+    its batch's mean ``|Q|`` with `q_normalize`, plus ``action_l2`` times `behaviour_loss`),
+    ``loss_alpha``
     (``-mean_b log_alpha * (log pi + target_entropy)``), ``alpha`` and ``entropy``. The three
     losses touch disjoint parameters, so one backward pass on their sum trains each part.
     """
@@ -212,10 +213,12 @@ class SharedEncoderSACLoss(nn.Module):
         backup_entropy: bool = True,
         action_l2: float = 0.0,
         behaviour_on_own_rows: bool = True,
+        q_normalize: bool = False,
     ):
         super().__init__()
         self.actor, self.critic = actor, critic
         self.action_l2, self.behaviour_on_own_rows = action_l2, behaviour_on_own_rows
+        self.q_normalize = q_normalize
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(alpha_init)))
         self.gamma, self.target_entropy = gamma, target_entropy
@@ -262,7 +265,10 @@ class SharedEncoderSACLoss(nn.Module):
         action, log_pi = self.sample_action(detached)  # (B, A), (B,)
         q_pi = self.critic(detached, action, frozen=True).min(0).values  # (B,)
         alpha = self.log_alpha.exp().detach()
-        loss_actor = (alpha * log_pi - q_pi).mean()
+        q_term = q_pi.mean()
+        if self.q_normalize:
+            q_term = q_term / q_pi.detach().abs().mean().clamp(min=1.0)
+        loss_actor = (alpha * log_pi).mean() - q_term
         if self.action_l2:
             pull = behaviour_loss(action, sample, self.behaviour_on_own_rows)
             loss_actor = loss_actor + self.action_l2 * pull
@@ -344,6 +350,7 @@ class SACAgent(OffPolicyAgent):
                 backup_entropy=cfg.backup_entropy,
                 action_l2=cfg.action_l2,
                 behaviour_on_own_rows=cfg.behaviour_on_own_rows,
+                q_normalize=cfg.q_normalize,
             )
             actor_params = list(actor_net.head.parameters())
             critic_params = [*actor_net.encoder.parameters(), *twin.parameters()]
@@ -353,6 +360,8 @@ class SACAgent(OffPolicyAgent):
                 raise ConfigError("SAC: backup_entropy=False needs shared_encoder=True")
             if cfg.action_l2:
                 raise ConfigError("SAC: action_l2 needs shared_encoder=True")
+            if cfg.q_normalize:
+                raise ConfigError("SAC: q_normalize needs shared_encoder=True")
             self.loss_module = self._legacy_loss(actor_net, q_nets, target_entropy)
             actor_params = trainable(self.loss_module.actor_network_params)
             critic_params = trainable(self.loss_module.qvalue_network_params)

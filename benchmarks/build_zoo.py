@@ -327,6 +327,7 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
             "agent.action_l2=30",
+            "agent.q_normalize=true",
             *TAUGHT_OFF_POLICY,
             *STRIKING_LEAGUE,
             *GUARD_HOLD,

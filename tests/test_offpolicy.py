@@ -401,18 +401,31 @@ def test_ddpg_gradient_step_is_torchrls_ddpg_loss_and_soft_update(image):
         torch.testing.assert_close(value, expected[key], msg=key)
 
 
-def test_ddpg_q_normalize_keeps_the_actors_q_term_at_unit_scale():
+@pytest.mark.parametrize("algo", ["ddpg", "sac"])
+def test_q_normalize_keeps_the_actors_q_term_at_unit_scale(algo):
     # TD3+BC's lambda: the Q term divided by the batch's mean |Q| (above 1), so a critic that
     # grows by 1000 leaves the actor's loss (and gradient) where it was.
     env = ReachEnv(num_envs=16)
-    batch = collect(make_agent("ddpg", env), env, steps=2)
+    batch = collect(make_agent(algo, env), env, steps=2)
+    # SAC: with alpha near 0 its actor loss is the Q term (and the entropy term's few 1e-3)
+    kw = {"alpha_init": 1e-3} if algo == "sac" else {}
     for normalize in (False, True):
-        agent = make_agent("ddpg", env, q_normalize=normalize, warmup_steps=0, utd_ratio=0.25)
+        agent = make_agent(algo, env, q_normalize=normalize, warmup_steps=0, utd_ratio=0.25, **kw)
+        heads = (
+            [agent.critic.module.head] if algo == "ddpg" else list(agent.loss_module.critic.heads)
+        )
         with torch.no_grad():
-            agent.critic.module.head[-1].bias += 1000.0
+            for head in heads:
+                head[-1].bias += 1000.0
         metrics = agent.update(batch.clone())
-        assert metrics["train/q_mean"] > 900
+        if algo == "ddpg":
+            assert metrics["train/q_mean"] > 900
         assert (abs(metrics["loss/actor"]) < 1.1) == normalize, metrics
+
+
+def test_sac_q_normalize_needs_the_shared_encoder():
+    with pytest.raises(ConfigError, match="q_normalize needs shared_encoder"):
+        make_agent("sac", ReachEnv(num_envs=2), q_normalize=True, shared_encoder=False)
 
 
 def test_replay_needs_terminated():
