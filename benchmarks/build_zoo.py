@@ -315,7 +315,12 @@ RECIPES: tuple[Recipe, ...] = (
     # on the skill benchmark's seeds, where the one taught against `still` went 39-0-1), and it
     # wins far more of its bouts (18-1-21 against zoo:ppo, 11-4-25 before; docs/benchmarks.md,
     # "Defence: blocks"). With its behaviour term at 60 (DDPG's) it blocked more of zoo:ppo's
-    # blade (21% against 7%) and fell in 3 of 40 against `still`: not kept.
+    # blade (21% against 7%) and fell in 3 of 40 against `still`: not kept. Run on past its 60k
+    # steps its critic diverges (critic loss 0.05 to 18,000 by 90k, the learner down in 69% of
+    # its training episodes, 0-0-40 against `still`). DDPG's normalised Q term
+    # (`agent.q_normalize`) kept it standing (39-0-1 against `still` on the skill benchmark's
+    # seeds, 37-0-3 without) but its pairs blocked less (20-28%, 18-32% without): not kept
+    # either (docs/benchmarks.md, "Trials on the zoo built on `GUARD_TERM`").
     Recipe(
         "sac",
         "sac",
@@ -327,7 +332,6 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
             "agent.action_l2=30",
-            "agent.q_normalize=true",
             *TAUGHT_OFF_POLICY,
             *STRIKING_LEAGUE,
             *GUARD_HOLD,
