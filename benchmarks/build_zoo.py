@@ -358,8 +358,9 @@ RECIPES: tuple[Recipe, ...] = (
     # games in three of its pairs), so it trains against `STRIKING_LEAGUE` as SAC and the DT
     # do: 15-2-23 against that zoo:ppo, hits both ways in 75-95% of the games in each of its
     # pairs, and 22-37% of its pairs' contacts blocked (26-39% before; docs/benchmarks.md,
-    # "zoo:ddpg against a striking league"). Against the zoo:ppo before `GUARD_TERM`, which
-    # guarded little, the same change had cut its pairs' blocks to 6-28% and the zoo's to 10%.
+    # "Trials on the zoo built on `GUARD_TERM`"). Against the zoo:ppo before `GUARD_TERM`,
+    # which guarded little, the same change had cut its pairs' blocks to 6-28% and the zoo's
+    # to 10%.
     Recipe(
         "ddpg",
         "ddpg",
