@@ -35,12 +35,15 @@ def mlp(
     out_dim: int,
     hidden: Sequence[int] = (256, 256),
     activation: type[nn.Module] = nn.ReLU,
+    *,
+    layer_norm: bool = False,
 ) -> nn.Sequential:
-    """``in_dim -> hidden... -> out_dim`` with `activation` between layers (none at the end)."""
+    """``in_dim -> hidden... -> out_dim`` with `activation` between layers (none at the end);
+    `layer_norm`: a `nn.LayerNorm` after each hidden `Linear`, before its activation."""
     layers: list[nn.Module] = []
     dims = [in_dim, *hidden]
     for a, b in zip(dims[:-1], dims[1:], strict=True):
-        layers += [nn.Linear(a, b), activation()]
+        layers += [nn.Linear(a, b), *([nn.LayerNorm(b)] if layer_norm else []), activation()]
     layers.append(nn.Linear(dims[-1], out_dim))
     return nn.Sequential(*layers)
 

@@ -97,6 +97,11 @@ class SACConfig(OffPolicyConfig):
     cost per step, so in an env that ends on a fall the soft return is highest for falling at
     once; without the backup, staying up is worth what the env's rewards say. Shared-encoder
     layout only."""
+    critic_layer_norm: bool = False
+    """A `nn.LayerNorm` after each hidden layer of the twin critics, before its ReLU (RLPD, Ball
+    et al. 2023, Sec. 3.2): it bounds the Q values a critic can reach from the features, which
+    keeps it from diverging where its targets extrapolate to actions the buffer never saw.
+    Shared-encoder layout only."""
     shared_encoder: bool = True
     """One encoder for the actor and both critics, trained by the critic loss (DrQ-v2); False:
     one encoder per network on torchrl's `SACLoss` (the layout of older checkpoints)."""
@@ -162,9 +167,18 @@ class TwinQ(nn.Module):
     """``(features, a) -> (Q_1, Q_2)``: two independently initialised MLP heads on one set of
     encoder features."""
 
-    def __init__(self, feature_dim: int, action_dim: int, hidden: tuple[int, ...]):
+    def __init__(
+        self,
+        feature_dim: int,
+        action_dim: int,
+        hidden: tuple[int, ...],
+        *,
+        layer_norm: bool = False,
+    ):
         super().__init__()
-        self.heads = nn.ModuleList(mlp(feature_dim + action_dim, 1, hidden) for _ in range(2))
+        self.heads = nn.ModuleList(
+            mlp(feature_dim + action_dim, 1, hidden, layer_norm=layer_norm) for _ in range(2)
+        )
 
     def forward(
         self, features: torch.Tensor, action: torch.Tensor, *, frozen: bool = False
@@ -178,6 +192,9 @@ class TwinQ(nn.Module):
             for layer in head:
                 if frozen and isinstance(layer, nn.Linear):
                     h = nn.functional.linear(h, layer.weight.detach(), layer.bias.detach())
+                elif frozen and isinstance(layer, nn.LayerNorm):
+                    w, b = layer.weight.detach(), layer.bias.detach()
+                    h = nn.functional.layer_norm(h, layer.normalized_shape, w, b, layer.eps)
                 else:
                     h = layer(h)
             qs.append(h)
@@ -326,7 +343,9 @@ class SACAgent(OffPolicyAgent):
             actor_net = actor_net.to(self.device)
             init_output_layer(actor_net.head, cfg.actor_init)
             if cfg.shared_encoder:
-                twin = TwinQ(cfg.encoder_dim, act_dim, cfg.hidden).to(self.device)
+                twin = TwinQ(
+                    cfg.encoder_dim, act_dim, cfg.hidden, layer_norm=cfg.critic_layer_norm
+                ).to(self.device)
             else:
                 q_nets = [QNetwork(observation_space, act_dim, cfg) for _ in range(2)]
                 q_nets = [q.to(self.device) for q in q_nets]
@@ -362,6 +381,8 @@ class SACAgent(OffPolicyAgent):
                 raise ConfigError("SAC: action_l2 needs shared_encoder=True")
             if cfg.q_normalize:
                 raise ConfigError("SAC: q_normalize needs shared_encoder=True")
+            if cfg.critic_layer_norm:
+                raise ConfigError("SAC: critic_layer_norm needs shared_encoder=True")
             self.loss_module = self._legacy_loss(actor_net, q_nets, target_entropy)
             actor_params = trainable(self.loss_module.actor_network_params)
             critic_params = trainable(self.loss_module.qvalue_network_params)
