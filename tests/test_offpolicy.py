@@ -32,13 +32,18 @@ from agents.training import evaluate, train
 
 SMALL = dict(hidden=(32, 32), encoder_dim=32, batch_size=32, buffer_size=4096, warmup_steps=0)
 ALGOS = {"ddpg": (DDPGAgent, DDPGConfig), "sac": (SACAgent, SACConfig)}
-#: Every network layout: the registry names, and SAC's older one-encoder-per-network layout.
-LAYOUTS = [*ALGOS, "sac-separate"]
+#: Every network layout: the registry names, SAC's older one-encoder-per-network layout, and
+#: SAC's critics with layer norm.
+LAYOUTS = [*ALGOS, "sac-separate", "sac-layer-norm"]
+LAYOUT_OPTIONS = {
+    "sac-separate": {"shared_encoder": False},
+    "sac-layer-norm": {"critic_layer_norm": True},
+}
 
 
 def make_agent(algo: str, env: ReachEnv, seed: int = 0, **overrides):
-    if algo == "sac-separate":
-        algo, overrides = "sac", {"shared_encoder": False, **overrides}
+    if algo in LAYOUT_OPTIONS:
+        algo, overrides = "sac", {**LAYOUT_OPTIONS[algo], **overrides}
     cls, config_cls = ALGOS[algo]
     return cls(
         env.observation_space,
@@ -231,7 +236,7 @@ def test_normaliser_stats_reach_every_encoder_copy(algo):
         v for k, v in agent.loss_module.state_dict().items() if k.endswith("norms.observation.mean")
     ]
     # DDPG: online and target actor and critic; SAC: the shared encoder, or actor + 2 stacks.
-    assert len(copies) == {"ddpg": 4, "sac": 1, "sac-separate": 3}[algo]
+    assert len(copies) == {"ddpg": 4, "sac": 1, "sac-separate": 3, "sac-layer-norm": 1}[algo]
     for copy in copies:
         torch.testing.assert_close(copy, mean.expand_as(copy))
 
@@ -423,9 +428,10 @@ def test_q_normalize_keeps_the_actors_q_term_at_unit_scale(algo):
         assert (abs(metrics["loss/actor"]) < 1.1) == normalize, metrics
 
 
-def test_sac_q_normalize_needs_the_shared_encoder():
-    with pytest.raises(ConfigError, match="q_normalize needs shared_encoder"):
-        make_agent("sac", ReachEnv(num_envs=2), q_normalize=True, shared_encoder=False)
+@pytest.mark.parametrize("option", ["q_normalize", "critic_layer_norm"])
+def test_sac_option_needs_the_shared_encoder(option):
+    with pytest.raises(ConfigError, match=f"{option} needs shared_encoder"):
+        make_agent("sac", ReachEnv(num_envs=2), **{option: True, "shared_encoder": False})
 
 
 def test_replay_needs_terminated():
@@ -565,13 +571,17 @@ def test_ddpg_learns_reach(q_normalize):
     assert ret > COMPETENT_RETURN, f"DDPG return {ret:.1f} (random {RANDOM_RETURN})"
 
 
-@pytest.mark.parametrize("backup_entropy", [True, False], ids=["soft-q", "no-entropy-backup"])
-def test_sac_learns_reach(backup_entropy):
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"backup_entropy": False}, {"critic_layer_norm": True}],
+    ids=["soft-q", "no-entropy-backup", "critic-layer-norm"],
+)
+def test_sac_learns_reach(options):
     env = ReachEnv(num_envs=16)
     agent = make_agent(
         "sac",
         env,
-        backup_entropy=backup_entropy,
+        **options,
         hidden=(64, 64),
         encoder_dim=64,
         batch_size=128,
