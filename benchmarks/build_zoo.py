@@ -320,7 +320,12 @@ RECIPES: tuple[Recipe, ...] = (
     # its training episodes, 0-0-40 against `still`). DDPG's normalised Q term
     # (`agent.q_normalize`) kept it standing (39-0-1 against `still` on the skill benchmark's
     # seeds, 37-0-3 without) but its pairs blocked less (20-28%, 18-32% without): not kept
-    # either (docs/benchmarks.md, "Trials on the zoo built on `GUARD_TERM`").
+    # either (docs/benchmarks.md, "Trials on the zoo built on `GUARD_TERM`"). Layer norm in its
+    # critics (`agent.critic_layer_norm`) stops the divergence (critic loss 0.05 at 90k), but
+    # that run falls as often; so did a quarter of each sample from the demonstrations rather
+    # than half, and DDPG's two settings together. Every SAC policy probed falls in about 7% of
+    # its games against `still` (`benchmarks/falls.py`, 38 of 560), so 40 games meet the 5%
+    # limit about one time in two ("Trials of session 20").
     Recipe(
         "sac",
         "sac",
