@@ -28,11 +28,12 @@ from matches.match import EnvSpec
 
 
 def falls(results, name: str) -> dict:
-    """The games of `results` (``name`` against `still`) and those ``name`` lost by falling."""
+    """The games of `results` (``name`` against `still`) and those ``name`` lost by falling
+    (it went down and did not win: `skill.lost_by_fall`'s rule)."""
     rows = []
     for r in results:
         me, them = (r.a_colour, r.b_colour) if r.a == name else (r.b_colour, r.a_colour)
-        if r.fell.get(me):
+        if r.fell.get(me) and r.winner != name:
             rows.append(
                 {
                     "seed": r.seed,

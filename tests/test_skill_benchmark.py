@@ -104,6 +104,32 @@ def test_lost_by_fall_needs_a_fall_and_no_win(skill):
     assert skill.lost_by_fall(games, "c") == 0.25
 
 
+def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill):
+    spec = importlib.util.spec_from_file_location("falls", ROOT / "benchmarks" / "falls.py")
+    falls = importlib.util.module_from_spec(spec)
+    sys.modules["skill"] = skill  # falls.py imports its neighbour
+    try:
+        spec.loader.exec_module(falls)
+    finally:
+        del sys.modules["skill"]
+    games = [
+        _game(winner_colour="blue", hits=(2, 0), first_hit=(50, None), fell=(True, False)),
+        _game(a_colour="blue", winner_colour="red", fell=(False, True)),  # c is blue, fell
+        _game(a_colour="blue", winner_colour="blue", fell=(True, False)),  # the opponent fell
+        _game(winner_colour="red", fell=(True, True)),  # c fell but won
+    ]
+    out = falls.falls(games, "c")
+    assert (out["games"], out["wins"], out["falls"]) == (4, 2, 2)
+    assert out["fall_games"][0] == {
+        "seed": 0,
+        "step": 100,
+        "hits_landed": 2,
+        "hits_taken": 0,
+        "first_hit_step": 50,
+    }
+    assert out["fall_games"][1]["first_hit_step"] is None
+
+
 def test_bout_figures(skill):
     games = [
         _game(hits=(3, 1), blocks=(2, 0), end_reason="hits_to_win"),
