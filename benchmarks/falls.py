@@ -6,11 +6,12 @@
 Entrants are `skill.py`'s (``zoo:NAME``, a checkpoint, ``NAME=REF``). Each plays ``--games``
 greedy games against `still` in the env's defaults (the 2.5 m start, the full 1000-step limit),
 colours alternating, every game on a seed of its own (`skill.play`; ``--seed`` other than the
-skill benchmark's 0 gives games that benchmark never played). For every game in which the entrant
-went down it prints the step of the game's end (a knockdown ends the game), the hits it had landed
-and taken by then, and the step of its first hit: whether it falls on the approach, or while it
-presses an attack that has landed. Prints one block per entrant and, with ``--out``, writes them
-as JSON.
+skill benchmark's 0 gives games that benchmark never played), and every entrant on the same
+seeds, so that the counts compare policies rather than draws of games. For every game in which
+the entrant went down and did not win, it prints the step of the game's end (a knockdown ends
+the game), the hits it had landed and taken by then, and the step of its first hit: whether it
+falls on the approach, or while it presses an attack that has landed. Prints one block per
+entrant and, with ``--out``, writes them as JSON.
 """
 
 from __future__ import annotations
@@ -65,16 +66,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     entrants = skill.champions_from(args.entrants)
     (still,) = skill.champions_from(["still"])
-    pairs = [(e, still) for e in entrants]
-    results = skill.play(
-        pairs,
-        games=args.games,
-        seed=args.seed,
-        workers=args.workers,
-        env=EnvSpec(ENTRY_POINT, {}),
-        log=None,
-    )
-    blocks = [falls(rs, e.name) for e, rs in zip(entrants, results, strict=True)]
+    blocks = []
+    for e in entrants:  # each alone, so that every entrant plays the same seeds
+        (results,) = skill.play(
+            [(e, still)],
+            games=args.games,
+            seed=args.seed,
+            workers=args.workers,
+            env=EnvSpec(ENTRY_POINT, {}),
+            log=None,
+        )
+        blocks.append(falls(results, e.name))
     for b in blocks:
         print(
             f"{b['entrant']}: {b['wins']} wins, {b['falls']} falls in {b['games']} games against "
