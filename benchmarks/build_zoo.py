@@ -324,7 +324,7 @@ RECIPES: tuple[Recipe, ...] = (
     # critics (`agent.critic_layer_norm`) stops the divergence (critic loss 0.05 at 90k), but
     # that run falls as often; so did a quarter of each sample from the demonstrations rather
     # than half, and DDPG's two settings together. Every SAC policy probed falls in about 7% of
-    # its games against `still` (`benchmarks/falls.py`, 38 of 560), so 40 games meet the 5%
+    # its games against `still` (`benchmarks/falls.py`, 62 of 880), so 40 games meet the 5%
     # limit about one time in two ("Trials of session 20").
     Recipe(
         "sac",
