@@ -33,8 +33,8 @@ def falls(results, name: str) -> dict:
     (it went down and did not win: `skill.lost_by_fall`'s rule)."""
     rows = []
     for r in results:
-        me, them = (r.a_colour, r.b_colour) if r.a == name else (r.b_colour, r.a_colour)
-        if r.fell.get(me) and r.winner != name:
+        me, them = skill._sides(r, name)
+        if r.fell.get(me) and r.winner_colour != me:
             rows.append(
                 {
                     "seed": r.seed,
@@ -47,7 +47,7 @@ def falls(results, name: str) -> dict:
     return {
         "entrant": name,
         "games": len(results),
-        "wins": sum(r.winner == name for r in results),
+        "wins": skill.win_share(results, name)["wins"],
         "falls": len(rows),
         "median_game_steps": statistics.median(r.steps for r in results),
         "fall_games": sorted(rows, key=lambda row: row["step"]),
