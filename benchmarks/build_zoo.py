@@ -2,6 +2,7 @@
 
     python benchmarks/build_zoo.py                       # every recipe, into the package's zoo
     python benchmarks/build_zoo.py --only ppo --resume   # continue runs/zoo/ppo where it stopped
+    python benchmarks/build_zoo.py --reevaluate          # the shipped champions' figures again
 
 For each entry of `RECIPES`: a recipe with a match archive (`Archive`: tournaments of champions
 already built, through `arena tournament --archive`) first plays it into ``RUNS/NAME/archive``.
@@ -62,8 +63,7 @@ class Archive:
     fighters' trajectories of every game; `matches.archive`). ``zoo:NAME`` entrants are the
     champions of the zoo being built (built by the recipes before this one), else the package's.
 
-    Colours alternate and each colour-swapped pair of games shares a seed; the env is mirror
-    symmetric, so the two games of a pair are the same game seen from the other side."""
+    Colours alternate and every game has a seed of its own (`matches.series`)."""
 
     matchups: tuple[tuple[str, str, int], ...]  #: (entrant, opponent, games)
     seed: int = 0  #: matchup i is a tournament seeded ``seed + i``
@@ -629,8 +629,29 @@ def evaluate(checkpoint: str, games: int, seed: int, env: dict, max_steps: int) 
         )
         for opp in ("random", "still")
     }
-    figures["eval"] = {"games": games, "seed": seed, "max_steps": max_steps, "greedy": True}
+    figures["eval"] = {
+        "games": games,
+        "seed": seed,
+        "max_steps": max_steps,
+        "greedy": True,
+        "seeds": "per-game",  # `matches.series.series_seeds`: every game on its own seed
+        "commit": _commit(),
+    }
     return figures
+
+
+def reevaluate(names: list[str] | None, args: argparse.Namespace) -> None:
+    """``--reevaluate``: play the zoo's champions (their shipped weights) again as `build`
+    evaluates them and rewrite their figures, ``eval.commit`` saying by which code; how they
+    were trained (``commit``, config, budget) stays as recorded."""
+    where = Path(args.zoo)
+    for c in zoo.champions(where):
+        if names and c.name not in names:
+            continue
+        figures = evaluate(str(c.path), args.games, c.seed + 1, c.env_config, args.max_steps)
+        c = dataclasses.replace(c, figures=figures)
+        zoo.write_entry(c, where)
+        print(f"{c.ref}: {c.headline()}", flush=True)
 
 
 def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
@@ -688,6 +709,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--zoo", default=str(zoo.folder()), help="the zoo folder to write")
     parser.add_argument("--resume", action="store_true", help="continue run directories")
     parser.add_argument("--set", action="append", default=[], help="extra override key=value")
+    parser.add_argument(
+        "--reevaluate",
+        action="store_true",
+        help="train nothing: play the zoo's champions again and rewrite their figures",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
@@ -695,6 +721,9 @@ def main(argv: list[str] | None = None) -> None:
     unknown = set(args.only or []) - known
     if unknown:
         parser.error(f"no recipe {', '.join(sorted(unknown))} (recipes: {', '.join(known)})")
+    if args.reevaluate:
+        reevaluate(args.only, args)
+        return
     for recipe in RECIPES:
         if args.only and recipe.name not in args.only:
             continue

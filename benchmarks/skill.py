@@ -9,9 +9,8 @@ The champions are the zoo's (`arena.zoo.champions`, played as ``zoo:NAME``) unle
 REF`` (repeatable; ``NAME=REF`` names one) says otherwise. All games are greedy, in the env's
 default configuration (the 2.5 m out-of-reach start, the full 1000-step limit): nothing here
 changes an env option. They are played as one round robin among the champions, `random` and
-`still`, ``--games`` games per pairing (colours alternate, every game on a seed of its own: not
-the tournament's colour-swapped pairs on one seed, which the mirror-symmetric env makes one
-game played twice by deterministic policies), by `matches.tournament.MatchRunner` in
+`still`, ``--games`` games per pairing (colours alternate, every game on a seed of its own,
+``game_seed(seed, pairing, game)``), by `matches.tournament.MatchRunner` in
 ``--workers`` processes with one torch thread each. With a single champion, it also plays
 ``--games`` games against its own copy, so that the between-champions figures have games to
 come from (labelled as such). Every figure below is computed from these games:
@@ -213,9 +212,9 @@ def play(
 ) -> list[list[MatchResult]]:
     """``games`` games per pairing, colours alternating, game ``g`` of pairing ``i`` on its own
     seed ``game_seed(seed, i, g)``, played by a `MatchRunner`; the results per pairing, in game
-    order. Not the tournament's series seeds (a colour-swapped pair on one seed): the env is
-    mirror symmetric, so two deterministic policies play the same game on both colours of one
-    seed, and 40 such games would be 20 games counted twice."""
+    order. These seeds were this benchmark's own while tournaments played each colour-swapped
+    pair on one seed (one game twice, for deterministic policies in the mirror-symmetric env);
+    they stay, so that its recorded figures replay."""
     jobs, first = [], 0
     for i, (a, b) in enumerate(pairs):
         series = pairing_jobs(
@@ -271,7 +270,7 @@ def benchmark(
     if not champions:
         raise ValueError("no champions: the zoo is empty and no --entrant was given")
     if games < 2:
-        raise ValueError(f"games must be >= 2 (colour-swapped pairs), got {games}")
+        raise ValueError(f"games must be >= 2 (both colours), got {games}")
     env = EnvSpec(ENTRY_POINT, {})  # the env's defaults, untouched
     clash = {c.name for c in champions} & set(BASELINES)
     if clash:

@@ -612,10 +612,11 @@ def pairing_jobs(
     first_index: int = 0,
     max_steps: int | None = None,
     meta: Mapping[str, Any] | None = None,
+    paired: bool = False,
 ) -> list[MatchJob]:
     """The games of one pairing as jobs, by the series rules of `matches.series`: colours
-    alternate and each colour-swapped pair shares a seed, so both sides see the same start and
-    side advantage cancels."""
+    alternate and each game has a seed of its own (``paired``: the older rule, each
+    colour-swapped pair on one seed, for a tournament stored with it)."""
     return [
         MatchJob(
             index=first_index + g,
@@ -627,7 +628,7 @@ def pairing_jobs(
             max_steps=max_steps,
             meta={**dict(meta or {}), "game": g},
         )
-        for g, s in enumerate(series_seeds(seed, games))
+        for g, s in enumerate(series_seeds(seed, games, paired=paired))
     ]
 
 
@@ -642,7 +643,7 @@ def play_pairing(
     names: tuple[str, str] = ("a", "b"),
 ) -> list[MatchResult]:
     """`matches.series.play_series` under its older name: `games` games between two live
-    policies, `policy_a` red in even games and blue in odd ones (each swapped pair on one seed)."""
+    policies, `policy_a` red in even games and blue in odd ones, each game on its own seed."""
     return play_series(
         env_fn_or_spec, policy_a, policy_b, games, seed=seed, max_steps=max_steps, names=names
     )

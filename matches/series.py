@@ -4,16 +4,17 @@
 hashes its integer keys into one 32-bit seed, so neighbouring keys (seed 0 and 1, game 3 and 4)
 give unrelated streams, with no prime arithmetic to keep apart. Keys must be non-negative.
 
-- a game of a series: ``game_seed(series_seed, game // 2)`` (`series_seeds`);
+- a game of a series: ``game_seed(series_seed, game)`` (`series_seeds`);
 - a tournament pairing: ``game_seed(tournament_seed, pairing_index)`` as its series seed;
 - one side's policy in a match: ``game_seed(match_seed, side)`` (side 0 plays A, 1 plays B).
 
-These are the rules tournaments have stored their match seeds by since the first schema, so a
-tournament interrupted before still resumes on the same games.
-
 **Colours.** Game ``g`` of a series gives A red when ``g`` is even and blue when it is odd
-(`colours`), and each colour-swapped pair of games (0 and 1, 2 and 3, ...) shares a seed, so both
-sides see the same start and a side advantage cancels over the pair.
+(`colours`), and every game has a seed of its own. The env's start is mirror symmetric (both
+fighters get the same seeded noise), so neither colour starts better placed, and two
+deterministic policies play the same game on both colours of one seed: a colour-swapped pair on
+one seed, the rule before, was one game counted twice. That rule (``game_seed(series_seed,
+game // 2)``, ``paired=True``) stays for tournaments stored with it, so that one interrupted
+before still resumes on the same games.
 
 `play_series` plays such a series between two live policies; `SeriesSummary` sums it up from A's
 side (what `arena eval` and the trainer's evaluation report).
@@ -43,10 +44,11 @@ def game_seed(*keys: int) -> int:
     return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
 
 
-def series_seeds(seed: int, games: int) -> list[int]:
-    """The seeds of a series' ``games`` games: colour-swapped pairs (0 and 1, 2 and 3, ...)
-    share ``game_seed(seed, pair)``."""
-    return [game_seed(seed, g // 2) for g in range(games)]
+def series_seeds(seed: int, games: int, *, paired: bool = False) -> list[int]:
+    """The seeds of a series' ``games`` games: game ``g`` on ``game_seed(seed, g)``. With
+    ``paired``, the older rule: colour-swapped pairs (0 and 1, 2 and 3, ...) share
+    ``game_seed(seed, g // 2)``."""
+    return [game_seed(seed, g // 2 if paired else g) for g in range(games)]
 
 
 def colours(game: int) -> tuple[str, str]:
@@ -183,7 +185,7 @@ def play_series(
     **play_match_kwargs: Any,
 ) -> list[MatchResult]:
     """Play ``games`` games of `policy_a` against `policy_b`, colours alternating (`colours`)
-    and each swapped pair on one seed (`series_seeds`); results in game order, ``index`` = game.
+    and each game on its own seed (`series_seeds`); results in game order, ``index`` = game.
 
     ``recorder(game)`` gives game ``game``'s recorder or .rrd path (None: not recorded);
     ``progress(result)`` hears of each game as it ends; other keywords (``max_steps``,

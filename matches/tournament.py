@@ -6,8 +6,8 @@ env's spaces, duplicate names, the database and the recording folder: one error 
 problem), then walks the bracket round by round:
 
 1. the bracket (`leaderboard.brackets`) gives the round's pairings from the results so far;
-2. each pairing becomes ``games`` `MatchJob`s (colours alternate, each swapped pair shares a
-   seed) with schedule indices that depend only on the bracket, never on timing;
+2. each pairing becomes ``games`` `MatchJob`s (colours alternate, each game on its own seed,
+   `matches.series`) with schedule indices that depend only on the bracket, never on timing;
 3. a `MatchRunner` plays them in worker processes and hands results back in schedule order;
 4. each result is written to the store (`leaderboard.store`), with both fighters' hits, blocks
    and falls, in one transaction together with its Elo update, so a tournament killed at any
@@ -370,7 +370,7 @@ class TournamentConfig:
     entrants: tuple[str, ...]  #: agent names or checkpoint paths, optionally "NAME=REF"
     env: EnvSpec  #: the env every game is played in
     format: str = "round-robin"  #: round-robin | single-elim | double-elim | swiss
-    games: int = 2  #: games per pairing; colours alternate, each swapped pair shares a seed
+    games: int = 2  #: games per pairing; colours alternate, each game on its own seed
     seed: int = 0  #: seeds the bracket and, through it, every game
     db: str = "arena.db"  #: SQLite league store
     name: str | None = None  #: tournament name in the store (None: a new dated one)
@@ -390,6 +390,9 @@ class TournamentConfig:
             "env": {"entry": self.env.entry, "config": dict(self.env.config)},
             "max_steps": self.max_steps,
             "rounds": self.rounds,
+            # A stored config without this key was played by the older rule (each
+            # colour-swapped pair on one seed) and resumes on it (`_paired_seeds`).
+            "seeds": "per-game",
         }
 
 
@@ -547,6 +550,8 @@ def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], b
     def same_settings(t) -> bool:
         seeding = t.config.get("seeding", [])
         key = json.loads(json.dumps(config.schedule_key(entrants, seeding), sort_keys=True))
+        if _paired_seeds(t):
+            del key["seeds"]
         return (t.format, t.seed, t.config) == (bracket_format, config.seed, key)
 
     existing = {t.name: t for t in store.tournaments()}
@@ -600,6 +605,12 @@ def _open_tournament(config, entrants, store, resume) -> tuple[Any, list[str], b
     return t, seeding, False
 
 
+def _paired_seeds(t) -> bool:
+    """Whether stored tournament `t` plays each colour-swapped pair on one seed: the rule of
+    the tournaments stored before every game had its own (`matches.series.series_seeds`)."""
+    return "seeds" not in t.config
+
+
 def _bracket(config: TournamentConfig, players: Sequence[str], ratings=None) -> Bracket:
     cls = BRACKET_FORMATS[config.format]
     options = {k: v for k, v in {"rounds": config.rounds}.items() if k in cls.options}
@@ -625,7 +636,7 @@ def _register_players(store: Any, entrants: Sequence[Entrant]) -> dict[str, int]
     return ids
 
 
-def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archive):
+def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archive, paired):
     """The round's jobs still to play, and the games already stored per pairing."""
     jobs, stored = [], {p.index: [] for p in pairings}
     for p in pairings:
@@ -638,6 +649,7 @@ def _round_jobs(config, bracket, pairings, by_name, done_rows, record_dir, archi
             first_index=p.index * config.games,
             max_steps=config.max_steps,
             meta={"pairing": p.index, "round": p.round, "stage": p.stage},
+            paired=paired,
         ):
             if job.index in done_rows:
                 stored[p.index].append(done_rows[job.index])
@@ -712,6 +724,7 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
     players = _register_players(store, entrants)
     names_of = {pid: name for name, pid in players.items()}
     t, seeding, resumed = _open_tournament(config, entrants, store, resume)
+    paired = _paired_seeds(t)
     done_rows = {m.schedule_index: m for m in store.matches(t.id)}
     bracket = _bracket(config, seeding)
     total = max(bracket.expected_games() * config.games, len(done_rows))
@@ -734,7 +747,7 @@ def _run(config, entrants, store, resume, progress, runner) -> TournamentSummary
     try:
         while (pairings := bracket.next_round()) is not None:
             jobs, stored = _round_jobs(
-                config, bracket, pairings, by_name, done_rows, record_dir, archive
+                config, bracket, pairings, by_name, done_rows, record_dir, archive, paired
             )
             games = {
                 i: [

@@ -93,10 +93,10 @@ def test_blocks_are_credited_to_the_target():
     assert r.hits == {"red": 0, "blue": 0} and r.draw
 
 
-def test_pairing_plays_both_colours_on_the_same_start():
+def test_pairing_plays_both_colours_each_game_on_its_own_seed():
     jobs = pairing_jobs(Entrant.parse("random"), Entrant.parse("still"), seed=3, env=SPEC, games=4)
     assert [j.a_colour for j in jobs] == ["red", "blue", "red", "blue"]
-    assert jobs[0].seed == jobs[1].seed != jobs[2].seed == jobs[3].seed
+    assert [j.seed for j in jobs] == series_seeds(3, 4) and len({j.seed for j in jobs}) == 4
     assert [j.index for j in jobs] == [0, 1, 2, 3]
     results = play_pairing(env_fn(), Chaser(), Still(), seed=3, names=("chaser", "still"))
     assert [(r.a_colour, r.b_colour) for r in results] == [("red", "blue"), ("blue", "red")]
@@ -109,8 +109,29 @@ def test_the_seeding_rule_is_pinned():
     # this rule would give an interrupted tournament other games than it started with.
     assert game_seed(0, 0) == 2968811710 and game_seed(3, 1) == 457190280
     assert game_seed(game_seed(11, 4), 1) == 4129472439  # tournament seed 11, pairing 4, game 2
-    assert series_seeds(3, 4) == [game_seed(3, 0)] * 2 + [game_seed(3, 1)] * 2
+    assert series_seeds(3, 3) == [game_seed(3, 0), game_seed(3, 1), game_seed(3, 2)]
+    # the older rule, each colour-swapped pair on one seed, as tournaments stored by it resume
+    assert series_seeds(3, 4, paired=True) == [game_seed(3, 0)] * 2 + [game_seed(3, 1)] * 2
     assert [colours(g) for g in range(3)] == [("red", "blue"), ("blue", "red"), ("red", "blue")]
+
+
+def test_a_series_between_deterministic_policies_plays_distinct_games():
+    # The swordfight start is mirror symmetric (both fighters get the same seeded noise): on one
+    # seed, two deterministic policies play the same game on either colour, so colour-swapped
+    # pairs on one seed counted each game twice.
+    from arena.env.swordfight_v0 import parallel_env
+
+    results = play_series(parallel_env, Still(21), Still(21), 2, seed=0, max_steps=10)
+    assert results[0].seed != results[1].seed
+    assert results[0].returns["red"] != results[1].returns["blue"]
+    paired = [
+        play_match(
+            parallel_env, Still(21), Still(21), seed=results[0].seed, a_colour=c, max_steps=10
+        )
+        for c in ("red", "blue")
+    ]
+    # one game, seen from each side (to rounding: the physics' order of bodies differs)
+    assert paired[0].returns["red"] == pytest.approx(paired[1].returns["blue"], rel=1e-9)
 
 
 def test_series_summary_is_the_series_from_a_side():
@@ -136,7 +157,7 @@ def test_series_summary_is_the_series_from_a_side():
     assert s.steps_per_game == np.mean([r.steps for r in results])
     assert s.end_reasons == {"hits_to_win": 4}
     assert s.to_dict()["win_rate"] == 1.0
-    firsts = sorted(r.first_hit[r.a_colour] for r in results)
+    firsts = [r.first_hit[r.a_colour] for r in results]
     assert all(1 <= f <= r.steps for f, r in zip(firsts, results, strict=True))
     assert s.median_first_hit_step == np.median(firsts) and s.lost_by_fall == 0.0
     assert all(r.first_hit[r.b_colour] is None for r in results)  # still never hits
@@ -221,11 +242,11 @@ def test_archive_round_trip(tmp_path):
 
 
 def test_swordfight_match_is_deterministic_and_swaps_colours():
-    spec = EnvSpec("arena.swordfight_v0", {"max_steps": 30})
+    spec = EnvSpec("arena.swordfight_v0", {"max_steps": 20})  # random falls after about 25
     jobs = pairing_jobs(Entrant.parse("random"), Entrant.parse("still"), seed=5, env=spec)
     first = [run_job(j) for j in jobs]
     assert [r.a_colour for r in first] == ["red", "blue"]
-    assert all(r.steps == 30 and r.end_reason == "time_limit" and r.forfeit is None for r in first)
+    assert all(r.steps == 20 and r.end_reason == "time_limit" and r.forfeit is None for r in first)
     assert [run_job(j) for j in reversed(jobs)][::-1] == first  # order in a worker is irrelevant
 
 

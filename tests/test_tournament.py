@@ -133,6 +133,33 @@ def test_resume_after_an_exception_plays_every_index_exactly_once(tmp_path):
     assert again.played == 0 and len(stored(cfg.db)) == 6
 
 
+def test_every_game_has_its_own_seed_and_an_older_tournament_resumes_on_its_pairs(tmp_path):
+    cfg = config(tmp_path)
+    run_tournament(cfg)
+    assert len({m.seed for m in stored(cfg.db)}) == 6
+    # A tournament stored before (its config without "seeds") played each colour-swapped pair
+    # on one seed, and resumes on that rule: the games it started with.
+    old = config(tmp_path / "old")
+
+    def stop_after_3(done, total, result):
+        if done == 3 and result is not None:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_tournament(old, progress=stop_after_3)
+    con = sqlite3.connect(old.db)
+    with con:
+        (text,) = con.execute("SELECT config FROM tournaments").fetchone()
+        stored_config = json.loads(text)
+        del stored_config["seeds"]
+        con.execute("UPDATE tournaments SET config = ?", (json.dumps(stored_config),))
+    con.close()
+    assert run_tournament(old, resume=True).played == 3
+    seeds = [m.seed for m in stored(old.db)]
+    assert seeds[:3] == [m.seed for m in stored(cfg.db)][:3]
+    assert seeds[3] == seeds[2] and seeds[5] == seeds[4]  # pairs 1 and 2 on one seed each
+
+
 def test_resume_after_sigkill(tmp_path):
     cfg = config(tmp_path, env=EnvSpec("toy_tag", {"max_steps": 30, "step_delay": 0.01}))
     script = (

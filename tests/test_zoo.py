@@ -230,6 +230,13 @@ def test_build_zoo_trains_evaluates_ships_and_resumes(tmp_path, monkeypatch):
     [c2] = zoo.champions(tmp_path / "zoo")
     assert c2.env_steps == 128 and read(c2.path)["steps"] == 128
     assert c2.cpu_seconds > c.cpu_seconds
+    # --reevaluate plays the shipped weights again and rewrites the figures, nothing else
+    build_zoo.main(
+        ["--reevaluate", "--games", "4", "--max-steps", "20", "--zoo", str(tmp_path / "zoo")]
+    )
+    [c3] = zoo.champions(tmp_path / "zoo")
+    assert c3.figures["random"]["games"] == 4 and c3.figures["eval"]["seeds"] == "per-game"
+    assert dataclasses.replace(c3, figures=c2.figures) == c2
     # The zoo holds a play-only copy; the run keeps the full checkpoint --resume went on from.
     latest = tmp_path / "runs" / "ppo" / "checkpoints" / "latest.pt"
     shipped, full = read(c2.path), read(latest)
