@@ -616,8 +616,11 @@ def train(
     return trainer
 
 
-def evaluate(checkpoint: str, games: int, seed: int, env: dict, max_steps: int) -> dict:
-    """Greedy games against each baseline: ``{"random": report, "still": report, "eval": how}``."""
+def evaluate(
+    checkpoint: str, games: int, seed: int, env: dict, max_steps: int, commit: str
+) -> dict:
+    """Greedy games against each baseline: ``{"random": report, "still": report, "eval": how}``
+    (``commit``: the code that played them)."""
     figures: dict = {
         opp: evaluate_checkpoint(
             checkpoint,
@@ -635,7 +638,7 @@ def evaluate(checkpoint: str, games: int, seed: int, env: dict, max_steps: int) 
         "max_steps": max_steps,
         "greedy": True,
         "seeds": "per-game",  # `matches.series.series_seeds`: every game on its own seed
-        "commit": _commit(),
+        "commit": commit,
     }
     return figures
 
@@ -644,11 +647,13 @@ def reevaluate(names: list[str] | None, args: argparse.Namespace) -> None:
     """``--reevaluate``: play the zoo's champions (their shipped weights) again as `build`
     evaluates them and rewrite their figures, ``eval.commit`` saying by which code; how they
     were trained (``commit``, config, budget) stays as recorded."""
-    where = Path(args.zoo)
+    where, commit = Path(args.zoo), _commit()  # before the first entry makes the manifest dirty
     for c in zoo.champions(where):
         if names and c.name not in names:
             continue
-        figures = evaluate(str(c.path), args.games, c.seed + 1, c.env_config, args.max_steps)
+        figures = evaluate(
+            str(c.path), args.games, c.seed + 1, c.env_config, args.max_steps, commit
+        )
         c = dataclasses.replace(c, figures=figures)
         zoo.write_entry(c, where)
         print(f"{c.ref}: {c.headline()}", flush=True)
@@ -668,7 +673,9 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         data = json.loads((run_dir / ARCHIVE_FILE).read_text())
         used = {k: used[k] + data[k] for k in ("cpu_seconds", "wall_seconds")}
         data["online_steps"] = int(trainer.trainer_state.get("online_steps", 0))
-    figures = evaluate(str(trainer.run.latest), args.games, cfg.seed + 1, cfg.env, args.max_steps)
+    figures = evaluate(
+        str(trainer.run.latest), args.games, cfg.seed + 1, cfg.env, args.max_steps, commit
+    )
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
     file = f"{recipe.name}.pt"
