@@ -534,6 +534,18 @@ def champions_from(refs: Sequence[str] | None) -> list[Entrant]:
     return [Entrant.parse(zoo.entrant(t)) for t in texts]
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo): the same weights and seeds can play other games on
+    another CPU, whose math kernels round differently (docs/benchmarks.md, "Skill benchmark")."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def _commit() -> str:
     try:
         return subprocess.run(
@@ -588,7 +600,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     report["wall_s"] = round(time.perf_counter() - t0, 1)
     report["command"] = "python benchmarks/skill.py " + " ".join(argv or sys.argv[1:])
     report["commit"] = _commit()
-    report["machine"] = f"{platform.machine()}, {os.cpu_count()} CPUs"
+    report["machine"] = f"{_cpu_model()}, {platform.machine()}, {os.cpu_count()} CPUs"
     table = markdown(report)
     report["all_met"] = _all_met(report)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
