@@ -325,7 +325,11 @@ RECIPES: tuple[Recipe, ...] = (
     # that run falls as often; so did a quarter of each sample from the demonstrations rather
     # than half, and DDPG's two settings together. Every SAC policy probed falls in about 7% of
     # its games against `still` (`benchmarks/falls.py`, 62 of 880), so 40 games meet the 5%
-    # limit about one time in two ("Trials of session 20").
+    # limit about one time in two ("Trials of session 20"). Each of two settings alone left it
+    # there (the penalty for going down doubled to 6 in the training env, as zoo:ppo's `STEADY`:
+    # 3 falls in 80; the behaviour term at 60: 4); the two together fell in 1 of 80 and none of
+    # its build's 40 games or the skill benchmark's 40, and it beats zoo:ppo 28-0-12: zoo:sac
+    # ("Trials of session 21").
     Recipe(
         "sac",
         "sac",
@@ -336,7 +340,8 @@ RECIPES: tuple[Recipe, ...] = (
             "agent.init_std=0.012",
             "agent.target_entropy=-63",
             "agent.alpha_init=0.001",
-            "agent.action_l2=30",
+            "agent.action_l2=60",
+            "env.rewards.knockdown=6",
             *TAUGHT_OFF_POLICY,
             *STRIKING_LEAGUE,
             *GUARD_HOLD,
