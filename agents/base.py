@@ -89,6 +89,16 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     return torch.device(device)
 
 
+def rng_devices(*devices: str | torch.device | None) -> list[int]:
+    """The CUDA devices that a `torch.random.fork_rng` around `torch.manual_seed` must save and
+    restore: every one where CUDA is in use (one of `devices`, or initialised already), since
+    `manual_seed` reseeds them all; none elsewhere, so that a CPU process never starts CUDA."""
+    import torch
+
+    cuda = any(d is not None and torch.device(d).type == "cuda" for d in devices)
+    return list(range(torch.cuda.device_count())) if cuda or torch.cuda.is_initialized() else []
+
+
 class Policy(abc.ABC):
     """Maps a batch of observations to a batch of actions in [-1, 1]."""
 

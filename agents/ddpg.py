@@ -34,6 +34,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
+from agents.base import rng_devices
 from agents.nets import DeterministicPolicy, ObsEncoder, mlp
 from agents.off_policy import (
     OFF_POLICY_SEARCH_SPACE,
@@ -126,7 +127,7 @@ class DDPGAgent(OffPolicyAgent):
         cfg = self.config
         act_dim = action_dim_of(action_space)
 
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=rng_devices(self.device)):
             torch.manual_seed(seed)
             actor_net = DeterministicActor(observation_space, act_dim, cfg).to(self.device)
             init_output_layer(actor_net.head, cfg.actor_init)

@@ -53,7 +53,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import DTLoss
 
-from agents.base import FineTunable, Observation, Policy, Teacher
+from agents.base import FineTunable, Observation, Policy, Teacher, rng_devices
 from agents.datasets import TrajectoryDataset, TrajectoryWriter
 from agents.nets import ObsEncoder, obs_to_torch
 
@@ -201,7 +201,7 @@ class DecisionTransformerAgent(FineTunable):
         super().__init__(observation_space, action_space, config, device=device, seed=seed)
         cfg = self.config
         self.action_dim = int(np.prod(action_space.shape))
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=rng_devices(self.device)):
             torch.manual_seed(seed)
             self.net = DecisionTransformerNet(observation_space, self.action_dim, cfg)
         self.net.to(self.device)

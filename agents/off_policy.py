@@ -193,8 +193,7 @@ class FrameReplay:
         if hi == lo:
             raise RuntimeError("the replay buffer is empty")
         size = (batch_size or self.batch_size,)
-        gen = self.generator
-        return self._gather(lo + torch.randint(hi - lo, size, generator=gen, device=gen.device))
+        return self._gather(lo + torch.randint(hi - lo, size, generator=self.generator))
 
     def __getitem__(self, index) -> TensorDictBase:
         """Transitions by position among the sampleable ones, oldest first (``replay[:]``)."""
@@ -215,8 +214,9 @@ def make_replay_buffer(
     capacity: int, batch_size: int, device: torch.device, seed: int
 ) -> tuple[FrameReplay, torch.Generator]:
     """Uniform replay (torchrl's prioritized buffer needs the C++ extension, absent here) and the
-    generator its sampler draws from (on the storage's device, as `torch.randint` requires)."""
-    rng = torch.Generator(device=device).manual_seed(seed)
+    generator its sampler draws from: on the CPU whatever the storage's device, so that a
+    checkpoint's sampler state is the same on every device (the indices move to the storage)."""
+    rng = torch.Generator().manual_seed(seed)
     return FrameReplay(capacity, batch_size, device, rng), rng
 
 

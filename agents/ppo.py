@@ -47,7 +47,7 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives.value import GAE
 
-from agents.base import Agent, Policy, Teacher
+from agents.base import Agent, Policy, Teacher, rng_devices
 from agents.errors import ConfigError
 from agents.nets import (
     LOG_PROB_KEY,
@@ -309,7 +309,7 @@ class PPOAgent(Agent):
         super().__init__(observation_space, action_space, config, device=device, seed=seed)
         config = self.config
         action_dim = int(np.prod(action_space.shape))
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=rng_devices(self.device)):
             torch.manual_seed(seed)
             actor, critic = self._make_networks(observation_space, action_dim, config)
         self.actor, self.critic = actor.to(self.device), critic.to(self.device)

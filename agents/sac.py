@@ -48,6 +48,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
+from agents.base import rng_devices
 from agents.errors import ConfigError
 from agents.nets import (
     ObsEncoder,
@@ -337,7 +338,7 @@ class SACAgent(OffPolicyAgent):
         def encoder() -> ObsEncoder:
             return ObsEncoder(observation_space, cfg.encoder_dim, cfg.normalize_obs)
 
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=rng_devices(self.device)):
             torch.manual_seed(seed)
             actor_net = GaussianActorNet(encoder(), act_dim, cfg.hidden, cfg.init_std)
             actor_net = actor_net.to(self.device)
@@ -370,7 +371,7 @@ class SACAgent(OffPolicyAgent):
                 action_l2=cfg.action_l2,
                 behaviour_on_own_rows=cfg.behaviour_on_own_rows,
                 q_normalize=cfg.q_normalize,
-            )
+            ).to(self.device)  # the networks are there already; log_alpha joins them
             actor_params = list(actor_net.head.parameters())
             critic_params = [*actor_net.encoder.parameters(), *twin.parameters()]
             self._update_targets = partial(self.loss_module.update_targets, cfg.tau)

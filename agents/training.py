@@ -11,7 +11,9 @@ list of env factories, a torchrl `MultiAsyncCollector` runs one collector proces
 each with a copy of the policy, and they keep collecting while this process learns; after every
 update the new weights (and normaliser buffers) are pushed to them with
 ``update_policy_weights_()``. Batches then come from the policy one update behind, which PPO's
-clipped ratio against the stored behaviour log-probabilities is built for.
+clipped ratio against the stored behaviour log-probabilities is built for. A learner on a GPU
+acts there in this process (the collector moves observations to it and actions back to the
+CPU envs); collector processes act with CPU copies of its policy.
 
 Sampling uses torch's global generator; `train` and `evaluate` run inside
 ``torch.random.fork_rng`` seeded with ``seed``, so they are reproducible and leave the caller's
@@ -36,7 +38,7 @@ from torchrl.data.utils import numpy_to_torch_dtype_dict
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from agents.base import Agent
+from agents.base import Agent, rng_devices
 
 log = logging.getLogger(__name__)
 
@@ -108,8 +110,14 @@ def train(
         # Our policies read the env's keys only; they need no InitTracker or other transform.
         auto_register_policy_transforms=False,
     )
+    if agent.device.type != "cpu":
+        # The envs step on the CPU. Here the collector moves each observation to the learner's
+        # device and the action back; a collector process (or Ray actor) acts with a CPU copy
+        # of the policy, which `update_policy_weights_` refreshes after every update.
+        acting = torch.device("cpu") if remote else agent.device
+        options.update(policy_device=acting, env_device="cpu", storing_device="cpu")
     policy = agent.collector_policy(explore=True)
-    with torch.random.fork_rng(devices=[] if remote else _cuda_devices(env)):
+    with torch.random.fork_rng(devices=rng_devices(agent.device, None if remote else env.device)):
         torch.manual_seed(seed)
         if remote and ray is not None:
             collector = _ray_collector(list(env), policy, options, ray)
@@ -192,11 +200,6 @@ def _ray_collector(
     return collector
 
 
-def _cuda_devices(env: EnvBase) -> list[int]:
-    dev = env.device
-    return [dev.index or 0] if dev is not None and dev.type == "cuda" else []
-
-
 @torch.no_grad()
 def evaluate(
     agent_or_policy: Agent | Callable[[TensorDictBase], TensorDictBase],
@@ -212,17 +215,18 @@ def evaluate(
     tensordict module. On a batched env each sub-env contributes its first
     ``ceil(episodes / N)`` episodes, so short episodes are not over-represented.
     """
-    policy = (
-        agent_or_policy.collector_policy(explore=False)
-        if isinstance(agent_or_policy, Agent)
-        else agent_or_policy
-    )
+    if isinstance(agent_or_policy, Agent):
+        policy, device = agent_or_policy.collector_policy(explore=False), agent_or_policy.device
+    else:
+        policy, device = agent_or_policy, env.device or torch.device("cpu")
+        if isinstance(policy, torch.nn.Module):
+            device = next((p.device for p in policy.parameters()), device)
     n_envs = max(1, env.batch_size.numel())
     per_env = math.ceil(episodes / n_envs)
     returns: list[list[float]] = [[] for _ in range(n_envs)]
     acc = torch.zeros(n_envs)
     with (
-        torch.random.fork_rng(devices=_cuda_devices(env)),
+        torch.random.fork_rng(devices=rng_devices(device, env.device)),
         set_exploration_type(ExplorationType.DETERMINISTIC),
     ):
         if seed is not None:
@@ -230,7 +234,10 @@ def evaluate(
             env.set_seed(seed)
         td = env.reset()
         for _ in range(max_steps):
-            td = policy(td)
+            if device.type == "cpu" or td.device == device:
+                td = policy(td)
+            else:  # the policy is on a GPU, the env elsewhere: the action goes back there
+                td.set("action", policy(td.to(device)).get("action").to(td.device or "cpu"))
             td, td_next = env.step_and_maybe_reset(td)
             acc += td["next", "reward"].reshape(n_envs).float().cpu()
             done = td["next", "done"].reshape(n_envs).cpu()

@@ -200,8 +200,10 @@ def _load_checkpoint(path: str, observation_space: Any, action_space: Any) -> An
     if key not in _CHECKPOINT_CACHE:
         from agents.checkpoint import load  # torch: only when a checkpoint plays
 
+        # On the CPU on every machine: a game asks for one action at a time, and a GPU in each
+        # worker process would cost a CUDA context per process for no speed.
         _CHECKPOINT_CACHE[key] = load(
-            path, observation_space=observation_space, action_space=action_space
+            path, observation_space=observation_space, action_space=action_space, device="cpu"
         )
     return _CHECKPOINT_CACHE[key]
 

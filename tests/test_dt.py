@@ -234,7 +234,8 @@ def test_save_load_same_actions(tmp_path, reach_dataset):
 
 
 @pytest.mark.slow
-def test_learns_reach_from_mixed_dataset(reach_dataset):
+@pytest.mark.learning
+def test_learns_reach_from_mixed_dataset(reach_dataset, device):
     """Conditioned on the dataset's best return, DT acts like the scripted controller; on a low
     return, like the noisy behaviour. Returns are negative distances, so scores are normalised:
     0 = uniform random policy, 1 = the best (noise-free) behaviour in the dataset."""
@@ -242,7 +243,7 @@ def test_learns_reach_from_mixed_dataset(reach_dataset):
     eps = np.array([reach_dataset.episode_info(i)["meta"]["eps"] for i in range(len(returns))])
     best_behaviour, noisiest = returns[eps == 0].mean(), returns[eps == 1].mean()
     agent = DecisionTransformerAgent(
-        reach_dataset.observation_space, reach_dataset.action_space, LEARN, device="cpu"
+        reach_dataset.observation_space, reach_dataset.action_space, LEARN, device=device
     )
     agent.fit(reach_dataset, steps=500)
 
@@ -322,7 +323,8 @@ def test_fit_mixes_offline_and_online_windows(tmp_path):
 
 
 @pytest.mark.slow
-def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
+@pytest.mark.learning
+def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path, device):
     """With no offline data at all, a DT that plays ReachEnv with exploration noise and trains
     on its own episodes (`finetune_round`: hindsight returns-to-go, a target return that follows
     the best one reached) learns to go to the target. Mean return ("progress" reward): uniform
@@ -330,7 +332,7 @@ def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
     If the online episodes were not trained on, or the target stayed put, it stays near -0.1."""
     env = ReachEnv(1)
     config = replace(LEARN, explore_std=0.5)
-    agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device="cpu")
+    agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device=device)
     agent.best_return = 0.0  # nothing played yet: ask for no progress
     untrained = play_reach(agent.policy(), 200, seed=123, explore=False)[1]
     with TrajectoryWriter(tmp_path, env.observation_space, env.action_space) as writer:
@@ -344,7 +346,8 @@ def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path):
     assert trained >= 0.3, (untrained, trained)
 
 
-def test_a_teacher_relabels_the_online_episodes_dagger(tmp_path):
+@pytest.mark.learning
+def test_a_teacher_relabels_the_online_episodes_dagger(tmp_path, device):
     """Two online rounds (200 updates each) from scratch: alone the DT stays near random (about
     0.07, "progress" reward); with the optimal policy as its teacher, whose actions on the
     states it visited replace its own (`set_teacher`, DAgger), it reaches the optimum (about
@@ -354,7 +357,7 @@ def test_a_teacher_relabels_the_online_episodes_dagger(tmp_path):
     for taught in (False, True):
         config = replace(LEARN, explore_std=0.5)
         agent = DecisionTransformerAgent(
-            env.observation_space, env.action_space, config, device="cpu"
+            env.observation_space, env.action_space, config, device=device
         )
         agent.best_return = 0.0
         if taught:

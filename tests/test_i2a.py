@@ -27,8 +27,10 @@ SMALL = I2AConfig(
 )
 
 
-def _agent(env: ReachEnv, config: I2AConfig = SMALL, seed: int = 0) -> I2AAgent:
-    return I2AAgent(env.observation_space, env.action_space, config, device="cpu", seed=seed)
+def _agent(
+    env: ReachEnv, config: I2AConfig = SMALL, seed: int = 0, device: str = "cpu"
+) -> I2AAgent:
+    return I2AAgent(env.observation_space, env.action_space, config, device=device, seed=seed)
 
 
 def _trained(config: I2AConfig = SMALL, batches: int = 2, image: bool = False) -> I2AAgent:
@@ -182,10 +184,11 @@ def test_save_load_after_training_restores_counters_and_optimisers(tmp_path):
 
 
 @pytest.mark.slow
-def test_i2a_learns_reach():
+@pytest.mark.learning
+def test_i2a_learns_reach(device):
     """Random policy about -52, target-blind about -38, optimal about -5 (see agents.toy)."""
     env = ReachEnv(num_envs=16, seed=0)
-    agent = _agent(env, I2AConfig())
+    agent = _agent(env, I2AConfig(), device=device)
     train(agent, env, total_frames=40_960, frames_per_batch=1024, seed=0)
     score = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
     assert score > COMPETENT_RETURN, score

@@ -41,7 +41,7 @@ LAYOUT_OPTIONS = {
 }
 
 
-def make_agent(algo: str, env: ReachEnv, seed: int = 0, **overrides):
+def make_agent(algo: str, env: ReachEnv, seed: int = 0, device: str = "cpu", **overrides):
     if algo in LAYOUT_OPTIONS:
         algo, overrides = "sac", {**LAYOUT_OPTIONS[algo], **overrides}
     cls, config_cls = ALGOS[algo]
@@ -49,7 +49,7 @@ def make_agent(algo: str, env: ReachEnv, seed: int = 0, **overrides):
         env.observation_space,
         env.action_space,
         config_cls(**{**SMALL, **overrides}),
-        device="cpu",
+        device=device,
         seed=seed,
     )
 
@@ -551,11 +551,13 @@ def learn(agent, frames: int) -> float:
 
 
 @pytest.mark.parametrize("q_normalize", [False, True])
-def test_ddpg_learns_reach(q_normalize):
+@pytest.mark.learning
+def test_ddpg_learns_reach(q_normalize, device):
     env = ReachEnv(num_envs=16)
     agent = make_agent(
         "ddpg",
         env,
+        device=device,
         q_normalize=q_normalize,
         hidden=(64, 64),
         encoder_dim=64,
@@ -576,11 +578,13 @@ def test_ddpg_learns_reach(q_normalize):
     [{}, {"backup_entropy": False}, {"critic_layer_norm": True}],
     ids=["soft-q", "no-entropy-backup", "critic-layer-norm"],
 )
-def test_sac_learns_reach(options):
+@pytest.mark.learning
+def test_sac_learns_reach(options, device):
     env = ReachEnv(num_envs=16)
     agent = make_agent(
         "sac",
         env,
+        device=device,
         **options,
         hidden=(64, 64),
         encoder_dim=64,
@@ -597,7 +601,8 @@ def test_sac_learns_reach(options):
 
 
 @pytest.mark.slow
-def test_sac_learns_reach_from_pixels():
+@pytest.mark.learning
+def test_sac_learns_reach_from_pixels(device):
     """The target is only in the image, so beating the best blind policy needs the shared
     encoder, which only the critic loss trains (the actor reads it with the gradient stopped).
 
@@ -610,6 +615,7 @@ def test_sac_learns_reach_from_pixels():
     agent = make_agent(
         "sac",
         env,
+        device=device,
         hidden=(64, 64),
         encoder_dim=64,
         batch_size=128,

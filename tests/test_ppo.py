@@ -261,21 +261,23 @@ def test_save_load_after_training_restores_counters_and_optimiser(tmp_path):
 # -- learns a toy task ------------------------------------------------------------------------
 
 
-def test_ppo_learns_reach():
+@pytest.mark.learning
+def test_ppo_learns_reach(device):
     """Random policy about -52, target-blind about -38, optimal about -5 (see agents.toy)."""
     env = ReachEnv(num_envs=16, seed=0)
-    agent = PPOAgent(env.observation_space, env.action_space, device="cpu", seed=0)
+    agent = PPOAgent(env.observation_space, env.action_space, device=device, seed=0)
     train(agent, env, total_frames=40_960, frames_per_batch=1024, seed=0)
     score = evaluate(agent, ReachEnv(num_envs=64, seed=1), episodes=128)
     assert score > COMPETENT_RETURN, score
 
 
-def test_ppo_learns_reach_with_collector_processes():
+@pytest.mark.learning
+def test_ppo_learns_reach_with_collector_processes(device):
     """Two collector processes keep stepping while this one learns. The episodes they collect
     must improve too: with stale weights in the workers they would stay at random's -52."""
     factories = [partial(ReachEnv, num_envs=8, seed=s) for s in (0, 1)]
     env = ReachEnv(num_envs=2)
-    agent = PPOAgent(env.observation_space, env.action_space, device="cpu", seed=0)
+    agent = PPOAgent(env.observation_space, env.action_space, device=device, seed=0)
     metrics = train(agent, factories, total_frames=40_960, frames_per_batch=1024, seed=0)
     assert agent.steps == 40_960
     collected = np.mean([m["train/episode_return"] for m in metrics[-4:]])
@@ -284,13 +286,14 @@ def test_ppo_learns_reach_with_collector_processes():
 
 
 @pytest.mark.parametrize("cls", [PPOAgent, I2AAgent])
-def test_a_teacher_kickstarts_reach_in_a_budget_too_small_without_it(cls):
+@pytest.mark.learning
+def test_a_teacher_kickstarts_reach_in_a_budget_too_small_without_it(cls, device):
     """4,096 env steps: PPO and I2A-PPO alone stay near random's -52; pulled towards the
     optimal policy's actions (`set_teacher`) they reach a competent return (-10 and -9)."""
     scores = {}
     for taught in (False, True):
         env = ReachEnv(num_envs=16, seed=0)
-        agent = cls(env.observation_space, env.action_space, device="cpu", seed=0)
+        agent = cls(env.observation_space, env.action_space, device=device, seed=0)
         if taught:
             agent.set_teacher(lambda obs: ((obs[:, 2:] - obs[:, :2]) / SPEED).clamp(-1, 1))
         metrics = train(agent, env, total_frames=4096, frames_per_batch=1024, seed=0)
@@ -305,7 +308,8 @@ def test_distill_loss_is_the_kl_between_gaussians_of_one_std():
     assert float(distill_loss(loc, teacher, scale)) == pytest.approx(0.5)
 
 
-def test_ppo_learns_reach_from_pixels():
+@pytest.mark.learning
+def test_ppo_learns_reach_from_pixels(device):
     """The target is only in the image: beating the best blind policy needs the CNN.
 
     Progress reward, random about 0.01, blind about 0.30, optimal about 0.97; this config reached
@@ -314,7 +318,7 @@ def test_ppo_learns_reach_from_pixels():
     kw = {"image": True, "reward": "progress"}
     env = ReachEnv(num_envs=16, seed=0, **kw)
     config = PPOConfig(epochs=4, minibatch_size=512, lr=1e-3)
-    agent = PPOAgent(env.observation_space, env.action_space, config, device="cpu", seed=0)
+    agent = PPOAgent(env.observation_space, env.action_space, config, device=device, seed=0)
     train(agent, env, total_frames=32_768, frames_per_batch=1024, seed=0)
     score = evaluate(agent, ReachEnv(num_envs=64, seed=1, **kw), episodes=128)
     blind = blind_return(episodes=128, num_envs=64, seed=1, **kw)  # about 0.30

@@ -84,6 +84,7 @@ def evaluate_checkpoint(
                 checkpoint,
                 observation_space=gym_env.observation_space,
                 action_space=gym_env.action_space,
+                device="cpu",  # one env, one action at a time
             )
         except (CheckpointError, FileNotFoundError) as exc:
             raise EvalError(str(exc)) from None
@@ -106,7 +107,9 @@ def evaluate_checkpoint(
     dt = probe.dt  # seconds per env step
     probe.close()
     try:
-        learner = load(checkpoint, observation_space=obs_space, action_space=act_space).policy()
+        learner = load(
+            checkpoint, observation_space=obs_space, action_space=act_space, device="cpu"
+        ).policy()
         opp = load_policy(Entrant.parse(resolve(opponent)), obs_space, act_space, seed=seed)
     except (CheckpointError, FileNotFoundError, KeyError) as exc:
         raise EvalError(str(exc)) from None
