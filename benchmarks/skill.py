@@ -181,6 +181,15 @@ def bout_figures(results: Sequence[MatchResult]) -> dict[str, Any]:
     }
 
 
+def side_blocks(results: Sequence[MatchResult], name: str) -> dict[str, Any]:
+    """Of the blade contacts on `name` in `results`: its blocks, the hits it took and the share
+    its shield took (None without a contact): one side of `bout_figures`' block share."""
+    blocks = sum(r.blocks[_sides(r, name)[0]] for r in results)
+    taken = sum(r.hits[_sides(r, name)[1]] for r in results)
+    contacts = blocks + taken
+    return {"blocks": blocks, "hits_taken": taken, "share": blocks / contacts if contacts else None}
+
+
 def _count(items) -> dict[str, int]:
     out: dict[str, int] = {}
     for x in items:
@@ -343,7 +352,7 @@ def benchmark(
     for a, b in champion_pairs:
         copy = b == a + COPY_SUFFIX
         label = f"{a} vs its own copy (the only champion)" if copy else f"{a} vs {b}"
-        bouts.append(_bout_row(label, by_pair[(a, b)], copy=copy))
+        bouts.append(_bout_row(label, by_pair[(a, b)], copy=copy, sides=(a, b)))
     if len(champion_pairs) > 1:
         pooled = [r for p in champion_pairs for r in by_pair[p]]
         bouts.append(_bout_row("all champion pairs", pooled, copy=False))
@@ -369,9 +378,11 @@ def benchmark(
     }
 
 
-def _bout_row(label: str, results: Sequence[MatchResult], *, copy: bool) -> dict[str, Any]:
+def _bout_row(
+    label: str, results: Sequence[MatchResult], *, copy: bool, sides: Sequence[str] = ()
+) -> dict[str, Any]:
     f = bout_figures(results)
-    return {
+    row = {
         "pair": label,
         "against_own_copy": copy,
         "games": f["games"],
@@ -380,6 +391,9 @@ def _bout_row(label: str, results: Sequence[MatchResult], *, copy: bool) -> dict
         "block_share": figure("block_share", f["block_share"], blocks=f["blocks"], hits=f["hits"]),
         "end_reasons": f["end_reasons"],
     }
+    if sides:  # whose shield: each fighter's part of the pair's blocks
+        row["block_share"]["by_champion"] = {n: side_blocks(results, n) for n in sides}
+    return row
 
 
 # -- robustness --------------------------------------------------------------------------------
@@ -493,13 +507,10 @@ def markdown(report: Mapping[str, Any]) -> str:
         row("games ended by hits", who, "share", b["ended_by_hits"])
         row("games where both land a hit", who, "share", b["both_hit"])
         f = b["block_share"]
-        row(
-            "blade contacts on a champion blocked",
-            who,
-            "share",
-            f,
-            f"{f['blocks']} blocks, {f['hits']} hits",
-        )
+        extra = f"{f['blocks']} blocks, {f['hits']} hits"
+        for name, side in f.get("by_champion", {}).items():
+            extra += f"; `{name}` blocked {side['blocks']} of {side['blocks'] + side['hits_taken']}"
+        row("blade contacts on a champion blocked", who, "share", f, extra)
     e = report["bradley_terry"]
     lo, hi = e["ratings"][e["best"]]["interval_95"]
     rlo, rhi = e["ratings"]["random"]["interval_95"]

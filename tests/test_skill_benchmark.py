@@ -144,6 +144,13 @@ def test_bout_figures(skill):
     assert f["block_share"] == pytest.approx(5 / 14)
     assert f["end_reasons"] == {"hits_to_win": 2, "time_limit": 1, "knockdown": 1}
     assert skill.bout_figures([games[3]])["block_share"] is None
+    # its two sides: "c" (red in every game) blocked 3 and took 5 hits, "o" blocked 2 and took 4
+    c, o = skill.side_blocks(games, "c"), skill.side_blocks(games, "o")
+    assert (c["blocks"], c["hits_taken"], o["blocks"], o["hits_taken"]) == (3, 5, 2, 4)
+    assert c["share"] == pytest.approx(3 / 8) and o["share"] == pytest.approx(2 / 6)
+    swapped = _game(a_colour="blue", hits=(2, 0), blocks=(1, 0))  # "c" plays blue
+    assert skill.side_blocks([swapped], "c") == {"blocks": 0, "hits_taken": 2, "share": 0.0}
+    assert skill.side_blocks([games[3]], "c")["share"] is None
 
 
 def test_targets_judge_their_figures(skill):
@@ -209,6 +216,10 @@ def test_benchmark_core_on_baselines(skill):
     assert rows["win_rate_vs_random"]["games"] == 2
     (bout,) = report["between_champions"]
     assert bout["against_own_copy"] and bout["games"] == 2
+    sides = bout["block_share"]["by_champion"]
+    assert set(sides) == {"champ", "champ (copy)"}
+    assert sum(x["blocks"] for x in sides.values()) == bout["block_share"]["blocks"]
+    assert sum(x["hits_taken"] for x in sides.values()) == bout["block_share"]["hits"]
     assert set(report["pairings"]) == {
         "champ vs random",
         "champ vs still",
