@@ -8,12 +8,15 @@ rollout, off-policy agents add it to their replay buffer and take gradient steps
 Weight sync: given an env, the collector runs the agent's own modules (same parameter objects) in
 this process, so every update is seen by the next collected step without any copying. Given a
 list of env factories, a torchrl `MultiAsyncCollector` runs one collector process per factory,
-each with a copy of the policy, and they keep collecting while this process learns; after every
-update the new weights (and normaliser buffers) are pushed to them with
-``update_policy_weights_()``. Batches then come from the policy one update behind, which PPO's
-clipped ratio against the stored behaviour log-probabilities is built for. A learner on a GPU
-acts there in this process (the collector moves observations to it and actions back to the
-CPU envs); collector processes act with CPU copies of its policy.
+and they keep collecting while this process learns. With the learner on the CPU, torchrl hands
+them its own parameters and buffers in shared memory, so they act with each update as it lands
+(with ``update_policy_weights_`` made a no-op, the workers' episodes in
+`test_ppo_learns_reach_with_collector_processes` still improved): a batch may span an update,
+which PPO's clipped ratio against the stored behaviour log-probabilities allows for.
+``update_policy_weights_()`` after every update is then a copy onto the same memory; for a
+learner on a GPU it refreshes the collector processes' CPU copies of its policy. Such a learner
+acts in this process on its device (the collector moves observations to it and actions back to
+the CPU envs; `collector_devices`).
 
 Sampling uses torch's global generator; `train` and `evaluate` run inside
 ``torch.random.fork_rng`` seeded with ``seed``, so they are reproducible and leave the caller's
@@ -110,12 +113,7 @@ def train(
         # Our policies read the env's keys only; they need no InitTracker or other transform.
         auto_register_policy_transforms=False,
     )
-    if agent.device.type != "cpu":
-        # The envs step on the CPU. Here the collector moves each observation to the learner's
-        # device and the action back; a collector process (or Ray actor) acts with a CPU copy
-        # of the policy, which `update_policy_weights_` refreshes after every update.
-        acting = torch.device("cpu") if remote else agent.device
-        options.update(policy_device=acting, env_device="cpu", storing_device="cpu")
+    options.update(collector_devices(agent.device, remote))
     policy = agent.collector_policy(explore=True)
     with torch.random.fork_rng(devices=rng_devices(agent.device, None if remote else env.device)):
         torch.manual_seed(seed)
@@ -163,6 +161,18 @@ def train(
             # torchrl's batched envs raise the thread count when they close; keep the caller's.
             torch.set_num_threads(threads)
     return metrics
+
+
+def collector_devices(learner: torch.device, remote: bool) -> dict[str, torch.device]:
+    """The collector's device options for a learner on `learner`: none on the CPU (the collector
+    runs the learner's own modules). On a GPU the envs still step on the CPU: in this process the
+    collector moves each observation to the learner's device and the action back; a collector
+    process (or Ray actor) acts with a CPU copy of the policy, which `update_policy_weights_`
+    refreshes after every update."""
+    if learner.type == "cpu":
+        return {}
+    cpu = torch.device("cpu")
+    return {"policy_device": cpu if remote else learner, "env_device": cpu, "storing_device": cpu}
 
 
 #: what a remote collector reserves on its Ray node by default: one CPU (it steps its envs on

@@ -563,3 +563,14 @@ def test_a_plugin_that_declares_nothing_loses_only_its_optimiser_states(tmp_path
             assert torch.equal(a, b)
     finally:
         registry.unregister(Plugin.name)
+
+
+def test_collector_devices_keep_the_envs_on_the_cpu_and_a_gpu_learner_acting_on_its_own():
+    from agents.training import collector_devices
+
+    cpu, gpu = torch.device("cpu"), torch.device("cuda", 0)
+    assert collector_devices(cpu, remote=False) == collector_devices(cpu, remote=True) == {}
+    here = {"policy_device": gpu, "env_device": cpu, "storing_device": cpu}
+    assert collector_devices(gpu, remote=False) == here
+    # collector processes act with CPU copies, which update_policy_weights_ refreshes
+    assert collector_devices(gpu, remote=True) == {**here, "policy_device": cpu}
