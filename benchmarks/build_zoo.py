@@ -163,9 +163,8 @@ LEAGUE = Stage(2_500_000, ("opponent=", 'pool.league=["still"]', "pool.pfsp=2"))
 #: training env (the champions are judged in the env's defaults). Its third leg's fighter lost
 #: 8 of 200 games against `still` (seed 100), each by a knockdown; after this leg, none, and it
 #: beat that fighter 10-4-6. The same 300k steps with the penalty at 3 lost 14 of 200
-#: (docs/benchmarks.md, "A steadier zoo:ppo"). TRIAL (session 23): the guard term of
-#: `GUARD_TERM` from the start of this leg, 450k env steps of it where 150k were.
-STEADY = Stage(2_800_000, ("env.rewards.knockdown=6", "env.rewards.guard=2"))
+#: (docs/benchmarks.md, "A steadier zoo:ppo").
+STEADY = Stage(2_800_000, ("env.rewards.knockdown=6",))
 
 #: A fifth leg for zoo:ppo: `STEADY` 150k env steps more with the guard term
 #: (``env.rewards.guard``: paid each step for the shield's nearness to the line from the torso
