@@ -10,11 +10,12 @@ Then train with `arena.training.trainer.Trainer` on the config that `arena train
 would build (`arena.training.config.load_config`; an offline recipe's with ``--dataset`` its
 archive, an off-policy one's with ``--set demos=`` it) into ``RUNS/NAME`` (``--resume`` continues a
 run directory that exists, within the same budget; a recipe's later legs, `Stage`, resume the
-same run with their overrides), play ``--games`` greedy games of the final checkpoint against
-`random` and against `still` (`arena.training.evaluation.evaluate_checkpoint`, in the env the
-run trained in), write its play-only copy (`agents.checkpoint.export_play_only`: no optimiser
-state) to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the config,
-seed, env options, env steps, CPU and wall time of the training (summed over resumes, the
+same run with their overrides, each first keeping the fighter it starts from as
+``RUNS/NAME/legs/LEG.pt``, LEG 2 for the second leg), play ``--games`` greedy games of the final
+checkpoint against `random` and against `still` (`arena.training.evaluation.evaluate_checkpoint`,
+in the env the run trained in), write its play-only copy (`agents.checkpoint.export_play_only`:
+no optimiser state) to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the
+config, seed, env options, env steps, CPU and wall time of the training (summed over resumes, the
 archive's games included), the git commit, the figures and, for a champion with an archive,
 its summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
 zoo elsewhere.
@@ -74,8 +75,8 @@ class Archive:
 
 
 #: In a `Stage`'s overrides: the learner as the legs before this one left it, a play-only copy
-#: of the run's checkpoint written when the leg starts (``RUN_DIR/legs/LEG.pt``, kept for a
-#: resume of the leg), as a teacher or an opponent.
+#: of the run's checkpoint written when the leg starts (``RUN_DIR/legs/LEG.pt``, written for
+#: every leg and kept for a resume of the leg), as a teacher or an opponent.
 LEG_START = "@leg_start"
 
 
@@ -602,11 +603,12 @@ def train(
             steps = stage.steps  # config.toml keeps the legs' overrides before this one
             where = zoo_dir or zoo.folder()
             overrides = [_champion_paths(o, where) for o in (*stage.overrides, *extra)]
-            if any(LEG_START in o for o in overrides):
-                start_copy = (run_dir / "legs" / f"{number}.pt").resolve()
-                if not start_copy.exists():  # (a resumed leg keeps the copy it started with)
-                    export_play_only(trainer.run.latest, start_copy)
-                overrides = [o.replace(LEG_START, str(start_copy)) for o in overrides]
+            # Every leg keeps the fighter it started from, for `LEG_START` and for playing each
+            # leg's fighter afterwards (the run's pool keeps only its last snapshots).
+            start_copy = (run_dir / "legs" / f"{number}.pt").resolve()
+            if not start_copy.exists():  # (a resumed leg keeps the copy it started with)
+                export_play_only(trainer.run.latest, start_copy)
+            overrides = [o.replace(LEG_START, str(start_copy)) for o in overrides]
             leg = resume_config(run_dir, [f"steps={steps}", *overrides])
             trainer = Trainer(leg, run_dir, resume=True)
             if unfinished(trainer):

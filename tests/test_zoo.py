@@ -278,6 +278,8 @@ def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypat
     [c] = zoo.champions(tmp_path / "zoo")
     assert c.env_steps == 128 and read(c.path)["steps"] == 128
     assert c.config["opponent"] == "still" and c.config["agent"]["lr"] == 1e-4
+    leg_start = read(tmp_path / "runs" / "ppo" / "legs" / "2.pt")  # the fighter the leg began as
+    assert leg_start["play_only"] and leg_start["steps"] == 64
     build_zoo.main([*args, "--resume"])  # done: nothing more to train, the same entry
     [c2] = zoo.champions(tmp_path / "zoo")
     assert c2.env_steps == 128 and c2.config == c.config
