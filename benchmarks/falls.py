@@ -26,6 +26,7 @@ import torch
 
 from arena.env import ENTRY_POINT
 from matches.match import EnvSpec
+from matches.tournament import TournamentError, validate_entrants
 
 
 def falls(results, name: str) -> dict:
@@ -66,6 +67,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     entrants = skill.champions_from(args.entrants)
     (still,) = skill.champions_from(["still"])
+    env = EnvSpec(ENTRY_POINT, {})
+    try:  # a checkpoint that does not load would forfeit every game: a figure of nothing
+        validate_entrants([*entrants, still], env)
+    except TournamentError as exc:
+        p.error(str(exc))
     blocks = []
     for e in entrants:  # each alone, so that every entrant plays the same seeds
         (results,) = skill.play(
@@ -73,7 +79,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             games=args.games,
             seed=args.seed,
             workers=args.workers,
-            env=EnvSpec(ENTRY_POINT, {}),
+            env=env,
             log=None,
         )
         blocks.append(falls(results, e.name))

@@ -104,7 +104,7 @@ def test_lost_by_fall_needs_a_fall_and_no_win(skill):
     assert skill.lost_by_fall(games, "c") == 0.25
 
 
-def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill):
+def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill, capsys):
     spec = importlib.util.spec_from_file_location("falls", ROOT / "benchmarks" / "falls.py")
     falls = importlib.util.module_from_spec(spec)
     sys.modules["skill"] = skill  # falls.py imports its neighbour
@@ -128,6 +128,9 @@ def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill):
         "first_hit_step": 50,
     }
     assert out["fall_games"][1]["first_hit_step"] is None
+    with pytest.raises(SystemExit):  # a checkpoint that is not there: an error, not 40 forfeits
+        falls.main(["gone=/nonexistent/snap.pt", "--games", "2"])
+    assert "gone: checkpoint /nonexistent/snap.pt does not exist" in capsys.readouterr().err
 
 
 def test_bout_figures(skill):
