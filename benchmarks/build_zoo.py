@@ -11,14 +11,15 @@ would build (`arena.training.config.load_config`; an offline recipe's with ``--d
 archive, an off-policy one's with ``--set demos=`` it) into ``RUNS/NAME`` (``--resume`` continues a
 run directory that exists, within the same budget; a recipe's later legs, `Stage`, resume the
 same run with their overrides, each first keeping the fighter it starts from as
-``RUNS/NAME/legs/LEG.pt``, LEG 2 for the second leg), play ``--games`` greedy games of the final
-checkpoint against `random` and against `still` (`arena.training.evaluation.evaluate_checkpoint`,
-in the env the run trained in), write its play-only copy (`agents.checkpoint.export_play_only`:
-no optimiser state) to ``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the
-config, seed, env options, env steps, CPU and wall time of the training (summed over resumes, the
-archive's games included), the git commit, the figures and, for a champion with an archive,
-its summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or the package's folder) builds a
-zoo elsewhere.
+``RUNS/NAME/legs/LEG.pt``, LEG 2 for the second leg, and the run directory as it was then as
+``RUNS/NAME/legs/LEG.run``, where a trial of that leg can start: `save_leg_state`), play
+``--games`` greedy games of the final checkpoint against `random` and against `still`
+(`arena.training.evaluation.evaluate_checkpoint`, in the env the run trained in), write its
+play-only copy (`agents.checkpoint.export_play_only`: no optimiser state) to ``ZOO/NAME.pt`` and
+write its manifest entry (`arena.zoo.Champion`): the config, seed, env options, env steps, CPU and
+wall time of the training (summed over resumes, the archive's games included), the git commit, the
+figures and, for a champion with an archive, its summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or
+the package's folder) builds a zoo elsewhere.
 
 CPU time is this process's (`time.process_time`) plus its finished child processes'
 (`resource.getrusage`), i.e. the learner and its collector processes.
@@ -544,6 +545,34 @@ def make_archive(archive: Archive, run_dir: Path, env: dict, zoo_dir: Path) -> d
     return summary
 
 
+#: What `save_leg_state` copies of a run directory: enough for ``--resume`` (the checkpoint,
+#: config, pool, Elo, metrics, the DT's online games, an archive's summary), not its Rerun logs
+#: and recordings.
+LEG_STATE = ("checkpoints", "config.toml", "pool", "elo.json", "metrics.jsonl", "online", "legs")
+
+
+def save_leg_state(trainer: Trainer, state: Path, spent: dict[str, float]) -> None:
+    """``RUNS/NAME/legs/LEG.run``: the run directory as the leg found it, with the budget spent
+    so far, so that a trial of this leg (or a later one) goes on from here rather than from
+    nothing: copy it to ``TRIAL_RUNS/NAME`` and ``build_zoo.py --only NAME --runs TRIAL_RUNS
+    --resume`` with the trial's recipe. (Written once, to a temporary name first: a half-copied
+    state is never taken for one.)"""
+    root = trainer.run.root
+    tmp = state.with_name(state.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name in LEG_STATE:
+        src = root / name
+        if src.is_dir():
+            shutil.copytree(src, tmp / name, ignore=shutil.ignore_patterns("*.run", "*.tmp"))
+        elif src.exists():
+            shutil.copy2(src, tmp / name)
+    if (root / ARCHIVE_FILE).exists():
+        shutil.copy2(root / ARCHIVE_FILE, tmp / ARCHIVE_FILE)
+    (tmp / BUDGET_FILE).write_text(json.dumps(spent, indent=1))
+    tmp.rename(state)
+
+
 def train(
     recipe: Recipe, run_dir: Path, resume: bool, extra: list[str], zoo_dir: Path | None = None
 ) -> Trainer:
@@ -608,6 +637,11 @@ def train(
             start_copy = (run_dir / "legs" / f"{number}.pt").resolve()
             if not start_copy.exists():  # (a resumed leg keeps the copy it started with)
                 export_play_only(trainer.run.latest, start_copy)
+                spent = {
+                    "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
+                    "wall_seconds": wall0 + time.perf_counter() - start,
+                }
+                save_leg_state(trainer, run_dir / "legs" / f"{number}.run", spent)
             overrides = [o.replace(LEG_START, str(start_copy)) for o in overrides]
             leg = resume_config(run_dir, [f"steps={steps}", *overrides])
             trainer = Trainer(leg, run_dir, resume=True)

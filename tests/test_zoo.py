@@ -9,6 +9,7 @@ import json
 import re
 import shutil
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -283,6 +284,38 @@ def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypat
     build_zoo.main([*args, "--resume"])  # done: nothing more to train, the same entry
     [c2] = zoo.champions(tmp_path / "zoo")
     assert c2.env_steps == 128 and c2.config == c.config
+
+
+def test_a_trial_of_a_leg_goes_on_from_the_run_as_that_leg_found_it(tmp_path, monkeypatch):
+    build_zoo = _build_zoo_module(monkeypatch)
+    sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0"]
+    sets += ["agent.epochs=1", "agent.minibatch_size=32", "env.max_steps=40"]
+
+    def recipe(lr: str):
+        leg = build_zoo.Stage(128, ('opponent="still"', f"agent.lr={lr}"))
+        return build_zoo.Recipe("ppo", "ppo", overrides=tuple(sets), steps=64, then=(leg,))
+
+    monkeypatch.setattr(build_zoo, "RECIPES", (recipe("1e-4"),))
+    args = ["--games", "2", "--max-steps", "20"]
+    build_zoo.main([*args, "--runs", str(tmp_path / "runs"), "--zoo", str(tmp_path / "zoo")])
+    state = tmp_path / "runs" / "ppo" / "legs" / "2.run"
+    assert read(state / "checkpoints" / "latest.pt")["steps"] == 64  # the run as leg 2 found it
+    assert all(read(p)["steps"] <= 64 for p in (state / "pool").glob("*.pt"))
+    before = tomllib.loads((state / "config.toml").read_text())  # before leg 2's overrides
+    assert before.get("opponent") is None and before["steps"] == 64
+    spent = json.loads((state / build_zoo.BUDGET_FILE).read_text())
+    assert 0 < spent["cpu_seconds"] and not list(state.parent.glob("*.tmp"))
+
+    trial = tmp_path / "trial"
+    shutil.copytree(state, trial / "ppo")  # the trial: leg 2 with another learning rate
+    monkeypatch.setattr(build_zoo, "RECIPES", (recipe("5e-5"),))
+    build_zoo.main([*args, "--runs", str(trial), "--zoo", str(tmp_path / "zoo-trial"), "--resume"])
+    [c] = zoo.champions(tmp_path / "zoo-trial")
+    assert c.env_steps == 128 and c.config["agent"]["lr"] == 5e-5
+    assert c.config["opponent"] == "still" and c.cpu_seconds > spent["cpu_seconds"]
+    rows = [json.loads(line) for line in (trial / "ppo" / "metrics.jsonl").read_text().splitlines()]
+    first = [json.loads(line) for line in (state / "metrics.jsonl").read_text().splitlines()]
+    assert rows[: len(first)] == first and rows[-1]["steps"] == 128  # leg 1's rows, then its own
 
 
 def test_a_leg_can_be_taught_by_the_learner_as_the_leg_found_it(tmp_path, monkeypatch):
