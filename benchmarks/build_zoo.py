@@ -548,7 +548,16 @@ def make_archive(archive: Archive, run_dir: Path, env: dict, zoo_dir: Path) -> d
 #: What `save_leg_state` copies of a run directory: enough for ``--resume`` (the checkpoint,
 #: config, pool, Elo, metrics, the DT's online games, an archive's summary), not its Rerun logs
 #: and recordings.
-LEG_STATE = ("checkpoints", "config.toml", "pool", "elo.json", "metrics.jsonl", "online", "legs")
+LEG_STATE = (
+    "checkpoints",
+    "config.toml",
+    "pool",
+    "elo.json",
+    "metrics.jsonl",
+    "online",
+    "legs",
+    ARCHIVE_FILE,
+)
 
 
 def save_leg_state(trainer: Trainer, state: Path, spent: dict[str, float]) -> None:
@@ -567,8 +576,6 @@ def save_leg_state(trainer: Trainer, state: Path, spent: dict[str, float]) -> No
             shutil.copytree(src, tmp / name, ignore=shutil.ignore_patterns("*.run", "*.tmp"))
         elif src.exists():
             shutil.copy2(src, tmp / name)
-    if (root / ARCHIVE_FILE).exists():
-        shutil.copy2(root / ARCHIVE_FILE, tmp / ARCHIVE_FILE)
     (tmp / BUDGET_FILE).write_text(json.dumps(spent, indent=1))
     tmp.rename(state)
 
@@ -618,6 +625,12 @@ def train(
         )
         return used >= budget
 
+    def spent() -> dict[str, float]:  # the budget used so far, resumes included
+        return {
+            "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
+            "wall_seconds": wall0 + time.perf_counter() - start,
+        }
+
     def unfinished(trainer: Trainer) -> bool:
         online_left = trainer.trainer_state.get("online_steps", 0) < trainer.config.online_steps
         return trainer.progress_steps < steps or online_left
@@ -636,12 +649,10 @@ def train(
             # leg's fighter afterwards (the run's pool keeps only its last snapshots).
             start_copy = (run_dir / "legs" / f"{number}.pt").resolve()
             if not start_copy.exists():  # (a resumed leg keeps the copy it started with)
+                state = run_dir / "legs" / f"{number}.run"
+                if not state.exists():
+                    save_leg_state(trainer, state, spent())
                 export_play_only(trainer.run.latest, start_copy)
-                spent = {
-                    "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
-                    "wall_seconds": wall0 + time.perf_counter() - start,
-                }
-                save_leg_state(trainer, run_dir / "legs" / f"{number}.run", spent)
             overrides = [o.replace(LEG_START, str(start_copy)) for o in overrides]
             leg = resume_config(run_dir, [f"steps={steps}", *overrides])
             trainer = Trainer(leg, run_dir, resume=True)
@@ -649,11 +660,7 @@ def train(
                 with sigterm_as_ctrl_c():
                     trainer.fit(progress)
     finally:  # an interrupted build keeps its budget too, so that --resume goes on counting
-        used = {
-            "cpu_seconds": cpu0 + _cpu_seconds() - cpu_start,
-            "wall_seconds": wall0 + time.perf_counter() - start,
-        }
-        budget_path.write_text(json.dumps(used, indent=1))
+        budget_path.write_text(json.dumps(spent(), indent=1))
     return trainer
 
 
