@@ -653,6 +653,7 @@ def train(
                 if not state.exists():
                     save_leg_state(trainer, state, spent())
                 export_play_only(trainer.run.latest, start_copy)
+                shutil.copy2(start_copy, state / "legs" / start_copy.name)  # a whole state
             overrides = [o.replace(LEG_START, str(start_copy)) for o in overrides]
             leg = resume_config(run_dir, [f"steps={steps}", *overrides])
             trainer = Trainer(leg, run_dir, resume=True)

@@ -305,12 +305,14 @@ def test_a_trial_of_a_leg_goes_on_from_the_run_as_that_leg_found_it(tmp_path, mo
     assert before.get("opponent") is None and before["steps"] == 64
     spent = json.loads((state / build_zoo.BUDGET_FILE).read_text())
     assert 0 < spent["cpu_seconds"] and not list(state.parent.glob("*.tmp"))
+    assert read(state / "legs" / "2.pt")["play_only"]  # the leg's fighter, in its state too
 
     trial = tmp_path / "trial"
     shutil.copytree(state, trial / "ppo")  # the trial: leg 2 with another learning rate
     monkeypatch.setattr(build_zoo, "RECIPES", (recipe("5e-5"),))
     build_zoo.main([*args, "--runs", str(trial), "--zoo", str(tmp_path / "zoo-trial"), "--resume"])
     [c] = zoo.champions(tmp_path / "zoo-trial")
+    assert not (trial / "ppo" / "legs" / "2.run").exists()  # the state it came from, not again
     assert c.env_steps == 128 and c.config["agent"]["lr"] == 5e-5
     assert c.config["opponent"] == "still" and c.cpu_seconds > spent["cpu_seconds"]
     rows = [json.loads(line) for line in (trial / "ppo" / "metrics.jsonl").read_text().splitlines()]
