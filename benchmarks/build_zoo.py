@@ -12,15 +12,13 @@ archive, an off-policy one's with ``--set demos=`` it) into ``RUNS/NAME`` (``--r
 run directory that exists, within the same budget; a recipe's later legs, `Stage`, resume the
 same run with their overrides, each first keeping the fighter it starts from as
 ``RUNS/NAME/legs/LEG.pt``, LEG 2 for the second leg, and the run directory as it was then as
-``RUNS/NAME/legs/LEG.run``, where a trial of that leg can start: `save_leg_state`), take the
-final checkpoint or, for a recipe with ``select``, the last leg's fighter that beat `still` most
-in probe games of its own (`select`), play ``--games`` greedy games of it against `random` and
-against `still` (`arena.training.evaluation.evaluate_checkpoint`, in the env the run trained in),
-write its play-only copy (`agents.checkpoint.export_play_only`: no optimiser state) to
-``ZOO/NAME.pt`` and write its manifest entry (`arena.zoo.Champion`): the config, seed, env
-options, env steps, CPU and wall time of the training (summed over resumes, the archive's games
-and the probe games included), the git commit, the figures (the probes' under ``select``) and,
-for a champion with an archive, its summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or
+``RUNS/NAME/legs/LEG.run``, where a trial of that leg can start: `save_leg_state`), play
+``--games`` greedy games of the final checkpoint against `random` and against `still`
+(`arena.training.evaluation.evaluate_checkpoint`, in the env the run trained in), write its
+play-only copy (`agents.checkpoint.export_play_only`: no optimiser state) to ``ZOO/NAME.pt`` and
+write its manifest entry (`arena.zoo.Champion`): the config, seed, env options, env steps, CPU and
+wall time of the training (summed over resumes, the archive's games included), the git commit, the
+figures and, for a champion with an archive, its summary. ``--zoo`` (default: ``$ARENA_ZOO_DIR`` or
 the package's folder) builds a zoo elsewhere.
 
 CPU time is this process's (`time.process_time`) plus its finished child processes'
@@ -45,25 +43,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agents.checkpoint import export_play_only, read
+from agents.checkpoint import export_play_only
 from agents.registry import factory
 from arena import zoo
 from arena.cli.common import sigterm_as_ctrl_c
 from arena.env import ENTRY_POINT
 from arena.training.config import load_config, resume_config
 from arena.training.evaluation import evaluate_checkpoint
-from arena.training.selfplay import OpponentPool
 from arena.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET_FILE = "zoo_build.json"  #: RUN_DIR/zoo_build.json: CPU and wall seconds so far
 ARCHIVE_DIR = "archive"  #: RUN_DIR/archive: a recipe's match archive (a dataset)
 ARCHIVE_FILE = "archive.json"  #: RUN_DIR/archive.json: written once the archive is complete
-SELECT_FILE = "select.json"  #: RUN_DIR/select.json: `select`'s probe games and its choice
-#: The series seed of `select`'s probe games, ``game_seed(SELECT_SEED, g)``: games that neither
-#: the build's evaluation (``game_seed(1, g)``), `skill.py` (``game_seed(0, pairing, g)``) nor
-#: `falls.py` (``game_seed(7, 0, g)``) plays, so those figures stay unbiased by the choice.
-SELECT_SEED = 2
 
 
 @dataclass(frozen=True)
@@ -115,9 +107,6 @@ class Recipe:
     #: the match archive an offline agent learns from, or an off-policy one replays (``demos``)
     archive: Archive | None = None
     then: tuple[Stage, ...] = ()  #: legs after the first, in order
-    #: games against `still` per candidate for `select`: which of the last leg's fighters ships
-    #: (0: the run's final checkpoint)
-    select: int = 0
 
 
 #: A drill before bouts: fights start at 1.5 m against `still` (strike a standing target) and
@@ -676,62 +665,6 @@ def train(
     return trainer
 
 
-def select(recipe: Recipe, trainer: Trainer, run_dir: Path, max_steps: int) -> dict:
-    """Which fighter a recipe with ``select`` ships: of its last leg's pool snapshots (those
-    taken after the leg began) and the run's final checkpoint, the one with the most points in
-    ``recipe.select`` greedy games against `still` (a win 1, a draw half; each game on its own
-    seed, `SELECT_SEED`), the latest on a tie. A self-play run's last steps are one draw among
-    its neighbours: the same recipe rebuilt on another CPU gave a zoo:ppo that lost a quarter of
-    its games to `still` by falling (docs/benchmarks.md). Returns ``RUN_DIR/select.json``: every
-    candidate's games, the choice (``chosen``, a path) and the CPU seconds the games took; a run
-    that has not moved on since keeps it."""
-    latest = Path(trainer.run.latest)
-    final = int(read(latest)["steps"])
-    path = run_dir / SELECT_FILE
-    if path.exists():
-        done = json.loads(path.read_text())
-        if (done["final_steps"], done["games"]) == (final, recipe.select):
-            return done
-    leg = run_dir / "legs" / f"{len(recipe.then) + 1}.pt"  # the fighter the last leg began as
-    began = int(read(leg)["steps"]) if recipe.then else 0
-    pool = OpponentPool(run_dir / "pool").snapshots()
-    candidates = {int(read(p)["steps"]): p.resolve() for p in pool}
-    candidates = {s: p for s, p in candidates.items() if began < s < final}
-    candidates[final] = latest.resolve()
-    cpu_start = _cpu_seconds()
-    rows = []
-    for steps, candidate in sorted(candidates.items()):
-        report = evaluate_checkpoint(
-            str(candidate),
-            opponent="still",
-            episodes=recipe.select,
-            seed=SELECT_SEED,
-            max_steps=max_steps,
-            env_config=trainer.config.env,
-        )
-        keys = ("wins", "draws", "losses", "lost_by_fall", "median_first_hit_s")
-        rows.append({"steps": steps, "path": str(candidate), **{k: report[k] for k in keys}})
-        rows[-1]["points"] = report["wins"] + 0.5 * report["draws"]
-        print(
-            f"{recipe.name}: select: {steps:,} steps  {report['wins']}-{report['draws']}-"
-            f"{report['losses']} vs still, {report['lost_by_fall']:.2f} lost by falling",
-            flush=True,
-        )
-    best = max(rows, key=lambda r: (r["points"], r["steps"]))
-    done = {
-        "games": recipe.select,
-        "seed": SELECT_SEED,
-        "opponent": "still",
-        "final_steps": final,
-        "candidates": rows,
-        "chosen": best["path"],
-        "chosen_steps": best["steps"],
-        "cpu_seconds": round(_cpu_seconds() - cpu_start, 1),
-    }
-    path.write_text(json.dumps(done, indent=1))
-    return done
-
-
 def evaluate(
     checkpoint: str, games: int, seed: int, env: dict, max_steps: int, commit: str
 ) -> dict:
@@ -789,21 +722,15 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         data = json.loads((run_dir / ARCHIVE_FILE).read_text())
         used = {k: used[k] + data[k] for k in ("cpu_seconds", "wall_seconds")}
         data["online_steps"] = int(trainer.trainer_state.get("online_steps", 0))
-    chosen, steps, chose = trainer.run.latest, int(trainer.agent.steps), {}
-    if recipe.select:  # its probe games count in the champion's CPU time
-        chose = select(recipe, trainer, run_dir, args.max_steps)
-        chosen, steps = chose["chosen"], chose["chosen_steps"]
-        used = {**used, "cpu_seconds": used["cpu_seconds"] + chose["cpu_seconds"]}
-    figures = evaluate(str(chosen), args.games, cfg.seed + 1, cfg.env, args.max_steps, commit)
-    if chose:
-        probes = {k: v for k, v in chose.items() if k not in ("chosen", "final_steps")}
-        figures["select"] = _portable(probes, Path(args.zoo), run_dir)
+    figures = evaluate(
+        str(trainer.run.latest), args.games, cfg.seed + 1, cfg.env, args.max_steps, commit
+    )
     where = Path(args.zoo)
     where.mkdir(parents=True, exist_ok=True)
     file = f"{recipe.name}.pt"
     # A play-only copy (no optimiser states); the full checkpoint stays in the run, where
     # --resume goes on from it.
-    export_play_only(chosen, where / file)
+    export_play_only(trainer.run.latest, where / file)
     champion = zoo.Champion(
         name=recipe.name,
         algorithm=cfg.algo,
@@ -811,7 +738,7 @@ def build(recipe: Recipe, args: argparse.Namespace) -> zoo.Champion:
         config=_portable(cfg.to_dict(), where, run_dir),
         seed=cfg.seed,
         env_config=dict(cfg.env),
-        env_steps=steps,
+        env_steps=int(trainer.agent.steps),
         cpu_seconds=round(used["cpu_seconds"], 1),
         wall_seconds=round(used["wall_seconds"], 1),
         commit=commit,

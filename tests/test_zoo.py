@@ -286,46 +286,6 @@ def test_build_zoo_runs_a_recipes_later_legs_on_the_same_run(tmp_path, monkeypat
     assert c2.env_steps == 128 and c2.config == c.config
 
 
-def test_build_zoo_ships_the_last_legs_fighter_that_beats_still_most(tmp_path, monkeypatch):
-    build_zoo = _build_zoo_module(monkeypatch)
-    sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0"]
-    sets += ["agent.epochs=1", "agent.minibatch_size=32", "env.max_steps=40"]
-    sets += ["pool.snapshot_every=64"]
-    leg = build_zoo.Stage(320, ("agent.lr=1e-4",))
-    recipe = build_zoo.Recipe("ppo", "ppo", tuple(sets), steps=128, then=(leg,), select=3)
-    monkeypatch.setattr(build_zoo, "RECIPES", (recipe,))
-    probed = []
-    real = build_zoo.evaluate_checkpoint
-
-    def still_beaten_most_at_256(checkpoint, **kw):  # the probes' points, scripted by steps
-        report = real(checkpoint, **kw)
-        if kw["seed"] == build_zoo.SELECT_SEED:
-            assert kw["opponent"] == "still" and kw["episodes"] == 3
-            steps = read(checkpoint)["steps"]
-            probed.append(steps)
-            wins = {192: 3, 256: 3}.get(steps, 2)  # a tie for the best: the later one
-            report.update(wins=wins, draws=0, losses=3 - wins)
-        return report
-
-    monkeypatch.setattr(build_zoo, "evaluate_checkpoint", still_beaten_most_at_256)
-    args = ["--games", "2", "--max-steps", "20"]
-    args += ["--runs", str(tmp_path / "runs"), "--zoo", str(tmp_path / "zoo")]
-    build_zoo.main(args)
-    run = tmp_path / "runs" / "ppo"
-    assert read(run / "legs" / "2.pt")["steps"] == 128
-    assert probed == [192, 256, 320]  # the last leg's snapshots after its start, and its end
-    [c] = zoo.champions(tmp_path / "zoo")
-    assert c.env_steps == 256 and read(c.path)["steps"] == 256 and read(c.path)["play_only"]
-    chose = c.figures["select"]
-    assert chose["chosen_steps"] == 256 and chose["games"] == 3 and chose["cpu_seconds"] > 0
-    assert [r["points"] for r in chose["candidates"]] == [3, 3, 2]
-    assert chose["candidates"][1]["path"] == "RUN_DIR/pool/snap_0000000256.pt"
-    assert c.figures["still"]["games"] == 2  # the build's own games, of the fighter chosen
-    build_zoo.main([*args, "--resume"])  # nothing moved: the same choice, no games again
-    assert probed == [192, 256, 320]
-    assert zoo.champions(tmp_path / "zoo")[0].figures["select"] == chose
-
-
 def test_a_trial_of_a_leg_goes_on_from_the_run_as_that_leg_found_it(tmp_path, monkeypatch):
     build_zoo = _build_zoo_module(monkeypatch)
     sets = ["num_envs=2", "workers=0", "frames_per_batch=64", "eval.every=0"]
