@@ -25,7 +25,8 @@ come from (labelled as such). Every figure below is computed from these games:
   games that ended by hits (``end_reason == "hits_to_win"``, not a fall or the time limit),
   target >= 0.60; the share in which both fighters landed a hit, >= 0.30; and the share of blade
   contacts on a champion that landed on its shield (its blocks over its blocks plus hits taken,
-  summed over both sides and all games), >= 0.25;
+  summed over both sides and all games), >= 0.25, with its 95% bootstrap interval over the
+  pair's games beside it (the target is judged on the share itself);
 - Bradley–Terry ratings (`leaderboard.bradley_terry.fit_bradley_terry`, 1000 bootstrap
   resamples) of the round robin's games: the best champion (highest rating) must sit >= 600
   points above `random`, with its 95% interval entirely above `random`'s;
@@ -179,6 +180,23 @@ def bout_figures(results: Sequence[MatchResult]) -> dict[str, Any]:
         "hits": hits,
         "end_reasons": _count(r.end_reason for r in results),
     }
+
+
+def block_share_interval(
+    results: Sequence[MatchResult], *, bootstrap: int, seed: int
+) -> list[float] | None:
+    """The 95% bootstrap interval of `bout_figures`' block share: `bootstrap` resamples of the
+    games (with replacement; a game's contacts are not independent of each other), the 2.5th
+    and 97.5th percentiles of their shares (None without a contact in any resample). How far
+    40 games pin a pair's share down: its target is judged on the share itself."""
+    if not results or bootstrap < 1:
+        return None
+    blocks = np.array([sum(r.blocks[c] for c in (r.a_colour, r.b_colour)) for r in results])
+    hits = np.array([sum(r.hits[c] for c in (r.a_colour, r.b_colour)) for r in results])
+    draws = np.random.default_rng(seed).integers(len(results), size=(bootstrap, len(results)))
+    b, contacts = blocks[draws].sum(axis=1), (blocks + hits)[draws].sum(axis=1)
+    shares = b[contacts > 0] / contacts[contacts > 0]
+    return [float(x) for x in np.percentile(shares, [2.5, 97.5])] if len(shares) else None
 
 
 def side_blocks(results: Sequence[MatchResult], name: str) -> dict[str, Any]:
@@ -345,17 +363,17 @@ def benchmark(
                 )
         per_champion[name] = rows
 
-    bouts = []
+    bouts, boot = [], {"bootstrap": bootstrap, "seed": seed}
     champion_pairs = [
         (a, b) for (a, b) in by_pair if a in names and (b in names or b == a + COPY_SUFFIX)
     ]
     for a, b in champion_pairs:
         copy = b == a + COPY_SUFFIX
         label = f"{a} vs its own copy (the only champion)" if copy else f"{a} vs {b}"
-        bouts.append(_bout_row(label, by_pair[(a, b)], copy=copy, sides=(a, b)))
+        bouts.append(_bout_row(label, by_pair[(a, b)], copy=copy, sides=(a, b), **boot))
     if len(champion_pairs) > 1:
         pooled = [r for p in champion_pairs for r in by_pair[p]]
-        bouts.append(_bout_row("all champion pairs", pooled, copy=False))
+        bouts.append(_bout_row("all champion pairs", pooled, copy=False, **boot))
 
     summaries = {f"{a} vs {b}": SeriesSummary.of(res).to_dict() for (a, b), res in by_pair.items()}
     return {
@@ -379,16 +397,29 @@ def benchmark(
 
 
 def _bout_row(
-    label: str, results: Sequence[MatchResult], *, copy: bool, sides: Sequence[str] = ()
+    label: str,
+    results: Sequence[MatchResult],
+    *,
+    copy: bool,
+    sides: Sequence[str] = (),
+    bootstrap: int,
+    seed: int,
 ) -> dict[str, Any]:
     f = bout_figures(results)
+    interval = block_share_interval(results, bootstrap=bootstrap, seed=seed)
     row = {
         "pair": label,
         "against_own_copy": copy,
         "games": f["games"],
         "ended_by_hits": figure("ended_by_hits", f["ended_by_hits"]),
         "both_hit": figure("both_hit", f["both_hit"]),
-        "block_share": figure("block_share", f["block_share"], blocks=f["blocks"], hits=f["hits"]),
+        "block_share": figure(
+            "block_share",
+            f["block_share"],
+            blocks=f["blocks"],
+            hits=f["hits"],
+            interval_95=interval,
+        ),
         "end_reasons": f["end_reasons"],
     }
     if sides:  # whose shield: each fighter's part of the pair's blocks
@@ -508,6 +539,8 @@ def markdown(report: Mapping[str, Any]) -> str:
         row("games where both land a hit", who, "share", b["both_hit"])
         f = b["block_share"]
         extra = f"{f['blocks']} blocks, {f['hits']} hits"
+        if f.get("interval_95"):
+            extra += ", 95% {:.2f}..{:.2f}".format(*f["interval_95"])
         for name, side in f.get("by_champion", {}).items():
             extra += f"; `{name}` blocked {side['blocks']} of {side['blocks'] + side['hits_taken']}"
         row("blade contacts on a champion blocked", who, "share", f, extra)

@@ -156,6 +156,18 @@ def test_bout_figures(skill):
     assert skill.side_blocks([games[3]], "c")["share"] is None
 
 
+def test_block_share_interval_resamples_games(skill):
+    # 10 games: 5 with 3 blocks of 4 contacts, 5 with none of 4: the share is 15 / 40
+    games = [_game(hits=(1, 0), blocks=(2, 1))] * 5 + [_game(hits=(2, 2))] * 5
+    assert skill.bout_figures(games)["block_share"] == pytest.approx(0.375)
+    lo, hi = skill.block_share_interval(games, bootstrap=2000, seed=0)
+    assert 0.1 < lo < 0.375 < hi < 0.65  # each resample's share is k * 3 / 40, k ~ B(10, 1/2)
+    assert skill.block_share_interval(games, bootstrap=2000, seed=0) == [lo, hi]  # seeded
+    same = [_game(hits=(1, 0), blocks=(2, 1))] * 10  # every game alike: no spread
+    assert skill.block_share_interval(same, bootstrap=200, seed=0) == [0.75, 0.75]
+    assert skill.block_share_interval([_game(hits=(0, 0))], bootstrap=50, seed=0) is None
+
+
 def test_targets_judge_their_figures(skill):
     assert skill.figure("win_rate_vs_random", 0.95)["met"]
     assert not skill.figure("win_rate_vs_random", 0.949)["met"]
@@ -219,6 +231,7 @@ def test_benchmark_core_on_baselines(skill):
     assert rows["win_rate_vs_random"]["games"] == 2
     (bout,) = report["between_champions"]
     assert bout["against_own_copy"] and bout["games"] == 2
+    assert "interval_95" in bout["block_share"]  # None where no game had a contact
     sides = bout["block_share"]["by_champion"]
     assert set(sides) == {"champ", "champ (copy)"}
     assert sum(x["blocks"] for x in sides.values()) == bout["block_share"]["blocks"]
