@@ -14,7 +14,14 @@ from torchrl.envs.utils import check_env_specs
 from arena import swordfight_v0
 from arena.env.core import NU, SwordfightConfig, SwordfightCore, proprio_names
 from arena.env.physics import JOINTS
-from arena.env.rewards import GUARD_REACH, GUARD_WIDTH, TERMS, guard_cover
+from arena.env.rewards import (
+    BALANCE_MARGIN,
+    GUARD_REACH,
+    GUARD_WIDTH,
+    TERMS,
+    balance_excess,
+    guard_cover,
+)
 from arena.env.torchrl_env import SwordfightTorchEnv
 from matches.drawing import Drawable, Scenery
 
@@ -146,7 +153,7 @@ def test_reward_is_exactly_sum_of_terms():
 
 
 def test_shaping_scales_non_outcome_terms():
-    rewards = {"block": 0.5, "guard": 0.2}  # off by default
+    rewards = {"block": 0.5, "guard": 0.2, "balance": 1.0}  # off by default
     w1 = SwordfightConfig.from_kwargs(rewards=rewards, shaping=1.0).rewards.weights()
     w0 = SwordfightConfig.from_kwargs(rewards=rewards, shaping=0.0).rewards.weights()
     assert (w0[:2] == w1[:2]).all() and (w1[:2] != 0).all()  # hit, knockdown: outcome terms
@@ -249,6 +256,45 @@ def test_a_guard_reward_pays_a_shield_in_the_blades_way_each_step():
     assert 0.5 < cover <= 1.0  # the shield sits on red's blade tip, in front of blue's torso
     assert infos["blue"]["reward_terms"]["guard"] == pytest.approx(0.5 * cover)
     assert rewards["blue"] == sum(infos["blue"]["reward_terms"].values())
+
+
+def test_balance_excess_measures_the_extrapolated_centre_of_mass_beyond_the_feet():
+    feet = np.array([[-0.05, -0.1, 0.0], [0.05, -0.1, 0.0], [-0.05, 0.1, 0.0], [0.05, 0.1, 0.0]])
+    com, still = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+    assert balance_excess(com, still, feet) == 0.0  # over the feet, at rest
+    lean = np.array([BALANCE_MARGIN + 0.1, 0.0, 1.0])
+    assert balance_excess(lean, still, feet) == pytest.approx(0.1)
+    # moving at v: the extrapolated centre is v / sqrt(g / height) ahead (1 m high: v / 3.13)
+    v = np.array([0.0, (BALANCE_MARGIN + 0.2) * np.sqrt(9.81), 0.0])
+    assert balance_excess(com, v, feet) == pytest.approx(0.2)
+    assert balance_excess(com, -v, feet) == pytest.approx(0.2)
+    both = balance_excess(np.stack([com, lean]), np.zeros((2, 3)), np.stack([feet, feet]))
+    assert both.shape == (2,) and both[0] == 0.0 and both[1] == pytest.approx(0.1)
+
+
+def test_a_balance_reward_charges_a_fighter_whose_mass_leaves_its_feet():
+    env = swordfight_v0.parallel_env(hits_to_win=3)
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step(zero_actions())
+    assert infos["red"]["reward_terms"]["balance"] == 0.0  # off by default
+
+    env = swordfight_v0.parallel_env(hits_to_win=3, rewards={"balance": 2.0})
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step(zero_actions())  # standing still over its feet
+    terms = {c: infos[c]["reward_terms"]["balance"] for c in ("red", "blue")}
+    assert terms == {"red": 0.0, "blue": 0.0}
+    m, d, L = env.model, env.data, env.core.layout
+    d.qvel[L.root_dof[0]] = 2.5  # red's whole body shoved at 2.5 m/s along x
+    mujoco.mj_forward(m, d)
+    _, rewards, _, _, infos = env.step(zero_actions())
+    mujoco.mj_subtreeVel(m, d)
+    excess = balance_excess(
+        d.subtree_com[L.torso[0]], d.subtree_linvel[L.torso[0]], d.geom_xpos[L.feet[0]]
+    )
+    assert excess > 0.2  # the shove carries its centre of mass well beyond the margin
+    assert infos["red"]["reward_terms"]["balance"] == pytest.approx(-2.0 * excess)
+    assert infos["blue"]["reward_terms"]["balance"] == 0.0
+    assert rewards["red"] == sum(infos["red"]["reward_terms"].values())
 
 
 def test_contact_counts_once_until_blade_leaves():

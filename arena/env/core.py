@@ -30,9 +30,10 @@ from arena.env.physics import (
     Layout,
     build_spec,
 )
-from arena.env.rewards import TERMS, RewardConfig, guard_cover, reward_terms
+from arena.env.rewards import TERMS, RewardConfig, balance_excess, guard_cover, reward_terms
 
 _GUARD = TERMS.index("guard")  #: the guard term's column, computed only where it has a weight
+_BALANCE = TERMS.index("balance")  #: likewise the balance term's
 
 NU = len(JOINTS)  #: actuators per fighter
 START_HEIGHT = 1.29  #: torso height at reset, metres (feet just above the floor)
@@ -285,7 +286,7 @@ class SwordfightCore:
         """Advance every running match by one env step (``frame_skip`` physics steps).
 
         Returns a dict of fresh arrays: ``obs`` ({"vision": (N,2,H,W,3), "proprio": (N,2,D)}),
-        ``reward`` (N,2), ``terms`` (N,2,7) in `TERMS` order, ``terminated``/``truncated``
+        ``reward`` (N,2), ``terms`` (N,2,8) in `TERMS` order, ``terminated``/``truncated``
         (N,), ``diverged`` (N,), ``score``/``blocks`` (N,2), ``down`` (N,2: knocked down this
         step), ``events`` (a list per match of {"type", "attacker", "target", "part", "pos"}
         dicts, "pos" the world contact point in metres), ``winner`` (N,) -1 draw/none, 0, 1.
@@ -345,6 +346,7 @@ class SwordfightCore:
             _sum(actions * actions, axis=2) / NU,
             new_blocks,
             self._guard_cover() if self.reward_weights[_GUARD] else 0.0,
+            self._balance_excess() if self.reward_weights[_BALANCE] else 0.0,
         )
         if not all_live:
             frozen = ~live
@@ -431,6 +433,19 @@ class SwordfightCore:
         for i, d in enumerate(self.datas):
             out[i] = guard_cover(
                 d.xpos[L.torso], d.site_xpos[L.sword_tip[::-1]], d.geom_xpos[L.shield]
+            )
+        return out
+
+    def _balance_excess(self) -> np.ndarray:
+        """``(N, 2)`` each fighter's `balance_excess` in the state just reached (computed only
+        where the balance term has a weight). The torso is each fighter's root body, so its
+        subtree's centre of mass is the fighter's, sword and shield included."""
+        L, m = self.layout, self.model
+        out = np.zeros((self.num_matches, 2))
+        for i, d in enumerate(self.datas):
+            mujoco.mj_subtreeVel(m, d)  # fills subtree_linvel; the dynamics never read it
+            out[i] = balance_excess(
+                d.subtree_com[L.torso], d.subtree_linvel[L.torso], d.geom_xpos[L.feet]
             )
         return out
 

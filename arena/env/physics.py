@@ -141,6 +141,8 @@ OBS_SENSORS = (
 )
 #: World positions for rewards and bookkeeping (not observed).
 WORLD_SENSORS = ("torso", "head", "pelvis")
+#: each fighter's foot capsules, two per foot (the balance term's support)
+FOOT_GEOMS = ("right_right_foot", "left_right_foot", "left_left_foot", "right_left_foot")
 
 
 def _add_sensors(spec: mujoco.MjSpec) -> None:
@@ -195,6 +197,7 @@ class Layout:
     camera: np.ndarray  # (2,) camera ids
     sword_tip: np.ndarray  # (2,) site ids
     shield: np.ndarray  # (2,) geom ids
+    feet: np.ndarray  # (2, 4) geom ids of the foot capsules
     geom_owner: np.ndarray  # (ngeom,) -1 world, 0 red, 1 blue
     geom_kind: np.ndarray  # (ngeom,) KIND_*
     fighter_bodies: np.ndarray  # (2, nbody_per_fighter) body ids
@@ -265,6 +268,7 @@ class Layout:
                 [_id(model, mujoco.mjtObj.mjOBJ_SITE, f"{c}/sword_tip") for c in FIGHTERS]
             ),
             shield=np.array([_id(model, G, f"{c}/shield") for c in FIGHTERS]),
+            feet=np.array([[_id(model, G, f"{c}/{g}") for g in FOOT_GEOMS] for c in FIGHTERS]),
             geom_owner=owner,
             geom_kind=kind,
             fighter_bodies=np.array(bodies),

@@ -16,6 +16,11 @@
   drill's reward for keeping the shield towards a coming blade, which the sparse ``block`` term
   does not teach (a learner exploring near the zero action never holds a shield in a blade's
   way, so it is never paid for one).
+- ``balance``: -``balance`` x `balance_excess` per step: how far (metres) the fighter's
+  extrapolated centre of mass (Hof et al. 2005: the centre of mass plus its velocity over
+  ``sqrt(g / height)``, the point over which the body would come to rest) lies beyond
+  `BALANCE_MARGIN` of the centre of its feet, horizontally. Off (0) by default: a lever against
+  the lunge that topples a fighter, which the knockdown penalty pays for only once it is down.
 
 The non-outcome terms are multiplied by ``shaping`` in [0, 1], so a trainer can anneal from dense
 to sparse rewards.
@@ -27,9 +32,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TERMS = ("hit", "knockdown", "upright", "approach", "control", "block", "guard")
+TERMS = ("hit", "knockdown", "upright", "approach", "control", "block", "guard", "balance")
 GUARD_REACH = 0.9  #: metres from the torso within which an opponent's sword tip calls for a guard
 GUARD_WIDTH = 0.5  #: metres from the torso-to-tip line at which the guard term reaches 0
+#: metres from the feet's centre that the extrapolated centre of mass may reach before the balance
+#: term pays: the zoo:ppo that ships, walking in and striking, keeps it within 0.3 m for about
+#: 90% of its steps against `still`; a rebuild that falls in 8 of 40 games passes 0.6 m 15-60
+#: steps before each fall (docs/benchmarks.md, "A balance term")
+BALANCE_MARGIN = 0.3
+GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
@@ -43,14 +54,15 @@ class RewardConfig:
     control: float = 0.001  #: per unit of mean squared action, per step
     block: float = 0.0  #: per blade stopped by this fighter's shield (off by default)
     guard: float = 0.0  #: per step, times `guard_cover` (off by default)
-    shaping: float = 1.0  #: scale in [0, 1] on upright, approach, control, block and guard
+    balance: float = 0.0  #: per step, times minus `balance_excess` (off by default)
+    shaping: float = 1.0  #: scale in [0, 1] on upright, approach, control, block, guard, balance
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.shaping <= 1.0:
             raise ValueError(f"RewardConfig.shaping must be in [0, 1], got {self.shaping}")
 
     def weights(self) -> np.ndarray:
-        """``(7,)`` effective weight of each term in `TERMS` order."""
+        """``(8,)`` effective weight of each term in `TERMS` order."""
         s = self.shaping
         return np.array(
             [
@@ -61,6 +73,7 @@ class RewardConfig:
                 -s * self.control,
                 s * self.block,
                 s * self.guard,
+                -s * self.balance,
             ]
         )
 
@@ -75,11 +88,13 @@ def reward_terms(
     action_sq: np.ndarray,
     new_blocks: np.ndarray,
     guard: np.ndarray | float = 0.0,
+    balance: np.ndarray | float = 0.0,
 ) -> np.ndarray:
-    """``(..., 2, 7)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
+    """``(..., 2, 8)`` weighted terms for both fighters; inputs are ``(..., 2)`` except distances
     ``(...)``. ``new_hits[..., f]`` counts hits fighter f landed this step, ``new_blocks[..., f]``
     blades fighter f's shield stopped; ``down[..., f]`` is 1 where fighter f was knocked down
-    this step; ``guard[..., f]`` is fighter f's `guard_cover`."""
+    this step; ``guard[..., f]`` is fighter f's `guard_cover`, ``balance[..., f]`` its
+    `balance_excess`."""
     raw = np.empty((*head_above_pelvis.shape, len(TERMS)))
     # Each term computed straight into its column (the env steps this every step: no temporaries).
     np.subtract(new_hits, new_hits[..., ::-1], out=raw[..., 0])
@@ -89,6 +104,7 @@ def reward_terms(
     raw[..., 4] = action_sq
     raw[..., 5] = new_blocks
     raw[..., 6] = guard
+    raw[..., 7] = balance
     raw *= weights
     return raw
 
@@ -107,3 +123,17 @@ def guard_cover(torso: np.ndarray, opp_tip: np.ndarray, shield: np.ndarray) -> n
     d = np.linalg.norm(shield - nearest, axis=-1)
     cover = np.clip(1.0 - d / GUARD_WIDTH, 0.0, 1.0)
     return np.where(length_sq < GUARD_REACH**2, cover, 0.0)
+
+
+def balance_excess(
+    com: np.ndarray, com_vel: np.ndarray, feet: np.ndarray, margin: float = BALANCE_MARGIN
+) -> np.ndarray:
+    """``(...)`` metres, >= 0: how far the extrapolated centre of mass lies beyond ``margin`` of
+    the feet's centre, horizontally. ``com`` and ``com_vel`` ``(..., 3)``: the body's centre of
+    mass (world) and its velocity; ``feet`` ``(..., K, 3)``: the foot geoms' centres. The
+    extrapolated centre is ``com + com_vel / sqrt(g / com_z)`` (Hof, Gazendam and Sinke 2005):
+    where the inverted pendulum's motion would carry the centre of mass to rest."""
+    omega = np.sqrt(GRAVITY / np.maximum(com[..., 2], 0.1))
+    xcom = com[..., :2] + com_vel[..., :2] / omega[..., None]
+    off = np.linalg.norm(xcom - feet[..., :2].mean(axis=-2), axis=-1)
+    return np.maximum(off - margin, 0.0)

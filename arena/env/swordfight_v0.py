@@ -53,7 +53,9 @@ humanoid lies there for the rest of the episode and "standing" is hardly learnab
 ``block`` (+w to the fighter whose shield stopped a blade; w = 0 by default, so blocks earn
 nothing unless a trainer asks, as a defence drill does) and ``guard`` (+w per step times how near
 the shield is to the line from the torso to the opponent's sword tip while that tip is within
-0.9 m: `arena.env.rewards.guard_cover`; w = 0 by default). The last five are scaled by
+0.9 m: `arena.env.rewards.guard_cover`; w = 0 by default) and ``balance`` (-w per step times
+how far the extrapolated centre of mass lies beyond 0.3 m of the feet's centre:
+`arena.env.rewards.balance_excess`; w = 0 by default). The last six are scaled by
 ``shaping`` in [0, 1]. A blade on the shield is a block: reported in info, not a hit.
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,

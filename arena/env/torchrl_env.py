@@ -6,7 +6,7 @@ Layout of a step (batch size ``[N]``)::
     red/observation/proprio  float32 (N, D)
     red/action               float32 (N, 21) in [-1, 1]
     red/reward               float32 (N, 1)
-    red/reward_terms  float32 (N, 7)  hit, knockdown, upright, approach, control, block, guard
+    red/reward_terms (N, 8) float: hit, knockdown, upright, approach, control, block, guard, balance
     done / terminated / truncated   bool (N, 1), shared by both fighters
 
 Matches that end are reset by torchrl (``"_reset"`` masks) or by the caller; the simulation core

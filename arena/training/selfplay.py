@@ -249,7 +249,7 @@ class SelfPlayEnv(EnvBase):
 
     Keys: ``"observation"`` ({"vision", "proprio"} of the learner's fighter), ``"action"`` (N, 21),
     ``"reward"`` (N, 1), ``done``/``terminated``/``truncated``, and for statistics
-    (`batch_stats`) ``"reward_terms"`` (N, 7), ``"outcome"`` (N, 1: +1 won, -1 lost, 0 a draw
+    (`batch_stats`) ``"reward_terms"`` (N, 8), ``"outcome"`` (N, 1: +1 won, -1 lost, 0 a draw
     or not over), ``"standing"`` (N, 1: the learner's head above `STANDING_HEAD_HEIGHT`),
     and ``"down"`` (N, 1: the learner was knocked down this step).
     """
