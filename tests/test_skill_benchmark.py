@@ -133,6 +133,30 @@ def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill, capsys):
     assert "gone: checkpoint /nonexistent/snap.pt does not exist" in capsys.readouterr().err
 
 
+def test_lean_measures_the_centre_of_mass_against_the_feet_and_times_the_falls(skill, capsys):
+    spec = importlib.util.spec_from_file_location("lean", ROOT / "benchmarks" / "lean.py")
+    lean = importlib.util.module_from_spec(spec)
+    sys.modules["skill"] = skill  # lean.py imports its neighbour
+    try:
+        spec.loader.exec_module(lean)
+    finally:
+        del sys.modules["skill"]
+    rows = [
+        {"seed": 1, "winner": "red", "fell": False, "dist": [0.1, 0.2, 0.4, 0.1]},
+        {"seed": 2, "winner": "blue", "fell": True, "dist": [0.1, 0.7, 0.5, 0.9]},
+    ]
+    out = lean.summary("c", rows)
+    assert (out["games"], out["wins"], out["falls"], out["steps"]) == (2, 1, 1, 8)
+    assert out["share_beyond_margin"] == 4 / 8 and out["share_beyond_far"] == 2 / 8
+    assert out["steps_from_far_to_fall"] == [3]  # passed 0.6 m on step 2 of 4
+    (block,) = [lean.lean(e, games=1, seed=0) for e in skill.champions_from(["still"])]
+    assert block["games"] == 1 and block["steps"] > 100  # `still` against `still`: it stands
+    assert block["median_m"] < 0.1  # the zero action stands over its feet
+    with pytest.raises(SystemExit):
+        lean.main(["gone=/nonexistent/snap.pt", "--games", "1"])
+    assert "gone: checkpoint /nonexistent/snap.pt does not exist" in capsys.readouterr().err
+
+
 def test_bout_figures(skill):
     games = [
         _game(hits=(3, 1), blocks=(2, 0), end_reason="hits_to_win"),
