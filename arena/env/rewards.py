@@ -36,9 +36,9 @@ TERMS = ("hit", "knockdown", "upright", "approach", "control", "block", "guard",
 GUARD_REACH = 0.9  #: metres from the torso within which an opponent's sword tip calls for a guard
 GUARD_WIDTH = 0.5  #: metres from the torso-to-tip line at which the guard term reaches 0
 #: metres from the feet's centre that the extrapolated centre of mass may reach before the balance
-#: term pays: the zoo:ppo that ships, walking in and striking, keeps it within 0.3 m for about
-#: 90% of its steps against `still`; a rebuild that falls in 8 of 40 games passes 0.6 m 15-60
-#: steps before each fall (docs/benchmarks.md, "A balance term")
+#: term charges: about the 75th percentile of the zoo:ppo that ships, walking in and striking
+#: against `still` (it passes 0.6 m on 0.3% of its steps and never falls); a rebuild that falls
+#: passes 0.6 m on 7% of them, 14-55 steps before each fall (`benchmarks/lean.py`)
 BALANCE_MARGIN = 0.3
 GRAVITY = 9.81
 
