@@ -38,7 +38,7 @@ GUARD_WIDTH = 0.5  #: metres from the torso-to-tip line at which the guard term 
 #: metres from the feet's centre that the extrapolated centre of mass may reach before the balance
 #: term charges: about the 75th percentile of the zoo:ppo that ships, walking in and striking
 #: against `still` (it passes 0.6 m on 0.3% of its steps and never falls); a rebuild that falls
-#: passes 0.6 m on 7% of them, 14-55 steps before each fall (`benchmarks/lean.py`)
+#: passes 0.6 m on 7% of them, 15-61 steps before each fall (`benchmarks/lean.py`)
 BALANCE_MARGIN = 0.3
 GRAVITY = 9.81
 
