@@ -104,14 +104,20 @@ def test_lost_by_fall_needs_a_fall_and_no_win(skill):
     assert skill.lost_by_fall(games, "c") == 0.25
 
 
-def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill, capsys):
-    spec = importlib.util.spec_from_file_location("falls", ROOT / "benchmarks" / "falls.py")
-    falls = importlib.util.module_from_spec(spec)
-    sys.modules["skill"] = skill  # falls.py imports its neighbour
+def _neighbour(name: str, skill):
+    """benchmarks/NAME.py, a script that imports its neighbour skill.py."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["skill"] = skill
     try:
-        spec.loader.exec_module(falls)
+        spec.loader.exec_module(module)
     finally:
         del sys.modules["skill"]
+    return module
+
+
+def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill, capsys):
+    falls = _neighbour("falls", skill)
     games = [
         _game(winner_colour="blue", hits=(2, 0), first_hit=(50, None), fell=(True, False)),
         _game(a_colour="blue", winner_colour="red", fell=(False, True)),  # c is blue, fell
@@ -134,13 +140,7 @@ def test_falls_lists_the_games_the_entrant_lost_by_going_down(skill, capsys):
 
 
 def test_lean_measures_the_centre_of_mass_against_the_feet_and_times_the_falls(skill, capsys):
-    spec = importlib.util.spec_from_file_location("lean", ROOT / "benchmarks" / "lean.py")
-    lean = importlib.util.module_from_spec(spec)
-    sys.modules["skill"] = skill  # lean.py imports its neighbour
-    try:
-        spec.loader.exec_module(lean)
-    finally:
-        del sys.modules["skill"]
+    lean = _neighbour("lean", skill)
     rows = [
         {"seed": 1, "winner": "red", "fell": False, "dist": [0.1, 0.2, 0.4, 0.1]},
         {"seed": 2, "winner": "blue", "fell": True, "dist": [0.1, 0.7, 0.5, 0.9]},
