@@ -34,10 +34,10 @@ FAR = 0.6  #: metres: a lean that, in the games measured, came before every fall
 
 
 def lean(entrant: Entrant, games: int, seed: int) -> dict:
-    """Per game: its end, red's steps and the xcom-to-feet distance on every step."""
+    """``games`` games of ``entrant`` as red against `still`, each step's xcom-to-feet distance
+    recorded, summarised by `summary`."""
     env = swordfight_v0.parallel_env()
-    core, m = env.core, env.model
-    L = core.layout
+    m, L = env.model, env.core.layout
     (still,) = skill.champions_from(["still"])
     rows = []
     for g in range(games):
