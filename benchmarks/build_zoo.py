@@ -330,8 +330,14 @@ RECIPES: tuple[Recipe, ...] = (
     # limit about one time in two ("Trials of session 20"). Each of two settings alone left it
     # there (the penalty for going down doubled to 6 in the training env, as zoo:ppo's `STEADY`:
     # 3 falls in 80; the behaviour term at 60: 4); the two together fell in 1 of 80 and none of
-    # its build's 40 games or the skill benchmark's 40, and it beats zoo:ppo 28-0-12: zoo:sac
-    # ("Trials of session 21").
+    # its build's 40 games or the skill benchmark's 40, and it beats zoo:ppo 28-0-12 ("Trials of
+    # session 21"). Paid for its blocks too (``env.rewards.block=1``: its critic learns the value
+    # of the guard its teacher raises), its pairs with zoo:ppo, zoo:dt and zoo:i2a-ppo blocked
+    # 0.26-0.45 of their contacts where that one's blocked 0.14-0.31 (two sets of the skill
+    # benchmark's seeds), but it fell in 5 of `falls.py`'s 80 (1 of 80 before); with the balance
+    # term beside it (``env.rewards.balance=0.5``: charged for the extrapolated centre of mass
+    # beyond 0.3 m of its feet) it fell in 2 of 80, and its pairs blocked more in 7 of 8
+    # readings: zoo:sac (docs/benchmarks.md, "A reward for SAC's blocks: session 28").
     Recipe(
         "sac",
         "sac",
@@ -347,6 +353,8 @@ RECIPES: tuple[Recipe, ...] = (
             *TAUGHT_OFF_POLICY,
             *STRIKING_LEAGUE,
             *GUARD_HOLD,
+            "env.rewards.block=1",
+            "env.rewards.balance=0.5",
         ),
         steps=60_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
