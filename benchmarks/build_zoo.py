@@ -337,7 +337,8 @@ RECIPES: tuple[Recipe, ...] = (
     # benchmark's seeds), but it fell in 5 of `falls.py`'s 80 (1 of 80 before); with the balance
     # term beside it (``env.rewards.balance=0.5``: charged for the extrapolated centre of mass
     # beyond 0.3 m of its feet) it fell in 2 of 80, and its pairs blocked more in 7 of 8
-    # readings: zoo:sac (docs/benchmarks.md, "A reward for SAC's blocks: session 28").
+    # readings, though it wins fewer of its bouts (rated last of the five, where that one was
+    # the best): zoo:sac (docs/benchmarks.md, "A reward for SAC's blocks: session 28").
     Recipe(
         "sac",
         "sac",
@@ -380,7 +381,9 @@ RECIPES: tuple[Recipe, ...] = (
     # pairs, and 22-37% of its pairs' contacts blocked (26-39% before; docs/benchmarks.md,
     # "Trials on the zoo built on `GUARD_TERM`"). Against the zoo:ppo before `GUARD_TERM`,
     # which guarded little, the same change had cut its pairs' blocks to 6-28% and the zoo's
-    # to 10%.
+    # to 10%. Paid for its blocks (``env.rewards.block=1``) as zoo:sac is, its pairs with zoo:dt
+    # blocked 0.14-0.15 of their contacts on two sets of seeds (0.27-0.32): not kept
+    # ("A reward for SAC's blocks: session 28").
     Recipe(
         "ddpg",
         "ddpg",
