@@ -100,6 +100,10 @@ class DTConfig:
     fine-tuning)."""
     online_fraction: float = 0.5
     """Online fine-tuning: the fraction of each batch drawn from the online episodes."""
+    teacher_offline: bool = False
+    """Online fine-tuning with a teacher (`set_teacher`): the offline windows of each batch
+    carry the teacher's actions on their states too, not the actions the dataset recorded, so
+    the two halves of a batch do not ask for different actions on like states."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -295,8 +299,12 @@ class DecisionTransformerAgent(FineTunable):
             n_online = round(batch_size * fraction)
         sources = [(dataset, batch_size - n_online), (online, n_online)]
         history = []
+        relabel = self.config.teacher_offline and self.teacher is not None
+        relabel = relabel and dataset is not None and batch_size > n_online
         for _ in range(steps):
             parts = [ds.sample(n, k, self._sample_gen) for ds, n in sources if n]
+            if relabel:  # parts[0]: the offline windows
+                parts[0] = _relabelled_windows(parts[0], self.teacher)
             batch = parts[0] if len(parts) == 1 else torch.cat(parts, dim=0)
             history.append(self.update(batch))
         tail = history[-max(1, math.ceil(steps / 10)) :]
@@ -522,6 +530,15 @@ def _relabelled(episode: EpisodeLike, teacher: Teacher) -> _Relabelled:
         episode.truncated,
         {**episode.meta, "actions": "teacher"},
     )
+
+
+def _relabelled_windows(batch: TensorDictBase, teacher: Teacher) -> TensorDictBase:
+    """``[B, K]`` windows with the teacher's actions on their states (padding too: it repeats
+    an episode's last step)."""
+    flat = batch["observation"].flatten(0, 1)  # (B * K, *obs)
+    actions = teacher(flat).to(batch["action"].dtype)
+    batch.set("action", actions.reshape(batch["action"].shape))
+    return batch
 
 
 class EpisodeLike(Protocol):

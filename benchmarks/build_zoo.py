@@ -193,6 +193,11 @@ GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_h
 #: (target: at most 2); 40k steps against `still` gave 38-0-2. Against `STRIKING_LEAGUE`, the
 #: teacher raising `GUARD_HOLD`'s guard, it went 40-0-0 against `still` with no fall and won
 #: more of its bouts (18-2-20 against zoo:ppo, 12-4-24 before), though it blocks no more.
+#: It never learned the guard (`benchmarks/guard_follow.py`: its arm as far from the pose as
+#: zoo:ppo's own), and the teacher's guard raised from 0.5 m does not teach it either, but its
+#: pairs block more: 0.23-0.43 of their contacts on two sets of the skill benchmark's seeds
+#: where that one's read 0.18-0.32, mostly blades the others' shields stop (docs/benchmarks.md,
+#: "The DT's guard: session 29").
 DAGGER = Stage(
     4_000,
     (
@@ -201,6 +206,7 @@ DAGGER = Stage(
         "teacher=zoo:ppo",
         *STRIKING_LEAGUE,
         *GUARD_HOLD,
+        "teacher_hold_within=0.5",
         "eval.every=0",
     ),
 )

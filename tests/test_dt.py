@@ -322,6 +322,33 @@ def test_fit_mixes_offline_and_online_windows(tmp_path):
     assert [int((a > 0).all(-1).sum()) for a in seen] == [12, 12, 0]
 
 
+def test_teacher_offline_relabels_the_offline_windows(tmp_path):
+    """With a teacher and ``teacher_offline``, the offline windows of each batch carry the
+    teacher's actions on their states; the online ones keep what was stored (their episodes
+    were relabelled when stored); without the option the offline actions stay the dataset's."""
+    env = ReachEnv(1)
+    datasets = []
+    for name, action in (("offline", 0.5), ("online", -0.5)):
+        with TrajectoryWriter(tmp_path / name, env.observation_space, env.action_space) as w:
+            for _ in range(4):
+                w.add_episode(np.zeros((8, 4)), np.full((8, 2), action), np.ones(8), **ENDED)
+        datasets.append(TrajectoryDataset(tmp_path / name))
+    offline, online = datasets
+    seen = {}
+    for on in (False, True):
+        config = replace(SMALL, online_fraction=0.25, teacher_offline=on)
+        agent = DecisionTransformerAgent(
+            env.observation_space, env.action_space, config, device="cpu"
+        )
+        agent.set_teacher(lambda obs: torch.full((len(obs), 2), 0.9))
+        batches = []
+        agent.update = lambda batch, out=batches: out.append(batch["action"]) or {"loss/action": 0}
+        agent.fit(offline, 1, batch_size=16, online=online)
+        seen[on] = sorted(set(batches[0].flatten().tolist()))
+    assert seen[False] == [-0.5, 0.5]
+    assert seen[True] == [-0.5, pytest.approx(0.9)]
+
+
 @pytest.mark.slow
 @pytest.mark.learning
 def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path, device):

@@ -9,8 +9,10 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from arena.env.core import proprio_names
 from matches.match import Entrant, MatchResult
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -154,6 +156,30 @@ def test_lean_measures_the_centre_of_mass_against_the_feet_and_times_the_falls(s
     assert block["median_m"] < 0.1  # the zero action stands over its feet
     with pytest.raises(SystemExit):
         lean.main(["gone=/nonexistent/snap.pt", "--games", "1"])
+    assert "gone: checkpoint /nonexistent/snap.pt does not exist" in capsys.readouterr().err
+
+
+def test_guard_follow_measures_the_arm_against_the_taught_pose(skill, monkeypatch, capsys):
+    spec = importlib.util.spec_from_file_location("build_zoo", ROOT / "benchmarks" / "build_zoo.py")
+    build_zoo = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "build_zoo", build_zoo)  # its dataclasses look it up
+    spec.loader.exec_module(build_zoo)
+    guard_follow = _neighbour("guard_follow", skill)
+    index, pose, within = guard_follow.guard()  # read from the recipes' GUARD_HOLD
+    assert index == [18, 19, 20] and within == 0.4 and pose.shape == (3,)
+    watch = guard_follow._ArmWatch("red", index, pose, (0.4, 0.6))
+    obs = np.zeros(len(proprio_names(True)))
+    for distance, arm in ((0.3, pose), (0.5, pose + 0.2), (0.9, pose - 1.0)):
+        obs[watch.tip] = (distance, 0.0, 0.0)
+        action = np.zeros(21, np.float32)
+        action[18:21] = arm
+        watch.on_step(1, {"red": {"proprio": obs.copy()}}, {"red": action}, *([None] * 5))
+    assert watch.gaps[0.4] == [pytest.approx(0.0)]  # within 0.4 m: the pose held
+    assert watch.gaps[0.6] == [pytest.approx(0.0), pytest.approx(0.2)]  # 0.9 m: not counted
+    (row,) = [guard_follow.follow(e, e, games=1, seed=0) for e in skill.champions_from(["still"])]
+    assert row["games"] == 1 and row["contacts"] == 0 and row["block_share"] is None
+    with pytest.raises(SystemExit):
+        guard_follow.main(["gone=/nonexistent/snap.pt", "--opponent", "still", "--games", "1"])
     assert "gone: checkpoint /nonexistent/snap.pt does not exist" in capsys.readouterr().err
 
 
