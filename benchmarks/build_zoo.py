@@ -389,7 +389,12 @@ RECIPES: tuple[Recipe, ...] = (
     # which guarded little, the same change had cut its pairs' blocks to 6-28% and the zoo's
     # to 10%. Paid for its blocks (``env.rewards.block=1``) as zoo:sac is, its pairs with zoo:dt
     # blocked 0.14-0.15 of their contacts on two sets of seeds (0.27-0.32): not kept
-    # ("A reward for SAC's blocks: session 28").
+    # ("A reward for SAC's blocks: session 28"). Its teacher's guard raised from 0.5 m rather
+    # than 0.4 (held there at play time, zoo:ddpg's shield stopped 0.29 of zoo:ppo's blade
+    # rather than 0.18, `guard_pose.py --reflex`), it learned the earlier guard; beside the
+    # zoo:dt of that change its pair with zoo:ppo blocked 0.31-0.33 where that one's read
+    # 0.21-0.30, and the zoo met all but 2 figures on each of two sets of seeds (3 and 4 before),
+    # though it is rated last of the five (docs/benchmarks.md, "The DT's guard: session 29").
     Recipe(
         "ddpg",
         "ddpg",
@@ -402,6 +407,7 @@ RECIPES: tuple[Recipe, ...] = (
             *TAUGHT_OFF_POLICY,
             *STRIKING_LEAGUE,
             *GUARD_HOLD,
+            "teacher_hold_within=0.5",
         ),
         steps=50_000,
         archive=Archive(matchups=(("zoo:ppo", "still", 40),)),
