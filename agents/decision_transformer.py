@@ -34,6 +34,7 @@ Read top to bottom: config -> network -> agent -> numpy policy.
   episode's actions are relabelled with the teacher's greedy actions on its states before they
   are stored (DAgger, Ross et al. 2011): the DT learns what the teacher would have done where
   the DT itself went, the states an offline archive of the teacher's own games does not cover.
+  With ``teacher_offline`` the offline windows of each batch carry the teacher's actions too.
   The Online DT's entropy-regularised stochastic actor (torchrl's `OnlineDTLoss`) is not used:
   its exploration here is fixed Gaussian noise on a deterministic actor.
 """

@@ -301,17 +301,23 @@ def test_exploration_noise_is_what_the_context_remembers():
     np.testing.assert_allclose(policy.act(obs)[0], greedy)  # greedy stays deterministic
 
 
-def test_fit_mixes_offline_and_online_windows(tmp_path):
-    """``online_fraction`` of each batch comes from the online episodes (actions tell the two
-    datasets apart here), and all of it without an offline dataset."""
-    env = ReachEnv(1)
+def _offline_and_online(tmp_path, env) -> tuple[TrajectoryDataset, TrajectoryDataset]:
+    """Two datasets of four 8-step episodes, told apart by their actions: 0.5 offline, -0.5
+    online."""
     datasets = []
     for name, action in (("offline", 0.5), ("online", -0.5)):
         with TrajectoryWriter(tmp_path / name, env.observation_space, env.action_space) as w:
             for _ in range(4):
                 w.add_episode(np.zeros((8, 4)), np.full((8, 2), action), np.ones(8), **ENDED)
         datasets.append(TrajectoryDataset(tmp_path / name))
-    offline, online = datasets
+    return datasets[0], datasets[1]
+
+
+def test_fit_mixes_offline_and_online_windows(tmp_path):
+    """``online_fraction`` of each batch comes from the online episodes (actions tell the two
+    datasets apart here), and all of it without an offline dataset."""
+    env = ReachEnv(1)
+    offline, online = _offline_and_online(tmp_path, env)
     config = replace(SMALL, online_fraction=0.25)
     agent = DecisionTransformerAgent(env.observation_space, env.action_space, config, device="cpu")
     seen = []
@@ -327,13 +333,7 @@ def test_teacher_offline_relabels_the_offline_windows(tmp_path):
     teacher's actions on their states; the online ones keep what was stored (their episodes
     were relabelled when stored); without the option the offline actions stay the dataset's."""
     env = ReachEnv(1)
-    datasets = []
-    for name, action in (("offline", 0.5), ("online", -0.5)):
-        with TrajectoryWriter(tmp_path / name, env.observation_space, env.action_space) as w:
-            for _ in range(4):
-                w.add_episode(np.zeros((8, 4)), np.full((8, 2), action), np.ones(8), **ENDED)
-        datasets.append(TrajectoryDataset(tmp_path / name))
-    offline, online = datasets
+    offline, online = _offline_and_online(tmp_path, env)
     seen = {}
     for on in (False, True):
         config = replace(SMALL, online_fraction=0.25, teacher_offline=on)
