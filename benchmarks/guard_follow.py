@@ -29,7 +29,8 @@ import skill  # benchmarks/skill.py, beside this script
 import torch
 
 from arena.env import ENTRY_POINT
-from arena.env.core import proprio_names
+from arena.env.core import SwordfightConfig
+from arena.training.trainer import blade_within
 from matches.match import Entrant, EnvSpec, load_policy, play_match
 from matches.series import colours, game_seed
 from matches.tournament import TournamentError, validate_entrants
@@ -50,21 +51,20 @@ class _ArmWatch:
     on the steps where the opponent's tip is near its torso."""
 
     def __init__(self, colour: str, index: list[int], pose: np.ndarray, radii: tuple[float, ...]):
-        self.colour, self.index, self.pose, self.radii = colour, index, pose, radii
-        names = proprio_names(True)
-        start = names.index("opp_sword_tip/x")
-        self.tip = slice(start, start + 3)
+        self.colour, self.index, self.pose = colour, index, pose
+        # the trainer's own rule for where the teacher holds the pose (`teacher_hold_within`)
+        self.near = {r: blade_within(SwordfightConfig(), r) for r in radii}
         self.gaps: dict[float, list[float]] = {r: [] for r in radii}
 
     def on_reset(self, env, obs, infos, colours) -> None:
         pass
 
     def on_step(self, step, prev_obs, actions, obs, rewards, terms, truncs, infos) -> None:
-        tip = float(np.linalg.norm(prev_obs[self.colour]["proprio"][self.tip]))
+        seen = {"proprio": np.asarray(prev_obs[self.colour]["proprio"])[None]}
         arm = np.clip(np.asarray(actions[self.colour], np.float32)[self.index], -1.0, 1.0)
         gap = float(np.abs(arm - self.pose).mean())
-        for r in self.radii:
-            if tip < r:
+        for r, near in self.near.items():
+            if near(seen)[0]:
                 self.gaps[r].append(gap)
 
     def on_end(self, result) -> None:

@@ -168,9 +168,10 @@ def test_guard_follow_measures_the_arm_against_the_taught_pose(skill, monkeypatc
     index, pose, within = guard_follow.guard()  # read from the recipes' GUARD_HOLD
     assert index == [18, 19, 20] and within == 0.4 and pose.shape == (3,)
     watch = guard_follow._ArmWatch("red", index, pose, (0.4, 0.6))
-    obs = np.zeros(len(proprio_names(True)))
+    names = proprio_names(True)
+    obs, tip = np.zeros(len(names)), names.index("opp_sword_tip/x")
     for distance, arm in ((0.3, pose), (0.5, pose + 0.2), (0.9, pose - 1.0)):
-        obs[watch.tip] = (distance, 0.0, 0.0)
+        obs[tip : tip + 3] = (distance, 0.0, 0.0)
         action = np.zeros(21, np.float32)
         action[18:21] = arm
         watch.on_step(1, {"red": {"proprio": obs.copy()}}, {"red": action}, *([None] * 5))
