@@ -101,6 +101,12 @@ class DTConfig:
     fine-tuning)."""
     online_fraction: float = 0.5
     """Online fine-tuning: the fraction of each batch drawn from the online episodes."""
+    past_actions: bool = True
+    """The action tokens carry the past actions (the paper's DT). False: they carry zeros (and
+    the timestep), so the DT acts on returns-to-go and states alone. A DT that sees its past
+    actions can learn to go on doing what it did (the copycat problem of behaviour cloning
+    from histories, Wen et al. 2020): taught a guard that goes up when a blade comes, the
+    swordfight DT kept the guard up once it was up and never raised it."""
     teacher_offline: bool = False
     """Online fine-tuning with a teacher (`set_teacher`): the offline windows of each batch
     carry the teacher's actions on their states too, not the actions the dataset recorded, so
@@ -124,6 +130,7 @@ class DecisionTransformerNet(nn.Module):
         super().__init__()
         h = config.embed_dim
         self.max_timestep = config.max_timestep
+        self.past_actions = config.past_actions
         self.encoder = ObsEncoder(observation_space, config.encoder_dim)
         self.embed_state = nn.Linear(self.encoder.out_dim, h)
         self.embed_action = nn.Linear(action_dim, h)
@@ -157,6 +164,8 @@ class DecisionTransformerNet(nn.Module):
         *batch, k, a_dim = action.shape
         state = self.encoder(observation).reshape(-1, k, self.encoder.out_dim)  # (N, K, E)
         action = action.reshape(-1, k, a_dim)  # (N, K, A)
+        if not self.past_actions:
+            action = torch.zeros_like(action)
         rtg = return_to_go.reshape(-1, k, 1).float() / self.return_scale  # (N, K, 1)
         time = self.embed_timestep(timestep.reshape(-1, k).clamp(0, self.max_timestep - 1))
         tokens = torch.stack(  # (N, K, 3, H): the order R_t, s_t, a_t within each step

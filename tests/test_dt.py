@@ -151,6 +151,30 @@ def test_causality():
         torch.testing.assert_close(net(**later)[:, :4], base[:, :4])
 
 
+def test_without_past_actions_no_prediction_reads_an_action():
+    """``past_actions=False``: the actions in the context change no prediction; observations
+    still do (the same weights with the paper's action tokens read them)."""
+    env = ReachEnv(2)
+    torch.manual_seed(0)
+    net = DecisionTransformerNet(env.observation_space, 2, replace(SMALL, past_actions=False))
+    net.eval()
+    B, K = 3, SMALL.context_len
+    inputs = {
+        "observation": torch.randn(B, K, 4),
+        "action": torch.rand(B, K, 2) * 2 - 1,
+        "return_to_go": torch.randn(B, K, 1),
+        "timestep": torch.arange(K).expand(B, K),
+    }
+    other = dict(inputs, action=torch.rand(B, K, 2) * 2 - 1)
+    moved = dict(inputs, observation=inputs["observation"] + 1.0)
+    with torch.no_grad():
+        base = net(**inputs)
+        torch.testing.assert_close(net(**other), base)
+        assert not torch.allclose(net(**moved), base)
+        net.past_actions = True
+        assert not torch.allclose(net(**other), net(**inputs))
+
+
 def test_loss_ignores_padding(reach_dataset):
     """DTLoss reads ``"mask"``: what sits in padded steps does not change the loss."""
     env = ReachEnv(2)
