@@ -280,11 +280,15 @@ RECIPES: tuple[Recipe, ...] = (
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
     # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
     # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 40-0-0.
+    # Its action tokens carry zeros (`agent.past_actions=false`): with its past actions in the
+    # context, it kept DAgger's guard up where the context had it up, and never raised it on its
+    # own (docs/benchmarks.md, "The DT's copycat guard").
     Recipe(
         "dt",
         "dt",
         overrides=(
             "agent.context_len=10",
+            "agent.past_actions=false",
             "agent.warmup_steps=500",
             "agent.lr=3e-4",
         ),
