@@ -193,12 +193,11 @@ GUARD_HOLD = ("teacher_hold={18 = -0.093, 19 = -0.732, 20 = -0.194}", "teacher_h
 #: (target: at most 2); 40k steps against `still` gave 38-0-2. Against `STRIKING_LEAGUE`, the
 #: teacher raising `GUARD_HOLD`'s guard, it went 40-0-0 against `still` with no fall and won
 #: more of its bouts (18-2-20 against zoo:ppo, 12-4-24 before), though it blocks no more.
-#: It did not learn the guard while it saw its past actions (the DT recipe says why;
-#: `benchmarks/guard_follow.py`: its arm as far from the pose as zoo:ppo's own), and the
-#: teacher's guard raised from 0.5 m did not teach it either, but its pairs blocked more:
-#: 0.23-0.43 of their contacts on two sets of the skill benchmark's seeds where that one's read
-#: 0.18-0.32, mostly blades the others' shields stopped (docs/benchmarks.md, "The DT's guard:
-#: session 29").
+#: It never learned the guard (`benchmarks/guard_follow.py`: its arm as far from the pose as
+#: zoo:ppo's own; the DT recipe says why), and the teacher's guard raised from 0.5 m does not
+#: teach it either, but its pairs block more: 0.23-0.43 of their contacts on two sets of the
+#: skill benchmark's seeds where that one's read 0.18-0.32, mostly blades the others' shields
+#: stop (docs/benchmarks.md, "The DT's guard: session 29").
 DAGGER = Stage(
     4_000,
     (
@@ -281,20 +280,17 @@ RECIPES: tuple[Recipe, ...] = (
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
     # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
     # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 40-0-0.
-    # Its action tokens carry zeros (`agent.past_actions=false`) and the archive's windows carry
-    # the teacher's actions in fine-tuning (`agent.teacher_offline=true`): with its past actions
-    # in the context, it kept `DAGGER`'s guard up where the context had it up and never raised
-    # it on its own (its arm 0.30 from the pose where the guard is due, as far as zoo:ppo's, in
-    # `benchmarks/guard_follow.py`); without them, but the archive's unguarded actions beside
-    # the guarded online ones, 0.28; with both, 0.07, as close as the RL learners come
-    # (docs/benchmarks.md, "The DT's copycat guard: session 30").
+    # It sees its past actions: with their tokens zeroed (`agent.past_actions=false`) and the
+    # archive's windows relabelled by the teacher (`agent.teacher_offline=true`) it learned
+    # `DAGGER`'s guard (its arm 0.07 from the pose where the guard is due, 0.30 here, in
+    # `benchmarks/guard_follow.py`), but the other shields stopped its blade far less often, and
+    # its pairs blocked less (zoo:ppo's 0.18 and 0.22 on two sets of seeds, 0.23 and 0.33 here):
+    # not kept (docs/benchmarks.md, "The DT's copycat guard: session 30").
     Recipe(
         "dt",
         "dt",
         overrides=(
             "agent.context_len=10",
-            "agent.past_actions=false",
-            "agent.teacher_offline=true",
             "agent.warmup_steps=500",
             "agent.lr=3e-4",
         ),
