@@ -259,15 +259,20 @@ def test_save_load_same_actions(tmp_path, reach_dataset):
 
 @pytest.mark.slow
 @pytest.mark.learning
-def test_learns_reach_from_mixed_dataset(reach_dataset, device):
+@pytest.mark.parametrize("past_actions", [True, False])
+def test_learns_reach_from_mixed_dataset(reach_dataset, device, past_actions):
     """Conditioned on the dataset's best return, DT acts like the scripted controller; on a low
     return, like the noisy behaviour. Returns are negative distances, so scores are normalised:
-    0 = uniform random policy, 1 = the best (noise-free) behaviour in the dataset."""
+    0 = uniform random policy, 1 = the best (noise-free) behaviour in the dataset. Without its
+    past actions it learns from returns-to-go and states alone."""
     returns = reach_dataset.episode_returns()
     eps = np.array([reach_dataset.episode_info(i)["meta"]["eps"] for i in range(len(returns))])
     best_behaviour, noisiest = returns[eps == 0].mean(), returns[eps == 1].mean()
     agent = DecisionTransformerAgent(
-        reach_dataset.observation_space, reach_dataset.action_space, LEARN, device=device
+        reach_dataset.observation_space,
+        reach_dataset.action_space,
+        replace(LEARN, past_actions=past_actions),
+        device=device,
     )
     agent.fit(reach_dataset, steps=500)
 
