@@ -106,7 +106,9 @@ class DTConfig:
     the timestep), so the DT acts on returns-to-go and states alone. A DT that sees its past
     actions can learn to go on doing what it did (the copycat problem of behaviour cloning
     from histories, Wen et al. 2020): taught a guard that goes up when a blade comes, the
-    swordfight DT kept the guard up once it was up and never raised it."""
+    swordfight DT kept the guard up once it was up and never raised it. Without its past
+    actions, and with ``teacher_offline`` so that every label near the blade was the guard, it
+    raised it."""
     teacher_offline: bool = False
     """Online fine-tuning with a teacher (`set_teacher`): the offline windows of each batch
     carry the teacher's actions on their states too, not the actions the dataset recorded, so

@@ -280,7 +280,7 @@ RECIPES: tuple[Recipe, ...] = (
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
     # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
     # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 40-0-0.
-    # It sees its past actions: with their tokens zeroed (`agent.past_actions=false`) and the
+    # It sees its past actions. With their tokens zeroed (`agent.past_actions=false`) and the
     # archive's windows relabelled by the teacher (`agent.teacher_offline=true`) it learned
     # `DAGGER`'s guard (its arm 0.07 from the pose where the guard is due, 0.30 here, in
     # `benchmarks/guard_follow.py`), but the other shields stopped its blade far less often, and
