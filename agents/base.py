@@ -73,7 +73,9 @@ if TYPE_CHECKING:
 Observation = np.ndarray | dict[str, np.ndarray]
 #: ``teacher(obs)``: a batch of observations as the collector holds them (a ``(B, ...)`` tensor
 #: or TensorDict under ``"observation"``) -> the teacher's greedy actions, ``(B, A)`` in [-1, 1].
-Teacher = Callable[[Any], "torch.Tensor"]
+#: A teacher that holds some dimensions (`agents.policy.policy_teacher`) also takes
+#: ``teacher(obs, base=ACTIONS)``: ``ACTIONS`` with only its hold laid over them.
+Teacher = Callable[..., "torch.Tensor"]
 Kind = Literal["on-policy", "off-policy", "offline", "none"]
 KINDS: tuple[str, ...] = ("on-policy", "off-policy", "offline", "none")
 

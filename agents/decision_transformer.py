@@ -34,7 +34,8 @@ Read top to bottom: config -> network -> agent -> numpy policy.
   episode's actions are relabelled with the teacher's greedy actions on its states before they
   are stored (DAgger, Ross et al. 2011): the DT learns what the teacher would have done where
   the DT itself went, the states an offline archive of the teacher's own games does not cover.
-  With ``teacher_offline`` the offline windows of each batch carry the teacher's actions too.
+  With ``teacher_offline`` the offline windows of each batch carry the teacher's actions too
+  (with ``teacher_offline_hold_only``, only the dimensions the teacher holds).
   The Online DT's entropy-regularised stochastic actor (torchrl's `OnlineDTLoss`) is not used:
   its exploration here is fixed Gaussian noise on a deterministic actor.
 """
@@ -113,6 +114,15 @@ class DTConfig:
     """Online fine-tuning with a teacher (`set_teacher`): the offline windows of each batch
     carry the teacher's actions on their states too, not the actions the dataset recorded, so
     the two halves of a batch do not ask for different actions on like states."""
+    teacher_offline_hold_only: bool = False
+    """With ``teacher_offline``: the offline windows keep the actions the dataset recorded, with
+    only the teacher's held dimensions laid over them where it holds them (``teacher(obs,
+    base=actions)``; ``arena train --set teacher_hold=...``), so the guard's labels agree and
+    the rest stays what was done."""
+
+    def __post_init__(self) -> None:
+        if self.teacher_offline_hold_only and not self.teacher_offline:
+            raise ValueError("teacher_offline_hold_only needs teacher_offline = true")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -316,7 +326,9 @@ class DecisionTransformerAgent(FineTunable):
         for _ in range(steps):
             parts = [ds.sample(n, k, self._sample_gen) for ds, n in sources if n]
             if relabel:  # parts[0]: the offline windows
-                parts[0] = _relabelled_windows(parts[0], self.teacher)
+                parts[0] = _relabelled_windows(
+                    parts[0], self.teacher, self.config.teacher_offline_hold_only
+                )
             batch = parts[0] if len(parts) == 1 else torch.cat(parts, dim=0)
             history.append(self.update(batch))
         tail = history[-max(1, math.ceil(steps / 10)) :]
@@ -544,11 +556,17 @@ def _relabelled(episode: EpisodeLike, teacher: Teacher) -> _Relabelled:
     )
 
 
-def _relabelled_windows(batch: TensorDictBase, teacher: Teacher) -> TensorDictBase:
+def _relabelled_windows(
+    batch: TensorDictBase, teacher: Teacher, hold_only: bool = False
+) -> TensorDictBase:
     """``[B, K]`` windows with the teacher's actions on their states (padding too: it repeats
-    an episode's last step)."""
+    an episode's last step); ``hold_only``: the recorded actions with the teacher's hold."""
     flat = batch["observation"].flatten(0, 1)  # (B * K, *obs)
-    actions = teacher(flat).to(batch["action"].dtype)
+    if hold_only:
+        actions = teacher(flat, base=batch["action"].flatten(0, 1))
+    else:
+        actions = teacher(flat)
+    actions = actions.to(batch["action"].dtype)
     batch.set("action", actions.reshape(batch["action"].shape))
     return batch
 

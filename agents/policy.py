@@ -65,8 +65,9 @@ def policy_teacher(
     observations in, numpy to the policy, a float32 ``(B, A)`` tensor back on their device;
     ``hold`` (action index -> value) overrides those dimensions with fixed values, on every row
     or, given ``where`` (numpy observations -> a ``(B,)`` bool mask), on the rows it marks.
-    The policy must act on each observation alone (no per-episode state): the learner's batches
-    are shuffled states, not episodes."""
+    ``teacher(obs, base=ACTIONS)`` lays only the hold over ``ACTIONS`` (``(B, A)``), without
+    asking the policy. The policy must act on each observation alone (no per-episode state): the
+    learner's batches are shuffled states, not episodes."""
     if policy.initial_state(1) is not None:
         raise ConfigError(
             f"teacher {name!r} keeps a state from step to step; a teacher must act on each "
@@ -76,12 +77,17 @@ def policy_teacher(
     held = np.array([hold[i] for i in index], np.float32) if hold else None
 
     @torch.no_grad()
-    def teacher(obs: torch.Tensor | TensorDictBase) -> torch.Tensor:
+    def teacher(
+        obs: torch.Tensor | TensorDictBase, base: torch.Tensor | None = None
+    ) -> torch.Tensor:
         if isinstance(obs, TensorDictBase):
             x: Observation = {k: v.cpu().numpy() for k, v in obs.items()}
         else:
             x = obs.cpu().numpy()
-        action, _ = policy.act(x, None, explore=False)
+        if base is None:
+            action, _ = policy.act(x, None, explore=False)
+        else:
+            action = base.detach().cpu().numpy()
         if held is not None:
             action = np.array(action, np.float32)
             rows = np.ones(len(action), bool) if where is None else np.asarray(where(x), bool)

@@ -378,6 +378,39 @@ def test_teacher_offline_relabels_the_offline_windows(tmp_path):
     assert seen[True] == [-0.5, pytest.approx(0.9)]
 
 
+def test_teacher_offline_hold_only_lays_the_hold_over_the_recorded_actions(tmp_path):
+    """With ``teacher_offline_hold_only`` the offline windows keep their recorded actions (0.5)
+    except where the teacher holds a dimension (1 -> 0.9); without it they are the teacher's
+    own (`still`: 0) with the hold. The online windows keep what was stored (-0.5)."""
+    from agents.baselines import StillPolicy
+    from agents.policy import policy_teacher
+
+    env = ReachEnv(1)
+    offline, online = _offline_and_online(tmp_path, env)
+    teacher = policy_teacher(
+        StillPolicy(env.observation_space, env.action_space), "still", {1: 0.9}
+    )
+    seen = {}
+    for hold_only in (False, True):
+        config = replace(
+            SMALL, online_fraction=0.25, teacher_offline=True, teacher_offline_hold_only=hold_only
+        )
+        agent = DecisionTransformerAgent(
+            env.observation_space, env.action_space, config, device="cpu"
+        )
+        agent.set_teacher(teacher)
+        batches = []
+        agent.update = lambda batch, out=batches: out.append(batch["action"]) or {"loss/action": 0}
+        agent.fit(offline, 1, batch_size=16, online=online)
+        offline_rows = batches[0][:12].reshape(-1, 2)
+        seen[hold_only] = [sorted(set(offline_rows[:, d].tolist())) for d in (0, 1)]
+        assert (batches[0][12:] == -0.5).all()
+    assert seen[False] == [[0.0], [pytest.approx(0.9)]]
+    assert seen[True] == [[0.5], [pytest.approx(0.9)]]
+    with pytest.raises(ValueError, match="teacher_offline_hold_only needs teacher_offline"):
+        replace(SMALL, teacher_offline_hold_only=True)
+
+
 @pytest.mark.slow
 @pytest.mark.learning
 def test_online_fine_tuning_learns_from_its_own_episodes(tmp_path, device):
