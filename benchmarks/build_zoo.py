@@ -280,22 +280,19 @@ RECIPES: tuple[Recipe, ...] = (
     # asks for the return of zoo:ppo's wins against `still` (`Archive.target_opponent`). A
     # shorter context than the paper's K=20 and a short warm-up fit the CPU budget. Offline
     # alone it went 4-0-36 against `still` (34 falls); after `DAGGER` (40k steps), 40-0-0.
-    # Its action tokens carry zeros (`agent.past_actions=false`), and in fine-tuning the
-    # archive's windows carry the teacher's guard where the teacher holds it
-    # (`agent.teacher_offline_hold_only`): with its past actions in the context it kept
-    # `DAGGER`'s guard up where the context had it up and never raised it (its arm 0.30 from the
-    # pose where the guard is due, in `benchmarks/guard_follow.py`). Without them and with the
-    # archive's windows all relabelled by the teacher (`agent.teacher_offline` alone) it learned
-    # the guard (0.07), but the other shields stopped its blade far less often, and its pairs
-    # blocked less (docs/benchmarks.md, "The DT's copycat guard: session 30").
+    # It sees its past actions. With their tokens zeroed (`agent.past_actions=false`) and the
+    # archive's windows relabelled by the teacher (`agent.teacher_offline=true`) it learned
+    # `DAGGER`'s guard (its arm 0.07 from the pose where the guard is due, 0.30 here, in
+    # `benchmarks/guard_follow.py`), but the other shields stopped its blade far less often, and
+    # its pairs blocked less (zoo:ppo's 0.18 and 0.22 on two sets of seeds, 0.23 and 0.33 here);
+    # with only the teacher's guard laid over the archive's actions
+    # (`agent.teacher_offline_hold_only`), 0.11 from the pose, and 0.17 and 0.21: neither kept
+    # (docs/benchmarks.md, "The DT's copycat guard: session 30").
     Recipe(
         "dt",
         "dt",
         overrides=(
             "agent.context_len=10",
-            "agent.past_actions=false",
-            "agent.teacher_offline=true",
-            "agent.teacher_offline_hold_only=true",
             "agent.warmup_steps=500",
             "agent.lr=3e-4",
         ),
