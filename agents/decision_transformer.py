@@ -110,6 +110,11 @@ class DTConfig:
     swordfight DT kept the guard up once it was up and never raised it. Without its past
     actions, and with ``teacher_offline`` so that every label near the blade was the guard, it
     raised it."""
+    hidden_actions: tuple[int, ...] = ()
+    """Action dimensions whose past values the action tokens do not carry (zeros in their place),
+    the others still do: the copycat cure of ``past_actions=False`` for these dimensions alone,
+    for example the shield arm a teacher's held guard relabels (``teacher_hold``'s keys), while
+    the rest of the body keeps reading what it did."""
     teacher_offline: bool = False
     """Online fine-tuning with a teacher (`set_teacher`): the offline windows of each batch
     carry the teacher's actions on their states too, not the actions the dataset recorded, so
@@ -121,6 +126,12 @@ class DTConfig:
     the rest stays what was done."""
 
     def __post_init__(self) -> None:
+        if any(i < 0 for i in self.hidden_actions) or len(set(self.hidden_actions)) != len(
+            self.hidden_actions
+        ):
+            raise ValueError(
+                f"hidden_actions lists distinct action indices >= 0, got {self.hidden_actions!r}"
+            )
         if self.teacher_offline_hold_only and not self.teacher_offline:
             raise ValueError("teacher_offline_hold_only needs teacher_offline = true")
 
@@ -143,6 +154,12 @@ class DecisionTransformerNet(nn.Module):
         h = config.embed_dim
         self.max_timestep = config.max_timestep
         self.past_actions = config.past_actions
+        if config.hidden_actions and max(config.hidden_actions) >= action_dim:
+            raise ValueError(
+                f"hidden_actions: index {max(config.hidden_actions)} is out of range for "
+                f"{action_dim} action dimensions"
+            )
+        self.hidden_actions = list(config.hidden_actions)
         self.encoder = ObsEncoder(observation_space, config.encoder_dim)
         self.embed_state = nn.Linear(self.encoder.out_dim, h)
         self.embed_action = nn.Linear(action_dim, h)
@@ -178,6 +195,9 @@ class DecisionTransformerNet(nn.Module):
         action = action.reshape(-1, k, a_dim)  # (N, K, A)
         if not self.past_actions:
             action = torch.zeros_like(action)
+        elif self.hidden_actions:
+            action = action.clone()
+            action[..., self.hidden_actions] = 0.0
         rtg = return_to_go.reshape(-1, k, 1).float() / self.return_scale  # (N, K, 1)
         time = self.embed_timestep(timestep.reshape(-1, k).clamp(0, self.max_timestep - 1))
         tokens = torch.stack(  # (N, K, 3, H): the order R_t, s_t, a_t within each step

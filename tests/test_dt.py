@@ -175,6 +175,34 @@ def test_without_past_actions_no_prediction_reads_an_action():
         assert not torch.allclose(net(**other), net(**inputs))
 
 
+def test_hidden_actions_are_not_read_the_others_are():
+    """``hidden_actions``: the past values of those dimensions change no prediction; those of
+    the other dimensions still do. Indices out of range or repeated are config errors."""
+    env = ReachEnv(2)
+    torch.manual_seed(0)
+    net = DecisionTransformerNet(env.observation_space, 2, replace(SMALL, hidden_actions=(1,)))
+    net.eval()
+    B, K = 3, SMALL.context_len
+    inputs = {
+        "observation": torch.randn(B, K, 4),
+        "action": torch.rand(B, K, 2) * 2 - 1,
+        "return_to_go": torch.randn(B, K, 1),
+        "timestep": torch.arange(K).expand(B, K),
+    }
+    hidden_moved, shown_moved = inputs["action"].clone(), inputs["action"].clone()
+    hidden_moved[..., 1] = torch.rand(B, K) * 2 - 1
+    shown_moved[..., 0] = torch.rand(B, K) * 2 - 1
+    with torch.no_grad():
+        base = net(**inputs)
+        torch.testing.assert_close(net(**dict(inputs, action=hidden_moved)), base)
+        assert not torch.allclose(net(**dict(inputs, action=shown_moved)), base)
+    assert inputs["action"][..., 1].abs().sum() > 0  # the caller's tensor is left as it was
+    with pytest.raises(ValueError, match="hidden_actions: index 2 is out of range"):
+        DecisionTransformerNet(env.observation_space, 2, replace(SMALL, hidden_actions=(2,)))
+    with pytest.raises(ValueError, match="distinct action indices"):
+        replace(SMALL, hidden_actions=(1, 1))
+
+
 def test_loss_ignores_padding(reach_dataset):
     """DTLoss reads ``"mask"``: what sits in padded steps does not change the loss."""
     env = ReachEnv(2)
