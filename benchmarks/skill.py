@@ -167,7 +167,9 @@ def lost_by_fall(results: Sequence[MatchResult], name: str) -> float:
 def bout_figures(results: Sequence[MatchResult]) -> dict[str, Any]:
     """Between two champions: the shares of games ended by hits and where both landed a hit, and
     of the blade contacts on either fighter that its shield took (blocks / (blocks + hits
-    taken), summed over both sides and all games; None without a contact)."""
+    taken), summed over both sides and all games; None without a contact), and the parts the
+    hits landed on (every geom of a fighter but blade and shield is body: its sword's cross-guard,
+    ``guard``, too)."""
     blocks = sum(r.blocks[c] for r in results for c in (r.a_colour, r.b_colour))
     hits = sum(r.hits[c] for r in results for c in (r.a_colour, r.b_colour))
     contacts = blocks + hits
@@ -178,6 +180,9 @@ def bout_figures(results: Sequence[MatchResult]) -> dict[str, Any]:
         "block_share": blocks / contacts if contacts else None,
         "blocks": blocks,
         "hits": hits,
+        "hits_by_part": _parts(
+            r.hits_by_part[c] for r in results for c in (r.a_colour, r.b_colour)
+        ),
         "end_reasons": _count(r.end_reason for r in results),
     }
 
@@ -205,7 +210,21 @@ def side_blocks(results: Sequence[MatchResult], name: str) -> dict[str, Any]:
     blocks = sum(r.blocks[_sides(r, name)[0]] for r in results)
     taken = sum(r.hits[_sides(r, name)[1]] for r in results)
     contacts = blocks + taken
-    return {"blocks": blocks, "hits_taken": taken, "share": blocks / contacts if contacts else None}
+    return {
+        "blocks": blocks,
+        "hits_taken": taken,
+        "share": blocks / contacts if contacts else None,
+        "hits_taken_by_part": _parts(r.hits_by_part[_sides(r, name)[1]] for r in results),
+    }
+
+
+def _parts(tallies) -> dict[str, int]:
+    """`MatchResult.hits_by_part` tallies summed, the most hit part first."""
+    out: dict[str, int] = {}
+    for tally in tallies:
+        for part, n in tally.items():
+            out[part] = out.get(part, 0) + n
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def _count(items) -> dict[str, int]:
@@ -420,6 +439,7 @@ def _bout_row(
             hits=f["hits"],
             interval_95=interval,
         ),
+        "hits_by_part": f["hits_by_part"],
         "end_reasons": f["end_reasons"],
     }
     if sides:  # whose shield: each fighter's part of the pair's blocks

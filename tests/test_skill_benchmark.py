@@ -39,6 +39,7 @@ def _game(
     first_hit: tuple[int | None, int | None] = (None, None),
     fell: tuple[bool, bool] = (False, False),
     end_reason: str = "time_limit",
+    parts: tuple[dict, dict] = ({}, {}),
 ) -> MatchResult:
     """A game of entrant "c" (playing `a_colour`) against "o"; tuples are (red, blue)."""
     b_colour = "blue" if a_colour == "red" else "red"
@@ -54,7 +55,7 @@ def _game(
         score=dict(zip(rb, hits, strict=True)),
         hits=dict(zip(rb, hits, strict=True)),
         blocks=dict(zip(rb, blocks, strict=True)),
-        hits_by_part={"red": {}, "blue": {}},
+        hits_by_part=dict(zip(rb, parts, strict=True)),
         steps=100,
         end_reason=end_reason,
         forfeit=None,
@@ -184,6 +185,37 @@ def test_guard_follow_measures_the_arm_against_the_taught_pose(skill, monkeypatc
     assert "gone: checkpoint /nonexistent/snap.pt does not exist" in capsys.readouterr().err
 
 
+def test_contacts_follow_the_attackers_blade_in_the_targets_frame(skill):
+    contacts = _neighbour("contacts", skill)
+    names = proprio_names(True)
+    tip = names.index("opp_sword_tip/x")
+    watch = contacts._ContactWatch("red", "blue")
+
+    def seen(x: float, y: float) -> dict:
+        obs = np.zeros(len(names), np.float32)
+        obs[tip : tip + 3] = (x, y, 0.0)
+        return {"blue": {"proprio": obs}}
+
+    watch.on_reset(None, seen(1.0, 0.0), None, None)
+    mine = {"type": "block", "attacker": "red", "target": "blue", "part": "shield"}
+    theirs = {"type": "hit", "attacker": "blue", "target": "red", "part": "torso"}
+    for step, y in enumerate((0.0, 0.1, 0.2, 0.3), start=1):  # the tip sweeps 0.1 m a step
+        events = [mine, theirs] if step == 4 else []
+        watch.on_step(
+            step, None, None, seen(1.0 - 0.1 * step, y), *([None] * 3), {"blue": {"events": events}}
+        )
+    (row,) = watch.contacts  # blue's blade on red is not red's contact
+    assert row["type"] == "block" and row["part"] == "shield" and row["step"] == 4
+    assert row["tip"] == pytest.approx([0.6, 0.3, 0.0])
+    assert row["motion"] == pytest.approx([-0.1, 0.1, 0.0])  # the mean over the last 3 steps
+    # a real game: the events add up to the match's own hit and block counts
+    ppo, still = skill.champions_from([f"ppo={ROOT / 'arena' / 'zoo' / 'ppo.pt'}", "still"])
+    out = contacts.contacts(ppo, still, games=1, seed=0)
+    assert out["hits"] > 0 and out["by_type"]["hit"]["count"] == out["hits"]
+    assert out["by_type"]["block"].get("count", 0) == out["blocks"]
+    assert sum(out["by_type"]["hit"]["parts"].values()) == out["hits"]
+
+
 def test_bout_figures(skill):
     games = [
         _game(hits=(3, 1), blocks=(2, 0), end_reason="hits_to_win"),
@@ -202,8 +234,18 @@ def test_bout_figures(skill):
     c, o = skill.side_blocks(games, "c"), skill.side_blocks(games, "o")
     assert (c["blocks"], c["hits_taken"], o["blocks"], o["hits_taken"]) == (3, 5, 2, 4)
     assert c["share"] == pytest.approx(3 / 8) and o["share"] == pytest.approx(2 / 6)
-    swapped = _game(a_colour="blue", hits=(2, 0), blocks=(1, 0))  # "c" plays blue
-    assert skill.side_blocks([swapped], "c") == {"blocks": 0, "hits_taken": 2, "share": 0.0}
+    swapped = _game(
+        a_colour="blue", hits=(2, 0), blocks=(1, 0), parts=({"guard": 1, "torso": 1}, {})
+    )  # "c" plays blue: red's two hits landed on its cross-guard and torso
+    assert skill.side_blocks([swapped], "c") == {
+        "blocks": 0,
+        "hits_taken": 2,
+        "share": 0.0,
+        "hits_taken_by_part": {"guard": 1, "torso": 1},
+    }
+    assert skill.side_blocks([swapped], "o")["hits_taken_by_part"] == {}
+    hit = _game(hits=(3, 1), parts=({"guard": 2, "head": 1}, {"guard": 1}))
+    assert skill.bout_figures([hit, swapped])["hits_by_part"] == {"guard": 4, "head": 1, "torso": 1}
     assert skill.side_blocks([games[3]], "c")["share"] is None
 
 
