@@ -8,12 +8,14 @@
 The champions are the zoo's (`arena.zoo.champions`, played as ``zoo:NAME``) unless ``--entrant
 REF`` (repeatable; ``NAME=REF`` names one) says otherwise. All games are greedy, in the env's
 default configuration (the 2.5 m out-of-reach start, the full 1000-step limit): nothing here
-changes an env option. They are played as one round robin among the champions, `random` and
-`still`, ``--games`` games per pairing (colours alternate, every game on a seed of its own,
-``game_seed(seed, pairing, game)``), by `matches.tournament.MatchRunner` in
-``--workers`` processes with one torch thread each. With a single champion, it also plays
-``--games`` games against its own copy, so that the between-champions figures have games to
-come from (labelled as such). Every figure below is computed from these games:
+changes an env option unless ``--env KEY=VALUE`` asks (a what-if reading on another rule,
+labelled in the report's ``env``; the targets are the defaults'). They are played as one
+round robin among the champions, `random` and `still`, ``--games`` games per pairing (colours
+alternate, every game on a seed of its own, ``game_seed(seed, pairing, game)``), by
+`matches.tournament.MatchRunner` in ``--workers`` processes with one torch thread each. With a
+single champion, it also plays ``--games`` games against its own copy, so that the
+between-champions figures have games to come from (labelled as such). Every figure below is
+computed from these games:
 
 - each champion against `random` and against `still`: its share of games won (wins / games,
   draws count as not won); targets >= 0.95 and >= 0.90, for the best champion >= 0.98 both;
@@ -64,8 +66,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
+from agents import codec  # noqa: E402
 from arena import zoo  # noqa: E402
 from arena.env import ENTRY_POINT  # noqa: E402
+from arena.env.core import SwordfightConfig  # noqa: E402
 from leaderboard.bradley_terry import fit_bradley_terry  # noqa: E402
 from matches.match import Entrant, EnvSpec, MatchResult, pairing_jobs  # noqa: E402
 from matches.series import SeriesSummary, game_seed  # noqa: E402
@@ -308,16 +312,18 @@ def benchmark(
     workers: int = 2,
     max_steps: int | None = None,
     bootstrap: int = BOOTSTRAP,
+    env_options: Mapping[str, Any] | None = None,
     log=print,
 ) -> dict[str, Any]:
     """Every figure but robustness for `champions` (see the module docstring), as plain data.
 
-    ``max_steps`` caps games on the runner's side (tests); None plays the env's own limit."""
+    ``max_steps`` caps games on the runner's side (tests); None plays the env's own limit.
+    ``env_options``: swordfight options other than the defaults (``--env``)."""
     if not champions:
         raise ValueError("no champions: the zoo is empty and no --entrant was given")
     if games < 2:
         raise ValueError(f"games must be >= 2 (both colours), got {games}")
-    env = EnvSpec(ENTRY_POINT, {})  # the env's defaults, untouched
+    env = EnvSpec(ENTRY_POINT, dict(env_options or {}))  # the env's defaults unless asked
     clash = {c.name for c in champions} & set(BASELINES)
     if clash:
         raise ValueError(f"a champion may not be named like a baseline: {sorted(clash)}")
@@ -401,7 +407,12 @@ def benchmark(
         "single_champion": len(champions) == 1,
         "games_per_figure": games,
         "seed": seed,
-        "env": {"entry": ENTRY_POINT, "config": "defaults", "dt_s": dt, "max_steps": max_steps},
+        "env": {
+            "entry": ENTRY_POINT,
+            "config": dict(env_options) if env_options else "defaults",
+            "dt_s": dt,
+            "max_steps": max_steps,
+        },
         "greedy": True,
         "per_champion": per_champion,
         "between_champions": bouts,
@@ -631,7 +642,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--robust-steps", type=int, default=200_000)
     p.add_argument("--robust-dir", help="the exploiter's run directory (default: a temp folder)")
     p.add_argument("--robust-set", action="append", default=[], help="exploiter override k=v")
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a swordfight option off its default (a what-if reading; not with --robustness)",
+    )
     args = p.parse_args(argv)
+    try:
+        env_options = codec.parse_overrides(args.env)
+        SwordfightConfig.from_kwargs(**env_options)
+    except (TypeError, ValueError) as exc:  # codec.ConfigError is a ValueError
+        p.error(f"--env: {exc}")
+    if env_options and args.robustness:
+        p.error("--robustness trains and plays on the env's defaults: leave out --env")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
@@ -643,7 +668,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"champions: {', '.join(c.name for c in champions) or 'none'}", flush=True)
     t0 = time.perf_counter()
     try:
-        report = benchmark(champions, games=args.games, seed=args.seed, workers=args.workers)
+        report = benchmark(
+            champions,
+            games=args.games,
+            seed=args.seed,
+            workers=args.workers,
+            env_options=env_options,
+        )
     except ValueError as exc:  # TournamentError included: every bad entrant, one line each
         p.error(str(exc))
     if args.robustness:

@@ -628,3 +628,20 @@ def test_scenery_is_the_floor_and_walls_sized_from_the_config(arena_size):
     assert shapes["wall_ny"].pos[1] + shapes["wall_ny"].size[1] == pytest.approx(-arena_size)
     eye, target = env.draw_eye()
     assert eye[1] < -arena_size and eye[2] > 1.0 and target[2] > 0  # beside and above the walls
+
+
+def test_cross_guard_is_a_hit_unless_the_option_takes_it_off_target():
+    """`SwordfightConfig.cross_guard_hits`: red's blade on blue's cross-guard is a hit by default
+    and no event without it; on blue's hand beside it, and on its shield, the rule is unchanged."""
+    from arena.env.core import _BLOCK, _HIT, _NO_EVENT
+
+    def meaning(core: SwordfightCore, part: str) -> int:
+        L = core.layout
+        sword = [g for g, p in enumerate(L.geom_part) if p == "sword" and L.geom_owner[g] == 0]
+        (target,) = [g for g, p in enumerate(L.geom_part) if p == part and L.geom_owner[g] == 1]
+        return int(core.events_table[0][sword[0], target])
+
+    default, fencing = SwordfightCore(), SwordfightCore(SwordfightConfig(cross_guard_hits=False))
+    assert meaning(default, "guard") == _HIT and meaning(fencing, "guard") == _NO_EVENT
+    for core in (default, fencing):
+        assert meaning(core, "right_hand") == _HIT and meaning(core, "shield") == _BLOCK

@@ -350,3 +350,24 @@ def test_benchmark_core_on_baselines(skill):
     table = skill.markdown(report)
     assert table.count("\n") == 2 + 11  # header, 10 figures and the robustness line
     assert "champ vs its own copy" in table
+
+
+def test_env_options_are_a_labelled_what_if_and_bad_ones_name_themselves(skill, capsys):
+    report = skill.benchmark(
+        [Entrant("champ", "random")],
+        games=2,
+        max_steps=30,
+        workers=1,
+        bootstrap=20,
+        env_options={"cross_guard_hits": False},
+        log=None,
+    )
+    assert report["env"]["config"] == {"cross_guard_hits": False}
+    for argv, said in (
+        (["--env", "nosuch=1"], "--env: unknown swordfight option(s) ['nosuch']"),
+        (["--env", "start_distance=9"], "--env: start_distance does not fit inside the arena"),
+        (["--env", "cross_guard_hits=false", "--robustness"], "leave out --env"),
+    ):
+        with pytest.raises(SystemExit):
+            skill.main([*argv, "--entrant", "random", "--out", "/nonexistent/skill.json"])
+        assert said in capsys.readouterr().err

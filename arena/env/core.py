@@ -80,6 +80,10 @@ class SwordfightConfig:
     camera_height: int = 10  #: head camera image height, pixels
     camera_width: int = 10  #: head camera image width, pixels
     opponent_state: bool = True  #: False hides the opponent from "proprio": vision only
+    #: a blade on the other fighter's cross-guard (the part ``guard``, at its sword hand) is a
+    #: hit, as on any part but its blade and shield; False: it touches the weapon, neither a
+    #: hit nor a block, as in fencing, where the guard is off target
+    cross_guard_hits: bool = True
     frame_skip: int = FRAME_SKIP  #: physics steps per env step (physics dt is 0.005 s)
     rewards: RewardConfig = field(default_factory=RewardConfig)
 
@@ -143,14 +147,18 @@ def proprio_names(opponent_state: bool = True) -> list[str]:
     return names + [f"{k}/{axis}" for k in keys for axis in "xyz"]
 
 
-def _event_table(layout: Layout) -> np.ndarray:
-    """``(2, ngeom, ngeom)``: for attacker f, what a contact between geoms (a, b) means."""
+def _event_table(layout: Layout, cross_guard_hits: bool = True) -> np.ndarray:
+    """``(2, ngeom, ngeom)``: for attacker f, what a contact between geoms (a, b) means
+    (`SwordfightConfig.cross_guard_hits`: whether the cross-guard is body)."""
     owner, kind = layout.geom_owner, layout.geom_kind
     n = len(owner)
     table = np.zeros((2, n, n), np.int8)
+    target = kind == KIND_BODY
+    if not cross_guard_hits:
+        target &= np.array([part != "guard" for part in layout.geom_part])
     for f in (0, 1):
         sword = (owner == f) & (kind == KIND_SWORD)
-        body = (owner == 1 - f) & (kind == KIND_BODY)
+        body = (owner == 1 - f) & target
         shield = (owner == 1 - f) & (kind == KIND_SHIELD)
         for target, code in ((body, _HIT), (shield, _BLOCK)):
             pair = sword[:, None] & target[None, :]
@@ -171,7 +179,7 @@ class SwordfightCore:
         self.model = build_spec(self.config.arena_size).compile()
         self.layout = L = Layout.of(self.model)
         self.datas = [mujoco.MjData(self.model) for _ in range(n)]
-        self.events_table = _event_table(L)
+        self.events_table = _event_table(L, self.config.cross_guard_hits)
         h, w = self.config.camera_height, self.config.camera_width
         cam_cls = RayCastCamera if self.config.camera == "raycast" else OpenGLCamera
         self.camera = cam_cls(self.model, L, h, w)

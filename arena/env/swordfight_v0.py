@@ -18,8 +18,8 @@ Episode            terminated when a fighter reaches ``hits_to_win`` (3) hits or
 **Fighters.** Each humanoid has the DeepMind humanoid's 21 joints (abdomen z/y/x; hip x/z/y,
 knee, ankle y/x per leg; shoulder 1/2 and elbow per arm), a 0.75 m blade fixed to the right hand,
 a shield on the left forearm and a camera in the head. The two fighters collide with each other,
-the floor and the walls, not with themselves. They start ``start_distance`` (1.5 m) apart, torso
-to torso, facing each other: within reach of a lunge, as fencers start en garde. Starts are
+the floor and the walls, not with themselves. They start ``start_distance`` (2.5 m) apart, torso
+to torso, facing each other: out of reach, so a fighter must step in to score. Starts are
 mirrored (blue's pose is red's rotated 180 degrees about the vertical) with small seeded noise
 shared by both.
 
@@ -56,7 +56,10 @@ the shield is to the line from the torso to the opponent's sword tip while that 
 0.9 m: `arena.env.rewards.guard_cover`; w = 0 by default) and ``balance`` (-w per step times
 how far the extrapolated centre of mass lies beyond 0.3 m of the feet's centre:
 `arena.env.rewards.balance_excess`; w = 0 by default). The last six are scaled by
-``shaping`` in [0, 1]. A blade on the shield is a block: reported in info, not a hit.
+``shaping`` in [0, 1]. A blade on the shield is a block: reported in info, not a hit. A blade
+on any other part of the other fighter is a hit, its sword's cross-guard included
+(``cross_guard_hits=False`` takes the cross-guard off target: a touch on the weapon, as a blade
+on the blade is).
 
 **Info** per agent: ``reward_terms``, ``score`` ({"red": hits, "blue": hits}), ``hits``,
 ``blocks``, ``down`` (this fighter was knocked down this step), ``events`` (this step's hits and
@@ -74,8 +77,8 @@ runs); no ``events`` (the hit and block counts are there). Use it as
 
 **Arguments**: the fields of `arena.env.core.SwordfightConfig` (``arena_size``, ``max_steps``,
 ``hits_to_win``, ``knockdown_height``, ``start_distance``, ``start_noise``, ``camera``,
-``camera_height``, ``camera_width``, ``opponent_state``, ``frame_skip``, ``rewards``;
-``shaping`` as a shortcut, ``max_cycles`` as PettingZoo's name for ``max_steps``), plus
+``camera_height``, ``camera_width``, ``opponent_state``, ``cross_guard_hits``, ``frame_skip``,
+``rewards``; ``shaping`` as a shortcut, ``max_cycles`` as PettingZoo's name for ``max_steps``), plus
 ``numeric_infos`` (above) and ``render_mode``: None, "rgb_array" (a third-person frame through
 OpenGL) or "human" (the fight streamed live to a Rerun viewer on every reset and step: one already
 running on port 9876, else a spawned one where there is a display, else nothing shown, with a
@@ -86,7 +89,8 @@ the knockdown rule (``knockdown_height=0.8``); ``start_distance`` 2.0 -> 1.5 m, 
 at 1.5 m and 2.0 m the blades reach without a step (fighters holding the zero action land 0.9
 and 1.1 hits per episode, 40 seeded 200-step episodes each), at 2.5 m 0.10
 (`benchmarks/reach.py`), so a fight starts out of reach and a fighter must close in to score.
-Added since, with no change to a default game: the ``block`` and ``guard`` reward terms (weight 0).
+Added since, with no change to a default game: the ``block``, ``guard`` and ``balance`` reward
+terms (weight 0) and ``cross_guard_hits`` (True: the cross-guard stays a target).
 """
 
 from __future__ import annotations
