@@ -631,17 +631,28 @@ def test_scenery_is_the_floor_and_walls_sized_from_the_config(arena_size):
 
 
 def test_cross_guard_is_a_hit_unless_the_option_takes_it_off_target():
-    """`SwordfightConfig.cross_guard_hits`: red's blade on blue's cross-guard is a hit by default
-    and no event without it; on blue's hand beside it, and on its shield, the rule is unchanged."""
+    """`SwordfightConfig.cross_guard_hits`: either fighter's blade on the other's cross-guard is a
+    hit by default and no event without it; on every other part the rule is the same both ways,
+    and the same for both attackers (a fighter's blade on itself is never an event)."""
     from arena.env.core import _BLOCK, _HIT, _NO_EVENT
 
-    def meaning(core: SwordfightCore, part: str) -> int:
-        L = core.layout
-        sword = [g for g, p in enumerate(L.geom_part) if p == "sword" and L.geom_owner[g] == 0]
-        (target,) = [g for g, p in enumerate(L.geom_part) if p == part and L.geom_owner[g] == 1]
-        return int(core.events_table[0][sword[0], target])
-
     default, fencing = SwordfightCore(), SwordfightCore(SwordfightConfig(cross_guard_hits=False))
-    assert meaning(default, "guard") == _HIT and meaning(fencing, "guard") == _NO_EVENT
-    for core in (default, fencing):
-        assert meaning(core, "right_hand") == _HIT and meaning(core, "shield") == _BLOCK
+    L = default.layout
+    parts = sorted({p for g, p in enumerate(L.geom_part) if L.geom_owner[g] >= 0} - {"sword"})
+    assert {"guard", "right_hand", "torso", "shield"} <= set(parts)
+
+    def meaning(core: SwordfightCore, attacker: int, part: str) -> int:
+        owner, names = L.geom_owner, L.geom_part
+        (sword,) = [g for g, p in enumerate(names) if p == "sword" and owner[g] == attacker]
+        (geom,) = [g for g, p in enumerate(names) if p == part and owner[g] == 1 - attacker]
+        (own,) = [g for g, p in enumerate(names) if p == part and owner[g] == attacker]
+        table = core.events_table[attacker]
+        assert table[sword, own] == _NO_EVENT and table[sword, geom] == table[geom, sword]
+        return int(table[sword, geom])
+
+    for attacker in (0, 1):
+        for part in parts:
+            expect = {"shield": _BLOCK, "guard": _HIT}.get(part, _HIT)
+            assert meaning(default, attacker, part) == expect, (attacker, part)
+            expect = _NO_EVENT if part == "guard" else expect
+            assert meaning(fencing, attacker, part) == expect, (attacker, part)

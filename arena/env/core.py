@@ -153,12 +153,12 @@ def _event_table(layout: Layout, cross_guard_hits: bool = True) -> np.ndarray:
     owner, kind = layout.geom_owner, layout.geom_kind
     n = len(owner)
     table = np.zeros((2, n, n), np.int8)
-    target = kind == KIND_BODY
+    on_target = kind == KIND_BODY
     if not cross_guard_hits:
-        target &= np.array([part != "guard" for part in layout.geom_part])
+        on_target &= np.array([part != "guard" for part in layout.geom_part])
     for f in (0, 1):
         sword = (owner == f) & (kind == KIND_SWORD)
-        body = (owner == 1 - f) & target
+        body = (owner == 1 - f) & on_target
         shield = (owner == 1 - f) & (kind == KIND_SHIELD)
         for target, code in ((body, _HIT), (shield, _BLOCK)):
             pair = sword[:, None] & target[None, :]
