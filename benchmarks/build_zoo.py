@@ -287,7 +287,10 @@ RECIPES: tuple[Recipe, ...] = (
     # its pairs blocked less (zoo:ppo's 0.18 and 0.22 on two sets of seeds, 0.23 and 0.33 here);
     # with only the teacher's guard laid over the archive's actions
     # (`agent.teacher_offline_hold_only`), 0.11 from the pose, and 0.17 and 0.21: neither kept
-    # (docs/benchmarks.md, "The DT's copycat guard: session 30").
+    # (docs/benchmarks.md, "The DT's copycat guard: session 30"). With only the shield arm's
+    # past actions hidden (`agent.hidden_actions=[18,19,20]`) and `teacher_offline`, 0.06 from
+    # the pose, and 0.30, 0.24 and 0.20 on three sets of seeds (0.23, 0.33, 0.33 here): not kept
+    # ("The shield arm's past actions hidden: session 31").
     Recipe(
         "dt",
         "dt",
