@@ -598,6 +598,10 @@ def markdown(report: Mapping[str, Any]) -> str:
         )
     else:
         lines.append("| fresh PPO learner (200k steps vs it) wins | best | not run | < 0.5 | - |")
+    options = report["env"]["config"]
+    if options != "defaults":  # `--env`: say so under the table, which judges the defaults
+        shown = ", ".join(f"{k}={v!r}" for k, v in options.items())
+        lines.append(f"\nA what-if on env options {shown}: the targets are judged on the defaults.")
     return "\n".join(lines) + "\n"
 
 

@@ -363,6 +363,10 @@ def test_env_options_are_a_labelled_what_if_and_bad_ones_name_themselves(skill, 
         log=None,
     )
     assert report["env"]["config"] == {"cross_guard_hits": False}
+    said = (
+        "A what-if on env options cross_guard_hits=False: the targets are judged on the defaults."
+    )
+    assert skill.markdown(report).rstrip().splitlines()[-1] == said
     for argv, said in (
         (["--env", "nosuch=1"], "--env: unknown swordfight option(s) ['nosuch']"),
         (["--env", "start_distance=9"], "--env: start_distance does not fit inside the arena"),
