@@ -54,6 +54,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import combinations
@@ -224,11 +225,10 @@ def side_blocks(results: Sequence[MatchResult], name: str) -> dict[str, Any]:
 
 def _parts(tallies) -> dict[str, int]:
     """`MatchResult.hits_by_part` tallies summed, the most hit part first."""
-    out: dict[str, int] = {}
+    total: Counter[str] = Counter()
     for tally in tallies:
-        for part, n in tally.items():
-            out[part] = out.get(part, 0) + n
-    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+        total.update(tally)
+    return dict(total.most_common())
 
 
 def _count(items) -> dict[str, int]:
