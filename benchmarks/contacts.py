@@ -28,11 +28,8 @@ import numpy as np
 import skill  # benchmarks/skill.py, beside this script
 import torch
 
-from arena.env import ENTRY_POINT
 from arena.env.core import proprio_names
-from matches.match import Entrant, EnvSpec, load_policy, play_match
-from matches.series import colours, game_seed
-from matches.tournament import TournamentError, validate_entrants
+from matches.match import Entrant
 
 _NAMES = proprio_names(True)
 TIP = slice(_NAMES.index("opp_sword_tip/x"), _NAMES.index("opp_sword_tip/z") + 1)
@@ -73,20 +70,11 @@ class _ContactWatch:
 
 def contacts(entrant: Entrant, opponent: Entrant, games: int, seed: int) -> dict:
     """``games`` games of ``entrant`` against ``opponent``: its blade's contacts on it."""
-    spec = EnvSpec(ENTRY_POINT, {})
-    env = spec.make()  # for the spaces; each game makes its own (`play_match` closes it)
-    spaces = {c: (env.observation_space(c), env.action_space(c)) for c in env.possible_agents}
-    env.close()
     rows: list[dict] = []
     hits = blocks = 0
-    for g in range(games):
-        s = game_seed(seed, g)
-        mine, theirs = colours(g)
-        watch = _ContactWatch(mine, theirs)
-        policies = [
-            load_policy(e, *spaces[c], seed=s) for e, c in ((entrant, mine), (opponent, theirs))
-        ]
-        r = play_match(spec, *policies, seed=s, a_colour=mine, recorder=watch, names=("a", "b"))
+    for g, (mine, theirs, r, watch) in enumerate(
+        skill.watched_games(entrant, opponent, games, seed, _ContactWatch)
+    ):
         rows += [dict(c, game=g) for c in watch.contacts]
         hits += r.hits[mine]
         blocks += r.blocks[theirs]
@@ -124,13 +112,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--out", type=Path, help="write every contact as JSON here")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    entrants = skill.champions_from(args.entrants)
-    (opponent,) = skill.champions_from([args.opponent])
-    try:  # a checkpoint that does not load: an error that names it, before any game
-        named = {e.name: e for e in (*entrants, opponent, *skill.champions_from(["still"]))}
-        validate_entrants(list(named.values()), EnvSpec(ENTRY_POINT, {}))
-    except TournamentError as exc:
-        p.error(str(exc))
+    entrants, opponent = skill.entrants_against(p, args.entrants, args.opponent)
     rows = []
     for e in entrants:
         row = contacts(e, opponent, args.games, args.seed)

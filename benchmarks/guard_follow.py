@@ -28,12 +28,9 @@ import numpy as np
 import skill  # benchmarks/skill.py, beside this script
 import torch
 
-from arena.env import ENTRY_POINT
 from arena.env.core import SwordfightConfig
 from arena.training.trainer import blade_within
-from matches.match import Entrant, EnvSpec, load_policy, play_match
-from matches.series import colours, game_seed
-from matches.tournament import TournamentError, validate_entrants
+from matches.match import Entrant
 
 WIDER = 0.6  #: metres: the steps as the blade comes, before the guard is due
 
@@ -75,20 +72,12 @@ def follow(entrant: Entrant, opponent: Entrant, games: int, seed: int) -> dict:
     """``games`` games of ``entrant`` against ``opponent`` and the figures above."""
     index, pose, within = guard()
     radii = (within, WIDER)
-    spec = EnvSpec(ENTRY_POINT, {})
-    env = spec.make()  # for the spaces; each game makes its own (`play_match` closes it)
-    spaces = {c: (env.observation_space(c), env.action_space(c)) for c in env.possible_agents}
-    env.close()
     gaps: dict[float, list[float]] = {r: [] for r in radii}
     blocks = taken = wins = 0
-    for g in range(games):
-        s = game_seed(seed, g)
-        mine, theirs = colours(g)
-        watch = _ArmWatch(mine, index, pose, radii)
-        policies = [
-            load_policy(e, *spaces[c], seed=s) for e, c in ((entrant, mine), (opponent, theirs))
-        ]
-        r = play_match(spec, *policies, seed=s, a_colour=mine, recorder=watch, names=("a", "b"))
+    games_watched = skill.watched_games(
+        entrant, opponent, games, seed, lambda mine, _: _ArmWatch(mine, index, pose, radii)
+    )
+    for mine, theirs, r, watch in games_watched:
         for radius in radii:
             gaps[radius] += watch.gaps[radius]
         blocks += r.blocks[mine]
@@ -122,14 +111,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--out", type=Path, help="write the figures as JSON here")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    entrants = skill.champions_from(args.entrants)
-    (opponent,) = skill.champions_from([args.opponent])
-    try:  # a checkpoint that does not load: an error that names it, before any game
-        # each once (an entrant may be the opponent too), beside `still`: at least two
-        named = {e.name: e for e in (*entrants, opponent, *skill.champions_from(["still"]))}
-        validate_entrants(list(named.values()), EnvSpec(ENTRY_POINT, {}))
-    except TournamentError as exc:
-        p.error(str(exc))
+    entrants, opponent = skill.entrants_against(p, args.entrants, args.opponent)
     rows = []
     for e in entrants:
         row = follow(e, opponent, args.games, args.seed)

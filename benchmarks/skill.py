@@ -72,9 +72,16 @@ from arena import zoo  # noqa: E402
 from arena.env import ENTRY_POINT  # noqa: E402
 from arena.env.core import SwordfightConfig  # noqa: E402
 from leaderboard.bradley_terry import fit_bradley_terry  # noqa: E402
-from matches.match import Entrant, EnvSpec, MatchResult, pairing_jobs  # noqa: E402
-from matches.series import SeriesSummary, game_seed  # noqa: E402
-from matches.tournament import MatchRunner, validate_entrants  # noqa: E402
+from matches.match import (  # noqa: E402
+    Entrant,
+    EnvSpec,
+    MatchResult,
+    load_policy,
+    pairing_jobs,
+    play_match,
+)
+from matches.series import SeriesSummary, colours, game_seed  # noqa: E402
+from matches.tournament import MatchRunner, TournamentError, validate_entrants  # noqa: E402
 
 BASELINES = ("random", "still")
 COPY_SUFFIX = " (copy)"  #: a lone champion's sparring copy is named NAME (copy)
@@ -611,6 +618,42 @@ def champions_from(refs: Sequence[str] | None) -> list[Entrant]:
     every champion of the zoo."""
     texts = list(refs) if refs else [c.ref for c in zoo.champions()]
     return [Entrant.parse(zoo.entrant(t)) for t in texts]
+
+
+def entrants_against(
+    p: argparse.ArgumentParser, refs: Sequence[str], opponent: str
+) -> tuple[list[Entrant], Entrant]:
+    """The entrants and the opponent of a script that plays each entrant against one opponent
+    (`guard_follow.py`, `contacts.py`), every checkpoint loaded once before any game: one that
+    does not load is a command-line error that names it."""
+    entrants = champions_from(refs)
+    (against,) = champions_from([opponent])
+    try:  # each once (an entrant may be the opponent too), beside `still`: at least two
+        named = {e.name: e for e in (*entrants, against, *champions_from(["still"]))}
+        validate_entrants(list(named.values()), EnvSpec(ENTRY_POINT, {}))
+    except TournamentError as exc:
+        p.error(str(exc))
+    return entrants, against
+
+
+def watched_games(entrant: Entrant, opponent: Entrant, games: int, seed: int, watch):
+    """``games`` greedy games of ``entrant`` against ``opponent`` in the env's defaults, colours
+    alternating (`colours`), game ``g`` on ``game_seed(seed, g)``, one at a time in this
+    process, each with the `matches.match.MatchObserver` that ``watch(mine, theirs)`` makes for
+    it. Yields ``(mine, theirs, result, observer)`` per game."""
+    spec = EnvSpec(ENTRY_POINT, {})
+    env = spec.make()  # for the spaces; each game makes its own (`play_match` closes it)
+    spaces = {c: (env.observation_space(c), env.action_space(c)) for c in env.possible_agents}
+    env.close()
+    for g in range(games):
+        s = game_seed(seed, g)
+        mine, theirs = colours(g)
+        observer = watch(mine, theirs)
+        policies = [
+            load_policy(e, *spaces[c], seed=s) for e, c in ((entrant, mine), (opponent, theirs))
+        ]
+        r = play_match(spec, *policies, seed=s, a_colour=mine, recorder=observer, names=("a", "b"))
+        yield mine, theirs, r, observer
 
 
 def _cpu_model() -> str:
