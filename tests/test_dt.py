@@ -151,12 +151,11 @@ def test_causality():
         torch.testing.assert_close(net(**later)[:, :4], base[:, :4])
 
 
-def test_without_past_actions_no_prediction_reads_an_action():
-    """``past_actions=False``: the actions in the context change no prediction; observations
-    still do (the same weights with the paper's action tokens read them)."""
+def _net_and_window(**config) -> tuple[DecisionTransformerNet, dict[str, torch.Tensor]]:
+    """A seeded SMALL net on the 2-d reach task (in eval mode) and a random batch of 3 windows."""
     env = ReachEnv(2)
     torch.manual_seed(0)
-    net = DecisionTransformerNet(env.observation_space, 2, replace(SMALL, past_actions=False))
+    net = DecisionTransformerNet(env.observation_space, 2, replace(SMALL, **config))
     net.eval()
     B, K = 3, SMALL.context_len
     inputs = {
@@ -165,6 +164,14 @@ def test_without_past_actions_no_prediction_reads_an_action():
         "return_to_go": torch.randn(B, K, 1),
         "timestep": torch.arange(K).expand(B, K),
     }
+    return net, inputs
+
+
+def test_without_past_actions_no_prediction_reads_an_action():
+    """``past_actions=False``: the actions in the context change no prediction; observations
+    still do (the same weights with the paper's action tokens read them)."""
+    net, inputs = _net_and_window(past_actions=False)
+    B, K = inputs["timestep"].shape
     other = dict(inputs, action=torch.rand(B, K, 2) * 2 - 1)
     moved = dict(inputs, observation=inputs["observation"] + 1.0)
     with torch.no_grad():
@@ -178,17 +185,8 @@ def test_without_past_actions_no_prediction_reads_an_action():
 def test_hidden_actions_are_not_read_the_others_are():
     """``hidden_actions``: the past values of those dimensions change no prediction; those of
     the other dimensions still do. Indices out of range or repeated are config errors."""
-    env = ReachEnv(2)
-    torch.manual_seed(0)
-    net = DecisionTransformerNet(env.observation_space, 2, replace(SMALL, hidden_actions=(1,)))
-    net.eval()
-    B, K = 3, SMALL.context_len
-    inputs = {
-        "observation": torch.randn(B, K, 4),
-        "action": torch.rand(B, K, 2) * 2 - 1,
-        "return_to_go": torch.randn(B, K, 1),
-        "timestep": torch.arange(K).expand(B, K),
-    }
+    net, inputs = _net_and_window(hidden_actions=(1,))
+    B, K = inputs["timestep"].shape
     hidden_moved, shown_moved = inputs["action"].clone(), inputs["action"].clone()
     hidden_moved[..., 1] = torch.rand(B, K) * 2 - 1
     shown_moved[..., 0] = torch.rand(B, K) * 2 - 1
@@ -198,7 +196,7 @@ def test_hidden_actions_are_not_read_the_others_are():
         assert not torch.allclose(net(**dict(inputs, action=shown_moved)), base)
     assert inputs["action"][..., 1].abs().sum() > 0  # the caller's tensor is left as it was
     with pytest.raises(ValueError, match="hidden_actions: index 2 is out of range"):
-        DecisionTransformerNet(env.observation_space, 2, replace(SMALL, hidden_actions=(2,)))
+        _net_and_window(hidden_actions=(2,))
     with pytest.raises(ValueError, match="distinct action indices"):
         replace(SMALL, hidden_actions=(1, 1))
 
